@@ -1,0 +1,680 @@
+"""Sweep configuration: the one place where user input is validated.
+
+A sweep is described by a YAML file (see ``configs/``) plus optional dotted-key
+overrides from the command line. :func:`load_config` turns both into a frozen
+:class:`SweepConfig` of typed, range-checked values; everything downstream trusts it
+and checks nothing again. Every problem is a :class:`ConfigError` whose message is one
+line naming the file, the dotted key and what would have been allowed::
+
+    configs/lm.yaml: grid.mu.start: must be > 0 for a log scale, got 0.0; allowed: a finite number > 0
+
+Units: times in s, angles in rad, the model parameters as in ``shared/model.md``.
+Numbers may be given as YAML ints, floats or numeric strings (PyYAML reads ``1e-3``
+as a string), never as booleans, and must be finite. Nothing is written.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import json
+import math
+import numbers
+import os
+import re
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from pipeline.classify import Thresholds
+from pipeline.model import INITIAL_NAMES, MODELS, PAPER_INITIAL, PAPER_PARAMETERS, PARAMETER_NAMES
+
+#: Every name that can be a grid axis or a fixed value: model parameters, then initial values.
+AXIS_NAMES: tuple[str, ...] = PARAMETER_NAMES + INITIAL_NAMES
+#: Largest grid accepted (points); the result table of a bigger one would not fit in memory.
+MAX_POINTS = 20_000_000
+
+#: Lower bound of each grid/fixed value as (bound, inclusive); names not listed: any finite real.
+VALUE_BOUNDS: dict[str, tuple[float, bool]] = {
+    "mu": (0.0, True),  # damping 1/s
+    "c": (0.0, False),  # stiffness 1/s^2
+    "kappa": (0.0, False),  # stiffness ratio
+    "beta": (0.0, True),  # damping ratio
+}
+_POSITIVE = (0.0, False)
+
+#: Top-level keys of a sweep file, in the order ``to_dict`` writes them.
+TOP_KEYS: tuple[str, ...] = (
+    "study",
+    "description",
+    "grid",
+    "parameters",
+    "initial",
+    "solver",
+    "classifier",
+    "run",
+    "refine",
+    "output",
+)
+#: Keys of one grid axis: the range form {start, stop, num[, scale]} or the list form {values}.
+RANGE_KEYS: tuple[str, ...] = ("start", "stop", "num", "scale")
+AXIS_KEYS: tuple[str, ...] = RANGE_KEYS + ("values",)
+AXIS_FORMS = "{start, stop, num} with optional scale (linear|log), or {values: [...]}"
+#: Axis scales: numpy.linspace, numpy.geomspace, or an explicit list.
+SCALES: tuple[str, ...] = ("linear", "log", "values")
+
+MODEL_NAMES: tuple[str, ...] = tuple(MODELS)
+ENGINES: tuple[str, ...] = ("auto", "numpy", "numba")
+BACKENDS: tuple[str, ...] = ("loky", "sequential", "dask")
+#: Defaults of ``solver``; t_max defaults to T_MAX_FACTOR * t_end, dt "auto" means None.
+SOLVER_DEFAULTS: dict[str, Any] = {
+    "model": "cubic",
+    "engine": "auto",
+    "t_end": 400.0,
+    "t_max": None,
+    "dt": "auto",
+    "escape_radius": 2.5,
+}
+T_MAX_FACTOR = 4.0
+RUN_DEFAULTS: dict[str, Any] = {"chunk_size": 1024, "n_jobs": 1, "backend": "loky", "scheduler": None}
+REFINE_DEFAULTS: dict[str, Any] = {"levels": 0}
+#: What each classifier threshold may be (the checks themselves live in Thresholds).
+THRESHOLD_ALLOWED: dict[str, str] = {
+    "settle_fraction": "a number in (0, 1)",
+    "attraction_factor": "a number > 1",
+    "min_windows": "an integer >= 1",
+}
+_STUDY_PATTERN = re.compile(r"[A-Za-z0-9_.-]+")
+_DEFAULT_STUDY = "sweep"  # for configs built from a dict without a study name
+
+
+class ConfigError(ValueError):
+    """Invalid sweep configuration.
+
+    ``str(err)`` is one line, ``"<file>: <key.path>: <what is wrong>; allowed: <what is
+    allowed>"``; the four parts are also attributes.
+    """
+
+    def __init__(self, source: str, key: str, problem: str, allowed: str) -> None:
+        self.source, self.key, self.problem, self.allowed = source, key, problem, allowed
+        super().__init__(" ".join(f"{source}: {key}: {problem}; allowed: {allowed}".splitlines()))
+
+    def __reduce__(self) -> tuple[type, tuple[str, str, str, str]]:
+        return type(self), (self.source, self.key, self.problem, self.allowed)
+
+
+class _Problem(Exception):
+    """A ConfigError before the source is known (raised by the validators below)."""
+
+    def __init__(self, key: str, problem: str, allowed: str) -> None:
+        super().__init__(key, problem, allowed)
+        self.key, self.problem, self.allowed = key, problem, allowed
+
+
+class FixedValues(Mapping[str, float]):
+    """Read-only name -> value mapping that is hashable and picklable (a
+    ``types.MappingProxyType`` is neither, and configs travel to worker processes)."""
+
+    __slots__ = ("_data",)
+
+    def __init__(self, data: Mapping[str, float] | None = None) -> None:
+        self._data = dict(data or {})
+
+    def __getitem__(self, name: str) -> float:
+        return self._data[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._data)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def __hash__(self) -> int:
+        return hash(tuple(self._data.items()))
+
+    def __repr__(self) -> str:
+        return f"FixedValues({self._data!r})"
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One grid axis: ``name`` (one of AXIS_NAMES), its resolved finite ``values`` (at
+    least one) and how they were made, ``scale`` "linear" | "log" | "values"."""
+
+    name: str
+    values: tuple[float, ...]
+    scale: str
+
+    @property
+    def num(self) -> int:
+        return len(self.values)
+
+    def spec(self) -> dict[str, Any]:
+        """The axis as a file would give it; range axes also carry their resolved values."""
+        if self.scale == "values":
+            return {"values": list(self.values)}
+        return {
+            "start": self.values[0],
+            "stop": self.values[-1],
+            "num": self.num,
+            "scale": self.scale,
+            "values": list(self.values),
+        }
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """Integration settings.
+
+    model          "cubic" (the paper's eq. 13) or "exact" (see pipeline.model.MODELS)
+    engine         "auto", "numpy" or "numba"
+    t_end          s, > 0: every run is integrated this long
+    t_max          s, >= t_end: undecided runs are extended up to here
+    dt             s, > 0, or None for an automatic step
+    escape_radius  rad, > 0: leaving it is divergent flutter
+    """
+
+    model: str = "cubic"
+    engine: str = "auto"
+    t_end: float = 400.0
+    t_max: float = 1600.0
+    dt: float | None = None
+    escape_radius: float = 2.5
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Execution settings (they never change the numbers).
+
+    chunk_size  trajectories per batch, >= 1
+    n_jobs      worker count >= 1, or -1 for all cores
+    backend     "loky", "sequential" or "dask"
+    scheduler   dask scheduler address such as "tcp://127.0.0.1:8786"; None with dask
+                starts a local cluster
+    """
+
+    chunk_size: int = 1024
+    n_jobs: int = 1
+    backend: str = "loky"
+    scheduler: str | None = None
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Adaptive refinement: ``levels`` >= 0 (0: none); > 0 needs a 2-axis grid."""
+
+    levels: int = 0
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """A validated sweep: grid axes, fixed values and every setting, resolved.
+
+    ``fixed`` maps every name of AXIS_NAMES that is not an axis to its value.
+    ``source`` is the YAML file it came from (None when built from a dict).
+    """
+
+    source: Path | None
+    study: str
+    description: str
+    axes: tuple[Axis, ...]
+    fixed: Mapping[str, float]
+    solver: SolverConfig
+    classifier: Thresholds
+    run: RunConfig
+    refine: RefineConfig
+    output: Path
+    # The input mapping (after overrides) as JSON, so with_overrides re-derives defaults.
+    _raw: str = field(default="", repr=False, compare=False)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(axis.num for axis in self.axes)
+
+    @property
+    def n_points(self) -> int:
+        return math.prod(self.shape)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved configuration as plain data; loading it gives the same config."""
+        solver = asdict(self.solver)
+        solver["dt"] = "auto" if self.solver.dt is None else self.solver.dt
+        return {
+            "study": self.study,
+            "description": self.description,
+            "grid": {axis.name: axis.spec() for axis in self.axes},
+            "parameters": {name: value for name, value in self.fixed.items() if name in PARAMETER_NAMES},
+            "initial": {name: value for name, value in self.fixed.items() if name in INITIAL_NAMES},
+            "solver": solver,
+            "classifier": asdict(self.classifier),
+            "run": asdict(self.run),
+            "refine": asdict(self.refine),
+            "output": str(self.output),
+        }
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+    def fingerprint(self) -> str:
+        """SHA-256 (hex) of what determines the numbers: axes, fixed values, solver,
+        classifier and refinement; not run settings, output, description or source."""
+        resolved = self.to_dict()
+        payload = {
+            "axes": [{"name": a.name, "scale": a.scale, "values": list(a.values)} for a in self.axes],
+            "fixed": dict(self.fixed),
+            **{key: resolved[key] for key in ("solver", "classifier", "refine")},
+        }
+        canonical = json.dumps(payload, sort_keys=True, separators=(",", ":"), allow_nan=False)
+        return hashlib.sha256(canonical.encode()).hexdigest()
+
+    def with_overrides(self, overrides: Mapping[str, object]) -> SweepConfig:
+        """A new config with dotted-key ``overrides`` applied to the original input,
+        validated exactly like :func:`load_config` (defaults such as t_max re-derived)."""
+        if self._raw:
+            saved = json.loads(self._raw)
+            label, raw = saved["label"], saved["data"]
+        else:
+            label, raw = (str(self.source) if self.source else "<dict>"), self.to_dict()
+        return _build(raw, label, self.source, overrides)
+
+
+def load_config(path: str | os.PathLike, overrides: Mapping[str, object] | None = None) -> SweepConfig:
+    """Read and validate the sweep file at ``path``, with dotted-key ``overrides``
+    (e.g. ``{"solver.t_end": 100}``; a None value means "not given")."""
+    path = Path(path)
+    label = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = getattr(exc, "strerror", None) or str(exc)
+        raise ConfigError(label, "<file>", f"cannot read it: {reason}", "a readable UTF-8 YAML file") from None
+    try:
+        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a SafeLoader subclass)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "<file>"
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ConfigError(label, where, f"invalid YAML: {problem}", "YAML mapping syntax") from None
+    return _build(data, label, path, overrides)
+
+
+def config_from_dict(
+    data: Mapping, source: str = "<dict>", overrides: Mapping[str, object] | None = None
+) -> SweepConfig:
+    """Validate an already-parsed sweep mapping; ``source`` only names it in messages
+    (and gives the default study name when it looks like a file name)."""
+    return _build(data, source, None, overrides)
+
+
+# --- building -------------------------------------------------------------------------
+
+
+def _build(data: object, label: str, path: Path | None, overrides: Mapping[str, object] | None) -> SweepConfig:
+    applied: dict[str, object] = {}
+    try:
+        if data is None:
+            data = {}
+        if not isinstance(data, Mapping):
+            raise _Problem("<top level>", f"must be a mapping, got {_show(data)}", "a mapping with a 'grid' key")
+        raw, applied = _merge_overrides(data, overrides)
+        config = _parse(raw, label, path)
+    except _Problem as p:
+        problem = p.problem
+        for key, value in applied.items():
+            if p.key == key or p.key.startswith((key + ".", key + "[")):
+                problem += f" (from override {key}={value!r})"
+                break
+        raise ConfigError(label, p.key, problem, p.allowed) from None
+    saved = json.dumps({"label": label, "data": raw}, default=_plain)
+    return replace(config, _raw=saved)
+
+
+def _merge_overrides(
+    data: Mapping, overrides: Mapping[str, object] | None
+) -> tuple[dict[str, Any], dict[str, object]]:
+    """Copy ``data`` with each dotted override set in it; returns (merged, applied)."""
+    merged = dict(data)
+    applied: dict[str, object] = {}
+    if overrides is None:
+        return merged, applied
+    if not isinstance(overrides, Mapping):
+        raise _Problem("<overrides>", f"must be a mapping, got {_show(overrides)}", "dotted keys to values")
+    for dotted, value in overrides.items():
+        if value is None:  # "not given", e.g. an unset command-line option
+            continue
+        parts = dotted.split(".") if isinstance(dotted, str) else [""]
+        if not all(parts):
+            raise _Problem("<overrides>", f"bad override key {dotted!r}", "dotted keys such as 'solver.t_end'")
+        node = merged
+        for depth, part in enumerate(parts[:-1]):
+            child = node.get(part)
+            if child is None:
+                child = {}
+            elif not isinstance(child, Mapping):
+                where = ".".join(parts[: depth + 1])
+                raise _Problem(where, f"must be a mapping to take override {dotted!r}", "a mapping")
+            node[part] = node = dict(child)
+        node[parts[-1]] = value
+        applied[dotted] = value
+    return merged, applied
+
+
+def _parse(raw: Mapping[str, Any], label: str, path: Path | None) -> SweepConfig:
+    _known_keys("", raw, TOP_KEYS)
+    grid = _section(raw, "grid", AXIS_NAMES, "axis names")
+    if not grid:
+        raise _Problem("grid", "no grid axes given", f"a mapping of axis names ({', '.join(AXIS_NAMES)}) to specs")
+    fixed = {**PAPER_PARAMETERS, **PAPER_INITIAL}
+    for section, names in (("parameters", PARAMETER_NAMES), ("initial", INITIAL_NAMES)):
+        for name, value in _section(raw, section, names, "names").items():
+            if name in grid:
+                raise _Problem(
+                    f"{section}.{name}",
+                    f"{name} is also a grid axis (grid.{name})",
+                    "each name either in grid or fixed, not both",
+                )
+            fixed[name] = _number(f"{section}.{name}", value, VALUE_BOUNDS.get(name))
+    axes = _axes(grid)
+    solver = _solver(_section(raw, "solver", tuple(SOLVER_DEFAULTS)))
+    classifier = _thresholds(_section(raw, "classifier", tuple(f.name for f in fields(Thresholds))))
+    run = _run(_section(raw, "run", tuple(RUN_DEFAULTS)))
+    refine = _refine(_section(raw, "refine", tuple(REFINE_DEFAULTS)), axes)
+
+    stem = path.stem if path is not None else None
+    study = raw.get("study")
+    if study is None:
+        from_label = Path(label).stem
+        study = stem or (from_label if _STUDY_PATTERN.fullmatch(from_label) else _DEFAULT_STUDY)
+    if not isinstance(study, str) or not _STUDY_PATTERN.fullmatch(study):
+        raise _Problem("study", f"bad study name {_show(study)}", "letters, digits and _ . - (at least one)")
+    description = raw.get("description", "")
+    if not isinstance(description, str):
+        raise _Problem("description", f"must be a string, got {_show(description)}", "any text")
+    output = raw.get("output")
+    if output is None:
+        output = Path("results") / f"{stem or study}.parquet"
+    elif isinstance(output, (str, os.PathLike)) and os.fspath(output):
+        output = Path(output)
+    else:
+        raise _Problem("output", f"must be a file path, got {_show(output)}", "a non-empty path string")
+
+    return SweepConfig(
+        source=path,
+        study=study,
+        description=description,
+        axes=axes,
+        fixed=FixedValues({name: fixed[name] for name in AXIS_NAMES if name not in grid}),
+        solver=solver,
+        classifier=classifier,
+        run=run,
+        refine=refine,
+        output=output,
+    )
+
+
+def _axes(grid: Mapping[str, Any]) -> tuple[Axis, ...]:
+    """All axes; sizes are checked against MAX_POINTS before any range is materialised."""
+    plans = [_axis_plan(name, spec) for name, spec in grid.items()]
+    sizes = [num for num, _ in plans]
+    total = math.prod(sizes)
+    if total > MAX_POINTS:
+        breakdown = " x ".join(f"{name} {num}" for name, num in zip(grid, sizes, strict=True))
+        raise _Problem(
+            "grid",
+            f"{total} points ({breakdown}) is too large for memory",
+            f"at most {MAX_POINTS} points",
+        )
+    return tuple(make() for _, make in plans)
+
+
+def _axis_plan(name: str, spec: object) -> tuple[int, Callable[[], Axis]]:
+    """Validate one axis spec; returns its length and a function that builds it."""
+    key = f"grid.{name}"
+    bound = VALUE_BOUNDS.get(name)
+    if not isinstance(spec, Mapping):
+        raise _Problem(key, f"must be a mapping, got {_show(spec)}", AXIS_FORMS)
+    _known_keys(key, spec, AXIS_KEYS)
+    if "values" in spec and not set(spec) & {"start", "stop", "num"}:
+        if "scale" in spec:
+            raise _Problem(key, "'values' cannot be combined with 'scale'", AXIS_FORMS)
+        values = _number_list(f"{key}.values", spec["values"], bound)
+        return len(values), lambda: Axis(name, values, "values")
+    missing = [k for k in ("start", "stop", "num") if k not in spec]
+    if missing:
+        raise _Problem(key, f"missing {', '.join(missing)}", AXIS_FORMS)
+    scale = _choice(f"{key}.scale", spec.get("scale", "linear"), ("linear", "log"))
+    start = _number(f"{key}.start", spec["start"], _POSITIVE if scale == "log" else bound)
+    stop = _number(f"{key}.stop", spec["stop"], _POSITIVE if scale == "log" else bound)
+    num = _integer(f"{key}.num", spec["num"], 1, "an integer >= 1")
+    if num > MAX_POINTS:  # refuse before allocating
+        return num, lambda: Axis(name, (), scale)
+
+    def make() -> Axis:
+        values = _resolve(key, scale, start, stop, num)
+        if "values" in spec:  # the resolved copy written by to_dict: must agree
+            given = _number_list(f"{key}.values", spec["values"], None)
+            if len(given) != num or not np.allclose(given, values, rtol=1e-12, atol=0.0):
+                raise _Problem(
+                    f"{key}.values",
+                    "does not match the grid of start, stop, num",
+                    f"{AXIS_FORMS}; values beside start/stop/num only as their resolved grid",
+                )
+        return Axis(name, values, scale)
+
+    return num, make
+
+
+def _resolve(key: str, scale: str, start: float, stop: float, num: int) -> tuple[float, ...]:
+    """numpy.linspace or numpy.geomspace, checked finite and kept within the endpoints."""
+    with np.errstate(all="ignore"):
+        grid = np.linspace(start, stop, num) if scale == "linear" else np.geomspace(start, stop, num)
+    if not np.all(np.isfinite(grid)):
+        raise _Problem(key, f"the {scale} grid from {start!r} to {stop!r} overflows", "a finite span")
+    grid = np.clip(grid, min(start, stop), max(start, stop))  # guard against rounding past them
+    return tuple(float(v) for v in grid)
+
+
+def _solver(given: Mapping[str, Any]) -> SolverConfig:
+    s = {**SOLVER_DEFAULTS, **{k: v for k, v in given.items() if k != "dt" or v is not None}}
+    t_end = _number("solver.t_end", s["t_end"], _POSITIVE)
+    if s["t_max"] is None:
+        t_max = T_MAX_FACTOR * t_end
+    else:
+        t_max = _number("solver.t_max", s["t_max"], (t_end, True), f"a finite number >= t_end ({t_end:g})")
+    dt = s["dt"]
+    if not (isinstance(dt, str) and dt.strip() == "auto"):
+        dt = _number("solver.dt", dt, _POSITIVE, "'auto' or a finite number > 0")
+    return SolverConfig(
+        model=_choice("solver.model", s["model"], MODEL_NAMES),
+        engine=_choice("solver.engine", s["engine"], ENGINES),
+        t_end=t_end,
+        t_max=t_max,
+        dt=None if isinstance(dt, str) else dt,
+        escape_radius=_number("solver.escape_radius", s["escape_radius"], _POSITIVE),
+    )
+
+
+def _thresholds(given: Mapping[str, Any]) -> Thresholds:
+    values: dict[str, float | int] = {}
+    for f in fields(Thresholds):
+        if f.name in given:
+            key, allowed = f"classifier.{f.name}", THRESHOLD_ALLOWED.get(f.name, "a finite number > 0")
+            if isinstance(f.default, int):
+                values[f.name] = _integer(key, given[f.name], 1, allowed)
+            else:
+                values[f.name] = _number(key, given[f.name], None, allowed)
+    try:
+        return Thresholds(**values)
+    except ValueError as exc:
+        name = next((f.name for f in fields(Thresholds) if f.name in str(exc)), None)
+        key = f"classifier.{name}" if name else "classifier"
+        raise _Problem(key, str(exc), THRESHOLD_ALLOWED.get(name or "", "a finite number > 0")) from None
+
+
+def _run(given: Mapping[str, Any]) -> RunConfig:
+    r = {**RUN_DEFAULTS, **given}
+    backend = _choice("run.backend", r["backend"], BACKENDS)
+    scheduler = r["scheduler"]
+    scheduler_allowed = "a dask scheduler address such as 'tcp://127.0.0.1:8786', only with backend dask"
+    if scheduler is not None:
+        if not isinstance(scheduler, str) or not scheduler.strip():
+            raise _Problem("run.scheduler", f"must be an address string, got {_show(scheduler)}", scheduler_allowed)
+        if backend != "dask":
+            raise _Problem("run.scheduler", f"given with backend {backend!r}", scheduler_allowed)
+    n_jobs = _integer("run.n_jobs", r["n_jobs"], 1, "an integer >= 1, or -1 for all cores", also=(-1,))
+    return RunConfig(
+        chunk_size=_integer("run.chunk_size", r["chunk_size"], 1, "an integer >= 1"),
+        n_jobs=n_jobs,
+        backend=backend,
+        scheduler=scheduler,
+    )
+
+
+def _refine(given: Mapping[str, Any], axes: tuple[Axis, ...]) -> RefineConfig:
+    allowed = "0, or an integer >= 1 with exactly 2 grid axes of at least 2 points each"
+    levels = _integer("refine.levels", given.get("levels", REFINE_DEFAULTS["levels"]), 0, allowed)
+    if levels > 0:
+        if len(axes) != 2:
+            names = ", ".join(axis.name for axis in axes)
+            raise _Problem("refine.levels", f"refinement needs 2 grid axes, the grid has {len(axes)} ({names})", allowed)
+        for axis in axes:
+            if axis.num < 2:
+                raise _Problem("refine.levels", f"refinement needs 2+ points per axis, grid.{axis.name} has 1", allowed)
+    return RefineConfig(levels=levels)
+
+
+# --- validators: each returns a clean value or raises _Problem -------------------------
+
+
+def _describe(bound: tuple[float, bool] | None) -> str:
+    if bound is None:
+        return "a finite number"
+    value, inclusive = bound
+    return f"a finite number {'>=' if inclusive else '>'} {value:g}"
+
+
+def _number(key: str, value: object, bound: tuple[float, bool] | None, allowed: str | None = None) -> float:
+    """A finite float from an int, float or numeric string; ``bound`` = (lower, inclusive)."""
+    allowed = allowed or _describe(bound)
+    if isinstance(value, bool) or not isinstance(value, (numbers.Real, str)):
+        raise _Problem(key, f"must be a number, got {_show(value)}", allowed)
+    try:
+        number = float(value)
+    except ValueError:
+        raise _Problem(key, f"must be a number, got {_show(value)}", allowed) from None
+    except OverflowError:  # an int beyond the float range
+        number = math.inf
+    if not math.isfinite(number):
+        raise _Problem(key, f"must be finite, got {_show(value)}", allowed)
+    if bound is not None:
+        lower, inclusive = bound
+        if number < lower or (number == lower and not inclusive):
+            raise _Problem(key, f"must be {'>=' if inclusive else '>'} {lower:g}, got {number!r}", allowed)
+    return number
+
+
+def _number_list(key: str, value: object, bound: tuple[float, bool] | None) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)) or not value:
+        raise _Problem(key, f"must be a non-empty list, got {_show(value)}", f"{{values: [...]}}, each {_describe(bound)}")
+    return tuple(_number(f"{key}[{i}]", v, bound) for i, v in enumerate(value))
+
+
+def _integer(key: str, value: object, minimum: int, allowed: str, also: tuple[int, ...] = ()) -> int:
+    """An int >= ``minimum`` (or one of ``also``); floats and booleans are refused."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise _Problem(key, f"must be an integer, got {_show(value)}", allowed)
+    number = int(value)
+    if number < minimum and number not in also:
+        raise _Problem(key, f"must be >= {minimum}, got {number}", allowed)
+    return number
+
+
+def _choice(key: str, value: object, options: tuple[str, ...]) -> str:
+    if isinstance(value, str) and value in options:
+        return value
+    raise _Problem(key, f"unknown value {_show(value)}{_did_you_mean(value, options)}", ", ".join(options))
+
+
+def _section(raw: Mapping[str, Any], name: str, allowed: tuple[str, ...], what: str = "keys") -> dict[str, Any]:
+    """The mapping under top-level ``name`` ({} when absent or empty), keys checked."""
+    value = raw.get(name)
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        raise _Problem(name, f"must be a mapping, got {_show(value)}", f"a mapping with {what} {', '.join(allowed)}")
+    _known_keys(name, value, allowed)
+    return dict(value)
+
+
+def _known_keys(path: str, mapping: Mapping, allowed: tuple[str, ...]) -> None:
+    for key in mapping:
+        if key not in allowed:
+            where = f"{path}.{key}" if path else str(key)
+            raise _Problem(where, f"unknown key {key!r}{_did_you_mean(key, allowed)}", ", ".join(allowed))
+
+
+def _did_you_mean(word: object, options: tuple[str, ...]) -> str:
+    if not isinstance(word, str):
+        return ""
+    match = difflib.get_close_matches(word, options, n=1)
+    return f" (did you mean '{match[0]}'?)" if match else ""
+
+
+def _show(value: object, limit: int = 60) -> str:
+    text = "null" if value is None else repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _plain(value: object) -> object:
+    """JSON fallback for the validated input: numpy/fraction numbers and paths."""
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real):
+        return float(value)
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    raise TypeError(f"cannot store {type(value).__name__} in a config")
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """SafeLoader that refuses duplicate keys (plain PyYAML silently keeps the last)."""
+
+
+def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
+    seen: set = set()
+    for key_node, _ in node.value:
+        if key_node.tag == "tag:yaml.org,2002:merge":
+            continue
+        key = loader.construct_object(key_node, deep=deep)
+        try:
+            duplicate = key in seen
+        except TypeError:  # unhashable; construct_mapping reports it
+            continue
+        if duplicate:
+            raise yaml.constructor.ConstructorError(
+                "while constructing a mapping", node.start_mark, f"found duplicate key {key!r}", key_node.start_mark
+            )
+        seen.add(key)
+    return loader.construct_mapping(node, deep=deep)
+
+
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+
+__all__ = [
+    "AXIS_NAMES",
+    "MAX_POINTS",
+    "Axis",
+    "ConfigError",
+    "FixedValues",
+    "RefineConfig",
+    "RunConfig",
+    "SolverConfig",
+    "SweepConfig",
+    "config_from_dict",
+    "load_config",
+]

@@ -1,0 +1,152 @@
+"""Run a batch of parameter points to labelled features: the kernel -> features ->
+labels step, shared by a single ``simulate`` and every sweep chunk.
+
+A run that is still undetermined at ``t_end`` (growth or decay too slow to tell) is
+integrated again with twice the duration, up to ``t_max``; only then does it keep
+the label ``undetermined``. Every trajectory's numbers depend only on its own
+parameters, so a batch gives the same result however it is cut into chunks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.classify import Label, Thresholds, classify
+from pipeline.features import fit_envelope
+from pipeline.integrate import Schedule, integrate
+from pipeline.linear import spectral_abscissa
+from pipeline.model import Parameters
+from pipeline.observers import Envelope, Recorder, TailMaximum, ZeroCrossings
+from pipeline.timestep import auto_step, longest_period
+
+#: Windows of the recorded envelope per run.
+ENVELOPE_WINDOWS = 256
+#: Trailing fraction of a run whose maxima are the reported amplitudes.
+AMPLITUDE_TAIL = 0.1
+
+Integrator = Callable[..., object]
+#: The integration engines by name; ``pipeline.engines`` may register more.
+ENGINES: dict[str, Integrator] = {"numpy": integrate}
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """What the kernel needs to run a batch: model, durations (s), step (s or None
+    for auto), escape radius (rad) and engine name."""
+
+    model: str = "cubic"
+    t_end: float = 400.0
+    t_max: float = 1600.0
+    dt: float | None = None
+    escape_radius: float = 2.5
+    engine: str = "numpy"
+
+
+#: Feature columns produced for every run, with units (see README).
+FEATURE_COLUMNS: tuple[str, ...] = (
+    "amplitude_q1",
+    "amplitude_q2",
+    "growth_rate",
+    "period",
+    "escape_time",
+    "initial_amplitude",
+    "settled_amplitude",
+    "envelope_spread",
+    "envelope_groups",
+    "settled_duration",
+    "crossings",
+)
+
+
+def step_sizes(params: Parameters, solver: SolverSettings, thresholds: Thresholds) -> np.ndarray:
+    """The time step of every run (N,), s: the configured one, or ``auto_step``."""
+    if solver.dt is None:
+        return auto_step(params, thresholds.growth_tol)
+    return np.full(len(params), float(solver.dt))
+
+
+def _run_once(
+    params: Parameters,
+    y0: np.ndarray,
+    schedule: Schedule,
+    solver: SolverSettings,
+    thresholds: Thresholds,
+    slow_period: np.ndarray,
+    recorder: Recorder | None = None,
+) -> dict[str, np.ndarray]:
+    n_windows = int(min(ENVELOPE_WINDOWS, schedule.n_steps.min()))
+    envelope = Envelope(n_windows)
+    tail = TailMaximum(AMPLITUDE_TAIL)
+    crossings = ZeroCrossings(thresholds.settle_fraction)
+    observers = [envelope, tail, crossings] + ([recorder] if recorder is not None else [])
+    outcome = ENGINES[solver.engine](
+        solver.model, params, y0, schedule, observers, escape_radius=solver.escape_radius
+    )
+    features: dict[str, np.ndarray] = {}
+    features.update(tail.result())
+    features.update(crossings.result())
+    recorded = envelope.result()
+    measured = np.where(np.isfinite(features["period"]), features["period"], 0.0)
+    window_length = recorded["window_length"]
+    # An escaped run is frozen: only the windows up to its escape carry information.
+    with np.errstate(invalid="ignore"):
+        filled = np.where(
+            outcome.escaped, np.ceil(outcome.escape_time / window_length), n_windows
+        )
+    features.update(
+        fit_envelope(
+            recorded["envelope"],
+            window_length,
+            np.maximum(slow_period, measured),
+            thresholds.settle_fraction,
+            np.clip(filled, 1, n_windows).astype(np.int64),
+        )
+    )
+    features["escape_time"] = outcome.escape_time
+    return features
+
+
+def run_batch(
+    params: Parameters,
+    y0: np.ndarray,
+    solver: SolverSettings,
+    thresholds: Thresholds,
+    recorder: Recorder | None = None,
+) -> dict[str, np.ndarray]:
+    """Integrate, measure and classify every run of the batch.
+
+    Returns columns of length N: the FEATURE_COLUMNS, ``label`` (str), ``t_end_used``
+    (s), ``dt`` (s) and ``linear_abscissa`` (1/s, the spectral abscissa at q = 0 for
+    reference; the label never uses it). A ``recorder`` observes the first pass only.
+    """
+    n = len(params)
+    dt = step_sizes(params, solver, thresholds)
+    slow_period = longest_period(params)
+    columns: dict[str, np.ndarray] = {}
+    labels = np.full(n, Label.UNDETERMINED, dtype=object)
+    t_end_used = np.full(n, solver.t_end)
+    todo = np.arange(n)
+    t_end = solver.t_end
+    while todo.size:
+        sub = params.take(todo)
+        schedule = Schedule.from_step(t_end, dt[todo])
+        features = _run_once(sub, y0[:, todo], schedule, solver, thresholds, slow_period[todo], recorder)
+        recorder = None
+        for name in FEATURE_COLUMNS:
+            if name not in columns:
+                columns[name] = np.zeros(n, dtype=features[name].dtype)
+            columns[name][todo] = features[name]
+        labels[todo] = classify(features, sub.mu, sub.c, thresholds)
+        t_end_used[todo] = schedule.t_end
+        if t_end >= solver.t_max:
+            break
+        todo = todo[labels[todo] == Label.UNDETERMINED]
+        t_end = min(2.0 * t_end, solver.t_max)
+    columns["label"] = np.array([str(label) for label in labels], dtype=object)
+    columns["t_end_used"] = t_end_used
+    columns["dt"] = dt
+    columns["linear_abscissa"] = spectral_abscissa(params)
+    return columns
