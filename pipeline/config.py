@@ -82,12 +82,6 @@ SOLVER_DEFAULTS: dict[str, Any] = {
 T_MAX_FACTOR = 4.0
 RUN_DEFAULTS: dict[str, Any] = {"chunk_size": 1024, "n_jobs": 1, "backend": "loky", "scheduler": None}
 REFINE_DEFAULTS: dict[str, Any] = {"levels": 0}
-#: What each classifier threshold may be (the checks themselves live in Thresholds).
-THRESHOLD_ALLOWED: dict[str, str] = {
-    "settle_fraction": "a number in (0, 1)",
-    "attraction_factor": "a number > 1",
-    "min_windows": "an integer >= 1",
-}
 _STUDY_PATTERN = re.compile(r"[A-Za-z0-9_.-]+")
 _DEFAULT_STUDY = "sweep"  # for configs built from a dict without a study name
 
@@ -499,20 +493,23 @@ def _solver(given: Mapping[str, Any]) -> SolverConfig:
 
 
 def _thresholds(given: Mapping[str, Any]) -> Thresholds:
+    """Thresholds from the given fields; their ranges are Thresholds' own checks."""
     values: dict[str, float | int] = {}
     for f in fields(Thresholds):
         if f.name in given:
-            key, allowed = f"classifier.{f.name}", THRESHOLD_ALLOWED.get(f.name, "a finite number > 0")
+            key = f"classifier.{f.name}"
             if isinstance(f.default, int):
-                values[f.name] = _integer(key, given[f.name], 1, allowed)
+                values[f.name] = _integer(key, given[f.name], 1, "an integer >= 1")
             else:
-                values[f.name] = _number(key, given[f.name], None, allowed)
+                values[f.name] = _number(key, given[f.name], None)
     try:
         return Thresholds(**values)
     except ValueError as exc:
-        name = next((f.name for f in fields(Thresholds) if f.name in str(exc)), None)
-        key = f"classifier.{name}" if name else "classifier"
-        raise _Problem(key, str(exc), THRESHOLD_ALLOWED.get(name or "", "a finite number > 0")) from None
+        message = str(exc)
+        name = next((f.name for f in fields(Thresholds) if f.name in message), None)
+        rule = re.search(r"must (.+?), got", message)
+        allowed = f"a number that must {rule[1]}" if rule else "see pipeline.classify.Thresholds"
+        raise _Problem(f"classifier.{name}" if name else "classifier", message, allowed) from None
 
 
 def _run(given: Mapping[str, Any]) -> RunConfig:

@@ -9,17 +9,17 @@ parameters, so a batch gives the same result however it is cut into chunks.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from pipeline.classify import Label, Thresholds, classify
 from pipeline.features import fit_envelope
-from pipeline.integrate import Schedule, integrate
+from pipeline.engines import RAW_FEATURES, ObservationRequest, get_engine
+from pipeline.integrate import Schedule
 from pipeline.linear import spectral_abscissa
 from pipeline.model import Parameters
-from pipeline.observers import Envelope, Recorder, TailMaximum, ZeroCrossings
+from pipeline.observers import Recorder
 from pipeline.timestep import auto_step, longest_period
 
 #: Windows of the recorded envelope per run.
@@ -27,15 +27,10 @@ ENVELOPE_WINDOWS = 256
 #: Trailing fraction of a run whose maxima are the reported amplitudes.
 AMPLITUDE_TAIL = 0.1
 
-Integrator = Callable[..., object]
-#: The integration engines by name; ``pipeline.engines`` may register more.
-ENGINES: dict[str, Integrator] = {"numpy": integrate}
-
-
 @dataclass(frozen=True)
 class SolverSettings:
     """What the kernel needs to run a batch: model, durations (s), step (s or None
-    for auto), escape radius (rad) and engine name."""
+    for auto), escape radius (rad) and engine name (see ``pipeline.engines``)."""
 
     model: str = "cubic"
     t_end: float = 400.0
@@ -78,34 +73,27 @@ def _run_once(
     recorder: Recorder | None = None,
 ) -> dict[str, np.ndarray]:
     n_windows = int(min(ENVELOPE_WINDOWS, schedule.n_steps.min()))
-    envelope = Envelope(n_windows)
-    tail = TailMaximum(AMPLITUDE_TAIL)
-    crossings = ZeroCrossings(thresholds.settle_fraction)
-    observers = [envelope, tail, crossings] + ([recorder] if recorder is not None else [])
-    outcome = ENGINES[solver.engine](
-        solver.model, params, y0, schedule, observers, escape_radius=solver.escape_radius
-    )
-    features: dict[str, np.ndarray] = {}
-    features.update(tail.result())
-    features.update(crossings.result())
-    recorded = envelope.result()
+    request = ObservationRequest(n_windows, AMPLITUDE_TAIL, thresholds.settle_fraction, solver.escape_radius)
+    engine = get_engine(solver.engine)
+    if recorder is not None:
+        engine = get_engine("numpy")
+    observed = engine(solver.model, params, y0, schedule, request, recorder)
+    features = {name: observed[name] for name in RAW_FEATURES}
     measured = np.where(np.isfinite(features["period"]), features["period"], 0.0)
-    window_length = recorded["window_length"]
+    window_length = schedule.t_end / n_windows
     # An escaped run is frozen: only the windows up to its escape carry information.
+    escaped = np.isfinite(observed["escape_time"])
     with np.errstate(invalid="ignore"):
-        filled = np.where(
-            outcome.escaped, np.ceil(outcome.escape_time / window_length), n_windows
-        )
+        filled = np.where(escaped, np.ceil(observed["escape_time"] / window_length), n_windows)
     features.update(
         fit_envelope(
-            recorded["envelope"],
+            observed["envelope"],
             window_length,
             np.maximum(slow_period, measured),
             thresholds.settle_fraction,
             np.clip(filled, 1, n_windows).astype(np.int64),
         )
     )
-    features["escape_time"] = outcome.escape_time
     return features
 
 
@@ -127,7 +115,7 @@ def run_batch(
     slow_period = longest_period(params)
     columns: dict[str, np.ndarray] = {}
     labels = np.full(n, Label.UNDETERMINED, dtype=object)
-    t_end_used = np.full(n, solver.t_end)
+    t_end_used = np.full(n, float(solver.t_end))
     todo = np.arange(n)
     t_end = solver.t_end
     while todo.size:

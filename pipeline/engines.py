@@ -1,0 +1,92 @@
+"""Integration engines: the same measurements from different kernels.
+
+An engine integrates a batch and returns the raw observations that the features
+are computed from (``RAW_FEATURES`` plus the envelope); it is a function
+
+    engine(model_name, params, y0, schedule, request, recorder=None) -> dict
+
+``numpy`` is the reference (``pipeline.integrate`` with ``pipeline.observers``);
+``numba`` (``pipeline.engine_numba``) fuses stepping and observing into one
+compiled loop. ``auto`` takes numba when it can be imported, numpy otherwise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.integrate import Schedule, integrate
+from pipeline.model import Parameters
+from pipeline.observers import Envelope, Recorder, TailMaximum, ZeroCrossings
+
+#: Observations every engine returns besides ``envelope`` (W, N) and the final ``y``.
+RAW_FEATURES: tuple[str, ...] = ("amplitude_q1", "amplitude_q2", "period", "crossings", "escape_time")
+
+
+@dataclass(frozen=True)
+class ObservationRequest:
+    """What to measure: envelope windows per run, the trailing fraction whose maxima
+    are the amplitudes, the fraction of the run after which zero crossings count,
+    and the escape radius (rad)."""
+
+    n_windows: int
+    tail_fraction: float
+    settle_fraction: float
+    escape_radius: float
+
+
+Engine = Callable[..., dict[str, np.ndarray]]
+
+
+def numpy_engine(
+    model_name: str,
+    params: Parameters,
+    y0: np.ndarray,
+    schedule: Schedule,
+    request: ObservationRequest,
+    recorder: Recorder | None = None,
+) -> dict[str, np.ndarray]:
+    """The reference engine: numpy RK4 with the observers of ``pipeline.observers``."""
+    envelope = Envelope(request.n_windows)
+    tail = TailMaximum(request.tail_fraction)
+    crossings = ZeroCrossings(request.settle_fraction)
+    observers = [envelope, tail, crossings] + ([recorder] if recorder is not None else [])
+    outcome = integrate(model_name, params, y0, schedule, observers, escape_radius=request.escape_radius)
+    observed = {"y": outcome.y, "escape_time": outcome.escape_time, "envelope": envelope.result()["envelope"]}
+    observed.update(tail.result())
+    observed.update(crossings.result())
+    return observed
+
+
+def _numba_engine() -> Engine | None:
+    try:
+        from pipeline.engine_numba import numba_engine
+    except ImportError:
+        return None
+    return numba_engine
+
+
+ENGINE_NAMES: tuple[str, ...] = ("auto", "numpy", "numba")
+
+
+def get_engine(name: str) -> Engine:
+    """The engine called ``name`` ('auto', 'numpy' or 'numba')."""
+    if name == "numpy":
+        return numpy_engine
+    if name in ("numba", "auto"):
+        engine = _numba_engine()
+        if engine is not None:
+            return engine
+        if name == "numba":
+            raise RuntimeError("engine 'numba' needs the numba package: pip install numba")
+        return numpy_engine
+    raise ValueError(f"unknown engine {name!r}; allowed: {ENGINE_NAMES}")
+
+
+def resolve_engine(name: str) -> str:
+    """The concrete engine name that ``name`` stands for on this machine."""
+    if name == "auto":
+        return "numba" if _numba_engine() is not None else "numpy"
+    return name
