@@ -172,12 +172,12 @@ class SolverConfig:
     escape_radius  rad, > 0: leaving it is divergent flutter
     """
 
-    model: str = "cubic"
-    engine: str = "auto"
-    t_end: float = 400.0
-    t_max: float = 1600.0
+    model: str = SOLVER_DEFAULTS["model"]
+    engine: str = SOLVER_DEFAULTS["engine"]
+    t_end: float = SOLVER_DEFAULTS["t_end"]
+    t_max: float = T_MAX_FACTOR * SOLVER_DEFAULTS["t_end"]
     dt: float | None = None
-    escape_radius: float = 2.5
+    escape_radius: float = SOLVER_DEFAULTS["escape_radius"]
 
 
 @dataclass(frozen=True)
@@ -191,9 +191,9 @@ class RunConfig:
                 starts a local cluster
     """
 
-    chunk_size: int = 1024
-    n_jobs: int = 1
-    backend: str = "loky"
+    chunk_size: int = RUN_DEFAULTS["chunk_size"]
+    n_jobs: int = RUN_DEFAULTS["n_jobs"]
+    backend: str = RUN_DEFAULTS["backend"]
     scheduler: str | None = None
 
 
@@ -201,7 +201,7 @@ class RunConfig:
 class RefineConfig:
     """Adaptive refinement: ``levels`` >= 0 (0: none); > 0 needs a 2-axis grid."""
 
-    levels: int = 0
+    levels: int = REFINE_DEFAULTS["levels"]
 
 
 @dataclass(frozen=True)
@@ -285,7 +285,9 @@ def load_config(path: str | os.PathLike, overrides: Mapping[str, object] | None 
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         reason = getattr(exc, "strerror", None) or str(exc)
-        raise ConfigError(label, "<file>", f"cannot read it: {reason}", "a readable UTF-8 YAML file") from None
+        raise ConfigError(
+            label, "<file>", f"cannot read it: {reason}", "a readable UTF-8 YAML file"
+        ) from None
     try:
         data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a SafeLoader subclass)
     except yaml.YAMLError as exc:
@@ -307,13 +309,17 @@ def config_from_dict(
 # --- building -------------------------------------------------------------------------
 
 
-def _build(data: object, label: str, path: Path | None, overrides: Mapping[str, object] | None) -> SweepConfig:
+def _build(
+    data: object, label: str, path: Path | None, overrides: Mapping[str, object] | None
+) -> SweepConfig:
     applied: dict[str, object] = {}
     try:
         if data is None:
             data = {}
         if not isinstance(data, Mapping):
-            raise _Problem("<top level>", f"must be a mapping, got {_show(data)}", "a mapping with a 'grid' key")
+            raise _Problem(
+                "<top level>", f"must be a mapping, got {_show(data)}", "a mapping with a 'grid' key"
+            )
         raw, applied = _merge_overrides(data, overrides)
         config = _parse(raw, label, path)
     except _Problem as p:
@@ -342,7 +348,9 @@ def _merge_overrides(
             continue
         parts = dotted.split(".") if isinstance(dotted, str) else [""]
         if not all(parts):
-            raise _Problem("<overrides>", f"bad override key {dotted!r}", "dotted keys such as 'solver.t_end'")
+            raise _Problem(
+                "<overrides>", f"bad override key {dotted!r}", "dotted keys such as 'solver.t_end'"
+            )
         node = merged
         for depth, part in enumerate(parts[:-1]):
             child = node.get(part)
@@ -361,7 +369,9 @@ def _parse(raw: Mapping[str, Any], label: str, path: Path | None) -> SweepConfig
     _known_keys("", raw, TOP_KEYS)
     grid = _section(raw, "grid", AXIS_NAMES, "axis names")
     if not grid:
-        raise _Problem("grid", "no grid axes given", f"a mapping of axis names ({', '.join(AXIS_NAMES)}) to specs")
+        raise _Problem(
+            "grid", "no grid axes given", f"a mapping of axis names ({', '.join(AXIS_NAMES)}) to specs"
+        )
     fixed = {**PAPER_PARAMETERS, **PAPER_INITIAL}
     for section, names in (("parameters", PARAMETER_NAMES), ("initial", INITIAL_NAMES)):
         for name, value in _section(raw, section, names, "names").items():
@@ -384,7 +394,10 @@ def _parse(raw: Mapping[str, Any], label: str, path: Path | None) -> SweepConfig
         from_label = Path(label).stem
         study = stem or (from_label if _STUDY_PATTERN.fullmatch(from_label) else _DEFAULT_STUDY)
     if not isinstance(study, str) or not _STUDY_PATTERN.fullmatch(study):
-        raise _Problem("study", f"bad study name {_show(study)}", "letters, digits and _ . - (at least one)")
+        origin = "" if raw.get("study") is not None else " (from the file name; give study: explicitly)"
+        raise _Problem(
+            "study", f"bad study name {_show(study)}{origin}", "letters, digits and _ . - (at least one)"
+        )
     description = raw.get("description", "")
     if not isinstance(description, str):
         raise _Problem("description", f"must be a string, got {_show(description)}", "any text")
@@ -519,7 +532,9 @@ def _run(given: Mapping[str, Any]) -> RunConfig:
     scheduler_allowed = "a dask scheduler address such as 'tcp://127.0.0.1:8786', only with backend dask"
     if scheduler is not None:
         if not isinstance(scheduler, str) or not scheduler.strip():
-            raise _Problem("run.scheduler", f"must be an address string, got {_show(scheduler)}", scheduler_allowed)
+            raise _Problem(
+                "run.scheduler", f"must be an address string, got {_show(scheduler)}", scheduler_allowed
+            )
         if backend != "dask":
             raise _Problem("run.scheduler", f"given with backend {backend!r}", scheduler_allowed)
     n_jobs = _integer("run.n_jobs", r["n_jobs"], 1, "an integer >= 1, or -1 for all cores", also=(-1,))
@@ -537,10 +552,14 @@ def _refine(given: Mapping[str, Any], axes: tuple[Axis, ...]) -> RefineConfig:
     if levels > 0:
         if len(axes) != 2:
             names = ", ".join(axis.name for axis in axes)
-            raise _Problem("refine.levels", f"refinement needs 2 grid axes, the grid has {len(axes)} ({names})", allowed)
+            raise _Problem(
+                "refine.levels", f"refinement needs 2 grid axes, the grid has {len(axes)} ({names})", allowed
+            )
         for axis in axes:
             if axis.num < 2:
-                raise _Problem("refine.levels", f"refinement needs 2+ points per axis, grid.{axis.name} has 1", allowed)
+                raise _Problem(
+                    "refine.levels", f"refinement needs 2+ points per axis, grid.{axis.name} has 1", allowed
+                )
     return RefineConfig(levels=levels)
 
 
@@ -576,7 +595,11 @@ def _number(key: str, value: object, bound: tuple[float, bool] | None, allowed: 
 
 def _number_list(key: str, value: object, bound: tuple[float, bool] | None) -> tuple[float, ...]:
     if not isinstance(value, (list, tuple)) or not value:
-        raise _Problem(key, f"must be a non-empty list, got {_show(value)}", f"{{values: [...]}}, each {_describe(bound)}")
+        raise _Problem(
+            key,
+            f"must be a non-empty list, got {_show(value)}",
+            f"{{values: [...]}}, each {_describe(bound)}",
+        )
     return tuple(_number(f"{key}[{i}]", v, bound) for i, v in enumerate(value))
 
 
@@ -596,13 +619,17 @@ def _choice(key: str, value: object, options: tuple[str, ...]) -> str:
     raise _Problem(key, f"unknown value {_show(value)}{_did_you_mean(value, options)}", ", ".join(options))
 
 
-def _section(raw: Mapping[str, Any], name: str, allowed: tuple[str, ...], what: str = "keys") -> dict[str, Any]:
+def _section(
+    raw: Mapping[str, Any], name: str, allowed: tuple[str, ...], what: str = "keys"
+) -> dict[str, Any]:
     """The mapping under top-level ``name`` ({} when absent or empty), keys checked."""
     value = raw.get(name)
     if value is None:
         return {}
     if not isinstance(value, Mapping):
-        raise _Problem(name, f"must be a mapping, got {_show(value)}", f"a mapping with {what} {', '.join(allowed)}")
+        raise _Problem(
+            name, f"must be a mapping, got {_show(value)}", f"a mapping with {what} {', '.join(allowed)}"
+        )
     _known_keys(name, value, allowed)
     return dict(value)
 
@@ -634,6 +661,8 @@ def _plain(value: object) -> object:
         return float(value)
     if isinstance(value, os.PathLike):
         return os.fspath(value)
+    if isinstance(value, Mapping):
+        return dict(value)
     raise TypeError(f"cannot store {type(value).__name__} in a config")
 
 
@@ -653,7 +682,10 @@ def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool
             continue
         if duplicate:
             raise yaml.constructor.ConstructorError(
-                "while constructing a mapping", node.start_mark, f"found duplicate key {key!r}", key_node.start_mark
+                "while constructing a mapping",
+                node.start_mark,
+                f"found duplicate key {key!r}",
+                key_node.start_mark,
             )
         seen.add(key)
     return loader.construct_mapping(node, deep=deep)

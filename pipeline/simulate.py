@@ -9,13 +9,12 @@ parameters, so a batch gives the same result however it is cut into chunks.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from pipeline.classify import Label, Thresholds, classify
-from pipeline.features import fit_envelope
+from pipeline.config import SolverConfig
 from pipeline.engines import RAW_FEATURES, ObservationRequest, get_engine
+from pipeline.features import fit_envelope
 from pipeline.integrate import Schedule
 from pipeline.linear import spectral_abscissa
 from pipeline.model import Parameters
@@ -27,17 +26,9 @@ ENVELOPE_WINDOWS = 256
 #: Trailing fraction of a run whose maxima are the reported amplitudes.
 AMPLITUDE_TAIL = 0.1
 
-@dataclass(frozen=True)
-class SolverSettings:
-    """What the kernel needs to run a batch: model, durations (s), step (s or None
-    for auto), escape radius (rad) and engine name (see ``pipeline.engines``)."""
-
-    model: str = "cubic"
-    t_end: float = 400.0
-    t_max: float = 1600.0
-    dt: float | None = None
-    escape_radius: float = 2.5
-    engine: str = "numpy"
+#: The kernel side's name for the validated solver settings (model, t_end, t_max, dt,
+#: escape_radius, engine): the same frozen dataclass that config loading produces.
+SolverSettings = SolverConfig
 
 
 #: Feature columns produced for every run, with units (see README).
@@ -70,14 +61,10 @@ def _run_once(
     solver: SolverSettings,
     thresholds: Thresholds,
     slow_period: np.ndarray,
-    recorder: Recorder | None = None,
 ) -> dict[str, np.ndarray]:
     n_windows = int(min(ENVELOPE_WINDOWS, schedule.n_steps.min()))
     request = ObservationRequest(n_windows, AMPLITUDE_TAIL, thresholds.settle_fraction, solver.escape_radius)
-    engine = get_engine(solver.engine)
-    if recorder is not None:
-        engine = get_engine("numpy")
-    observed = engine(solver.model, params, y0, schedule, request, recorder)
+    observed = get_engine(solver.engine)(solver.model, params, y0, schedule, request)
     features = {name: observed[name] for name in RAW_FEATURES}
     measured = np.where(np.isfinite(features["period"]), features["period"], 0.0)
     window_length = schedule.t_end / n_windows
@@ -102,13 +89,12 @@ def run_batch(
     y0: np.ndarray,
     solver: SolverSettings,
     thresholds: Thresholds,
-    recorder: Recorder | None = None,
 ) -> dict[str, np.ndarray]:
     """Integrate, measure and classify every run of the batch.
 
     Returns columns of length N: the FEATURE_COLUMNS, ``label`` (str), ``t_end_used``
     (s), ``dt`` (s) and ``linear_abscissa`` (1/s, the spectral abscissa at q = 0 for
-    reference; the label never uses it). A ``recorder`` observes the first pass only.
+    reference; the label never uses it).
     """
     n = len(params)
     dt = step_sizes(params, solver, thresholds)
@@ -121,8 +107,7 @@ def run_batch(
     while todo.size:
         sub = params.take(todo)
         schedule = Schedule.from_step(t_end, dt[todo])
-        features = _run_once(sub, y0[:, todo], schedule, solver, thresholds, slow_period[todo], recorder)
-        recorder = None
+        features = _run_once(sub, y0[:, todo], schedule, solver, thresholds, slow_period[todo])
         for name in FEATURE_COLUMNS:
             if name not in columns:
                 columns[name] = np.zeros(n, dtype=features[name].dtype)
@@ -138,3 +123,19 @@ def run_batch(
     columns["dt"] = dt
     columns["linear_abscissa"] = spectral_abscissa(params)
     return columns
+
+
+#: Most points a recorded trajectory keeps (the stride is chosen to stay below it).
+RECORD_POINTS = 20_000
+
+
+def record_trajectory(
+    params: Parameters, y0: np.ndarray, solver: SolverSettings, t_end: float, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The decimated trajectory of ONE run: times (M,) s and states (M, 4)."""
+    schedule = Schedule.from_step(t_end, dt)
+    recorder = Recorder(max(1, int(np.ceil(schedule.n_steps[0] / RECORD_POINTS))))
+    request = ObservationRequest(1, AMPLITUDE_TAIL, 0.5, solver.escape_radius)
+    get_engine("numpy")(solver.model, params, y0, schedule, request, recorder)
+    recorded = recorder.result()
+    return recorded["t"][:, 0], recorded["y"][:, :, 0]

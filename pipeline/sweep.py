@@ -1,0 +1,189 @@
+"""Run a sweep: grid -> chunks -> workers -> labelled rows -> one results table.
+
+Chunks are independent batches of grid points. They run through joblib (``loky``
+processes by default, ``sequential`` in-process, or ``dask`` on a distributed
+cluster through joblib's dask backend). Every finished chunk is kept in a cache
+directory keyed by the config's fingerprint, the engine and a digest of the code,
+so an interrupted sweep resumes where it stopped and a repeated one costs nothing.
+Each trajectory's numbers depend on its own inputs only: results are identical
+whatever n_jobs, chunk size or backend.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
+from functools import cache
+from pathlib import Path
+
+import joblib
+import numpy as np
+import pandas as pd
+
+from pipeline import __version__
+from pipeline.config import SweepConfig
+from pipeline.engines import resolve_engine
+from pipeline.grid import batch_inputs, chunk_ranges, grid_values
+from pipeline.linear import linear_label
+from pipeline.simulate import run_batch
+from pipeline.store import COLUMNS, atomic_path, to_frame, write_results
+
+#: Name of the folder (beside the output file) that holds chunk caches.
+CACHE_FOLDER = ".cache"
+
+
+@dataclass(frozen=True)
+class SweepOutcome:
+    """What a sweep produced: the table, where it went, and how it went."""
+
+    frame: pd.DataFrame
+    path: Path
+    seconds: float
+    computed_chunks: int
+    cached_chunks: int
+
+    @property
+    def runs_per_second(self) -> float:
+        computed = self.frame.shape[0] if self.cached_chunks == 0 else None
+        return (computed or self.frame.shape[0]) / self.seconds if self.seconds > 0 else float("inf")
+
+    def label_counts(self) -> dict[str, int]:
+        return {str(k): int(v) for k, v in self.frame["label"].value_counts(sort=False).items()}
+
+
+def chunk_columns(config: SweepConfig, start: int, stop: int) -> dict[str, np.ndarray]:
+    """Run the grid points [start, stop) and return every results column."""
+    values = grid_values(config, start, stop)
+    params, y0 = batch_inputs(values)
+    solver = replace(config.solver, engine=resolve_engine(config.solver.engine))
+    columns = run_batch(params, y0, solver, config.classifier)
+    columns.update(values)
+    columns["model"] = np.full(stop - start, config.solver.model, dtype=object)
+    columns["linear_label"] = linear_label(params)
+    columns["inferred"] = np.zeros(stop - start, dtype=bool)
+    return columns
+
+
+@cache
+def code_digest() -> str:
+    """SHA-256 of the package's source files: a code change invalidates caches."""
+    digest = hashlib.sha256(__version__.encode())
+    for source in sorted(Path(__file__).parent.glob("*.py")):
+        digest.update(source.name.encode())
+        digest.update(source.read_bytes())
+    return digest.hexdigest()
+
+
+def cache_directory(config: SweepConfig) -> Path:
+    """Where the finished chunks of this config live (beside the output file)."""
+    key = hashlib.sha256(
+        f"{config.fingerprint()}|{resolve_engine(config.solver.engine)}|{code_digest()}".encode()
+    ).hexdigest()[:20]
+    return config.output.parent / CACHE_FOLDER / f"{config.output.stem}-{key}"
+
+
+def _chunk_path(directory: Path, start: int, stop: int) -> Path:
+    return directory / f"chunk-{start:010d}-{stop:010d}.parquet"
+
+
+def _save_chunk(path: Path, columns: dict[str, np.ndarray]) -> None:
+    tmp = atomic_path(path)
+    try:
+        to_frame(columns).to_parquet(tmp, index=False)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _compute(config: SweepConfig, start: int, stop: int) -> tuple[int, int, dict[str, np.ndarray]]:
+    # Top-level so that loky and dask can pickle it; the config travels, not arrays.
+    return start, stop, chunk_columns(config, start, stop)
+
+
+@contextmanager
+def _backend(config: SweepConfig) -> Iterator[dict]:
+    """joblib settings for the configured backend; a Dask client lives as long as the
+    context (a local cluster when no scheduler address is given)."""
+    run = config.run
+    if run.backend == "dask":
+        from distributed import Client, LocalCluster
+
+        if run.scheduler:
+            client = Client(run.scheduler)
+            cluster = None
+        else:
+            workers = os.cpu_count() if run.n_jobs == -1 else run.n_jobs
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+            client = Client(cluster)
+        try:
+            with joblib.parallel_config(backend="dask"):
+                yield {"n_jobs": -1}
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    elif run.backend == "loky":
+        # One kernel thread per worker: no BLAS or numba oversubscription.
+        with joblib.parallel_config(backend="loky", inner_max_num_threads=1):
+            yield {"n_jobs": run.n_jobs}
+    else:
+        yield {"n_jobs": 1}
+
+
+def run_sweep(
+    config: SweepConfig,
+    *,
+    force: bool = False,
+    progress: bool | None = None,
+    on_chunk: Callable[[int, int], None] | None = None,
+) -> SweepOutcome:
+    """Run (or resume) the sweep of ``config`` and write its Parquet file atomically.
+
+    ``force`` drops the cached chunks first. ``progress``: a tqdm bar on stderr
+    (default: only when stderr is a terminal). ``on_chunk(start, stop)`` is called
+    after every chunk is stored (tests use it to interrupt a sweep).
+    """
+    from tqdm import tqdm
+
+    began = time.perf_counter()
+    directory = cache_directory(config)
+    if force and directory.exists():
+        for stale in directory.glob("chunk-*.parquet"):
+            stale.unlink()
+    directory.mkdir(parents=True, exist_ok=True)
+    ranges = chunk_ranges(config.n_points, config.run.chunk_size)
+    pending = [(a, b) for a, b in ranges if not _chunk_path(directory, a, b).exists()]
+    cached = len(ranges) - len(pending)
+    show = sys.stderr.isatty() if progress is None else progress
+    with tqdm(total=config.n_points, unit="run", disable=not show, file=sys.stderr, smoothing=0.1) as bar:
+        bar.update(config.n_points - sum(b - a for a, b in pending))
+        if pending:
+            if config.run.backend == "sequential" or len(pending) == 1 and config.run.backend != "dask":
+                results = (_compute(config, a, b) for a, b in pending)
+                context = None
+            else:
+                context = _backend(config)
+                settings = context.__enter__()
+                parallel = joblib.Parallel(return_as="generator_unordered", **settings)
+                results = parallel(joblib.delayed(_compute)(config, a, b) for a, b in pending)
+            try:
+                for done, (start, stop, columns) in enumerate(results, start=1):
+                    _save_chunk(_chunk_path(directory, start, stop), columns)
+                    bar.update(stop - start)
+                    bar.set_postfix_str(f"chunks {cached + done}/{len(ranges)}")
+                    if on_chunk is not None:
+                        on_chunk(start, stop)
+            finally:
+                if context is not None:
+                    context.__exit__(*sys.exc_info())
+    frame = pd.concat(
+        [pd.read_parquet(_chunk_path(directory, a, b)) for a, b in ranges], ignore_index=True
+    )
+    frame = frame[list(COLUMNS)]
+    path = write_results(frame, config.output, config.to_dict())
+    return SweepOutcome(frame, path, time.perf_counter() - began, len(pending), cached)

@@ -1,0 +1,441 @@
+"""Tests of pipeline.config: every bad-input class gives a one-line ConfigError naming
+the file, the key and what is allowed; valid input resolves as documented."""
+
+from __future__ import annotations
+
+import copy
+import math
+import pickle
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from pipeline.classify import Thresholds
+from pipeline.config import (
+    AXIS_NAMES,
+    MAX_POINTS,
+    ConfigError,
+    SweepConfig,
+    config_from_dict,
+    load_config,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+SOURCE = "study.yaml"
+
+
+def base(**sections: object) -> dict:
+    """A small valid config, with top-level sections replaced by ``sections``."""
+    data: dict = {
+        "grid": {"lam": {"start": 0.5, "stop": 5.0, "num": 4}, "mu": {"values": [0.1, 2.0]}},
+        "solver": {"t_end": 100},
+    }
+    data.update(sections)
+    return data
+
+
+def error_for(data: object, overrides: dict | None = None) -> ConfigError:
+    with pytest.raises(ConfigError) as info:
+        config_from_dict(data, source=SOURCE, overrides=overrides)
+    return info.value
+
+
+def assert_message(err: ConfigError, key: str, *fragments: str) -> None:
+    """One line, starting '<file>: <key>:', with an 'allowed:' part and the fragments."""
+    message = str(err)
+    assert len(message.splitlines()) == 1, message
+    assert message.startswith(f"{SOURCE}: {key}: "), message
+    assert "; allowed: " in message, message
+    for fragment in fragments:
+        assert fragment in message, (fragment, message)
+
+
+# --- bad input, one class per test ----------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("data", "key", "suggestion"),
+    [
+        ({**base(), "solvr": {}}, "solvr", "did you mean 'solver'?"),
+        (base(solver={"t_ned": 5}), "solver.t_ned", "did you mean 't_end'?"),
+        (base(grid={"lamb": {"values": [1]}}), "grid.lamb", "did you mean 'lam'?"),
+        (base(parameters={"kapa": 2}), "parameters.kapa", "did you mean 'kappa'?"),
+        (base(grid={"lam": {"start": 0, "stop": 1, "nun": 3}}), "grid.lam.nun", "did you mean 'num'?"),
+        (base(classifier={"growth_tl": 1e-3}), "classifier.growth_tl", "did you mean 'growth_tol'?"),
+        (base(run={"backend": "lokky"}), "run.backend", "did you mean 'loky'?"),
+    ],
+)
+def test_unknown_key_suggests_the_closest(data: dict, key: str, suggestion: str) -> None:
+    assert_message(error_for(data), key, suggestion, "allowed: ")
+
+
+@pytest.mark.parametrize(
+    ("data", "key", "allowed"),
+    [
+        (base(solver={"t_end": "soon"}), "solver.t_end", "a finite number > 0"),
+        (base(solver={"t_end": True}), "solver.t_end", "a finite number > 0"),
+        (base(run={"chunk_size": 2.5}), "run.chunk_size", "an integer >= 1"),
+        (base(run={"n_jobs": "2"}), "run.n_jobs", "-1 for all cores"),
+        (base(grid={"lam": {"start": 0, "stop": 1, "num": 3.0}}), "grid.lam.num", "an integer >= 1"),
+        (base(grid={"lam": [1, 2, 3]}), "grid.lam", "{values: [...]}"),
+        (base(solver=[1, 2]), "solver", "t_end"),
+        (base(study="my study"), "study", "letters, digits"),
+        (base(output=3), "output", "path"),
+        ([1, 2, 3], "<top level>", "a mapping"),
+    ],
+)
+def test_wrong_type(data: object, key: str, allowed: str) -> None:
+    assert_message(error_for(data), key, allowed)
+
+
+@pytest.mark.parametrize(
+    ("data", "key", "allowed"),
+    [
+        (base(grid={"c": {"values": [0.5, 1, 0]}}), "grid.c.values[2]", "a finite number > 0"),
+        (base(grid={"mu": {"start": -1, "stop": 1, "num": 3}}), "grid.mu.start", "a finite number >= 0"),
+        (base(grid={"mu": {"start": 0, "stop": 1, "num": 3, "scale": "log"}}), "grid.mu.start", "> 0"),
+        (base(grid={"lam": {"start": 0, "stop": 1, "num": 0}}), "grid.lam.num", "an integer >= 1"),
+        (base(parameters={"kappa": 0}), "parameters.kappa", "a finite number > 0"),
+        (base(solver={"t_end": 100, "t_max": 50}), "solver.t_max", ">= t_end (100)"),
+        (base(solver={"dt": 0}), "solver.dt", "'auto' or a finite number > 0"),
+        (base(solver={"escape_radius": -2.5}), "solver.escape_radius", "> 0"),
+        (base(solver={"model": "quintic"}), "solver.model", "cubic"),
+        (base(run={"n_jobs": 0}), "run.n_jobs", "-1 for all cores"),
+        (base(refine={"levels": -1}), "refine.levels", "exactly 2 grid axes"),
+        (
+            base(grid={"lam": {"values": [1, 2]}}, refine={"levels": 2}),
+            "refine.levels",
+            "exactly 2 grid axes",
+        ),
+        (
+            base(grid={"lam": {"values": [1, 2]}, "mu": {"values": [0.1]}}, refine={"levels": 1}),
+            "refine.levels",
+            "at least 2 points",
+        ),
+        (base(run={"backend": "loky", "scheduler": "tcp://127.0.0.1:8786"}), "run.scheduler", "backend dask"),
+    ],
+)
+def test_out_of_range(data: dict, key: str, allowed: str) -> None:
+    assert_message(error_for(data), key, allowed)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, "nan", "-inf", 10**400])
+@pytest.mark.parametrize("where", ["solver.t_end", "parameters.kappa", "initial.q1_0", "grid.lam.values[1]"])
+def test_non_finite_is_refused_everywhere(where: str, bad: object) -> None:
+    if where.startswith("grid"):
+        data = base(grid={"lam": {"values": [1.0, bad]}})
+    else:
+        section, name = where.split(".")
+        data = base(**{section: {name: bad}})
+    assert_message(error_for(data), where, "must be finite", "a finite number")
+
+
+@pytest.mark.parametrize("grid", [None, {}, "missing"])
+def test_empty_grid(grid: object) -> None:
+    data = base(grid=grid)
+    if grid == "missing":
+        del data["grid"]
+    assert_message(error_for(data), "grid", "no grid axes", "lam, mu")
+
+
+def test_empty_file_reports_the_missing_grid(tmp_path: Path) -> None:
+    path = tmp_path / "empty.yaml"
+    path.write_text("# nothing yet\n")
+    with pytest.raises(ConfigError, match=r"empty\.yaml: grid: no grid axes"):
+        load_config(path)
+
+
+@pytest.mark.parametrize(("section", "name"), [("parameters", "mu"), ("initial", "q1_0")])
+def test_name_both_axis_and_fixed(section: str, name: str) -> None:
+    data = base(**{section: {name: 0.5}})
+    data["grid"][name] = {"values": [0.1, 0.2]}
+    assert_message(error_for(data), f"{section}.{name}", f"grid.{name}", "not both")
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        {"start": 0.5, "values": [1, 2]},
+        {"start": 0.5, "stop": 1.0},
+        {"values": [1, 2], "scale": "log"},
+        {"values": []},
+        {"values": 3},
+        {"start": 0.0, "stop": 1.0, "num": 3, "values": [0.0, 0.4, 1.0]},
+        {"start": 0.5, "stop": 1.0, "num": 3, "scale": "geometric"},
+    ],
+)
+def test_bad_axis_spec_form(spec: dict) -> None:
+    err = error_for(base(grid={"lam": spec}))
+    assert err.key.startswith("grid.lam"), str(err)
+    assert_message(err, err.key)
+    assert "{values: [...]}" in err.allowed or "linear" in err.allowed, str(err)
+
+
+def test_too_large_grid_is_refused_before_allocating() -> None:
+    grid = {"lam": {"start": 0, "stop": 1, "num": 5000}, "mu": {"start": 0, "stop": 1, "num": 5000}}
+    assert_message(error_for(base(grid=grid)), "grid", "25000000 points", "too large for memory", "20000000")
+    huge = {"lam": {"start": 0, "stop": 1, "num": 10**15}}
+    assert_message(error_for(base(grid=huge)), "grid", "too large for memory", f"at most {MAX_POINTS}")
+
+
+@pytest.mark.parametrize(
+    ("thresholds", "key", "allowed"),
+    [
+        ({"settle_fraction": 1.5}, "classifier.settle_fraction", "must lie in (0, 1)"),
+        ({"growth_tol": -1e-3}, "classifier.growth_tol", "must be finite and positive"),
+        ({"min_windows": 2.5}, "classifier.min_windows", "an integer >= 1"),
+        ({"min_windows": 0}, "classifier.min_windows", "an integer >= 1"),
+        ({"decay_ratio": "nan"}, "classifier.decay_ratio", "a finite number"),
+    ],
+)
+def test_bad_threshold(thresholds: dict, key: str, allowed: str) -> None:
+    assert_message(error_for(base(classifier=thresholds)), key, allowed)
+
+
+@pytest.mark.parametrize("name", [f.name for f in fields(Thresholds)])
+def test_every_threshold_is_checked_at_its_key(name: str) -> None:
+    assert_message(error_for(base(classifier={name: -1})), f"classifier.{name}", "allowed: ")
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key", "fragment"),
+    [
+        ({"solver.t_end": -1}, "solver.t_end", "from override solver.t_end=-1"),
+        ({"solver.t_edn": 5}, "solver.t_edn", "did you mean 't_end'?"),
+        ({"run.n_jobs": 0}, "run.n_jobs", "from override"),
+        ({"solver..t_end": 5}, "<overrides>", "dotted keys"),
+        ({"solver.t_end.x": 5}, "solver.t_end", "must be a mapping"),
+    ],
+)
+def test_bad_override(overrides: dict, key: str, fragment: str) -> None:
+    assert_message(error_for(base(), overrides), key, fragment)
+
+
+def test_override_errors_name_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "lm.yaml"
+    path.write_text(yaml.safe_dump(base()))
+    with pytest.raises(ConfigError) as info:
+        load_config(path, {"solver.dt": -0.1})
+    assert str(info.value).startswith(f"{path}: solver.dt: "), str(info.value)
+
+
+def test_missing_file_and_yaml_syntax(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_config(tmp_path / "nope.yaml")
+    message = str(info.value)
+    assert len(message.splitlines()) == 1 and "nope.yaml: <file>: cannot read it" in message
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("grid:\n  lam: {values: [1, 2]\nsolver: {t_end: 1}\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(broken)
+    message = str(info.value)
+    assert len(message.splitlines()) == 1, message
+    assert message.startswith(f"{broken}: line ") and "column" in message and "invalid YAML" in message
+
+
+def test_duplicate_yaml_keys_are_refused(tmp_path: Path) -> None:
+    path = tmp_path / "dup.yaml"
+    path.write_text("grid:\n  lam: {values: [1]}\n  lam: {values: [2]}\n")
+    with pytest.raises(
+        ConfigError, match=r"dup\.yaml: line 3, column 3: invalid YAML: found duplicate key 'lam'"
+    ):
+        load_config(path)
+
+
+# --- valid input ----------------------------------------------------------------------
+
+
+def test_defaults_and_resolution() -> None:
+    cfg = config_from_dict(base(), source=SOURCE)
+    assert cfg.source is None and cfg.study == "study" and cfg.description == ""
+    assert [a.name for a in cfg.axes] == ["lam", "mu"] and cfg.shape == (4, 2) and cfg.n_points == 8
+    assert cfg.axes[0].values == (0.5, 2.0, 3.5, 5.0) and cfg.axes[0].scale == "linear"
+    assert cfg.axes[1].scale == "values"
+    assert set(cfg.fixed) == set(AXIS_NAMES) - {"lam", "mu"} and cfg.fixed["c"] == 1.0
+    assert cfg.solver.t_end == 100.0 and cfg.solver.t_max == 400.0 and cfg.solver.dt is None
+    assert (cfg.run.chunk_size, cfg.run.n_jobs, cfg.run.backend, cfg.run.scheduler) == (1024, 1, "loky", None)
+    assert cfg.refine.levels == 0 and cfg.classifier.min_windows == 4
+    assert cfg.output == Path("results") / "study.parquet"
+
+
+def test_numbers_as_ints_and_numeric_strings() -> None:
+    cfg = config_from_dict(base(solver={"t_end": "1e2", "dt": "2.5e-2"}, parameters={"c": 2}))
+    assert cfg.solver.t_end == 100.0 and cfg.solver.dt == 0.025 and cfg.fixed["c"] == 2.0
+    assert isinstance(cfg.fixed["c"], float)
+
+
+def test_dask_backend_with_and_without_scheduler() -> None:
+    assert config_from_dict(base(run={"backend": "dask"})).run.scheduler is None
+    cfg = config_from_dict(base(run={"backend": "dask", "scheduler": "tcp://127.0.0.1:8786", "n_jobs": -1}))
+    assert cfg.run.scheduler == "tcp://127.0.0.1:8786" and cfg.run.n_jobs == -1
+
+
+def test_log_axis_is_geometric() -> None:
+    cfg = config_from_dict(base(grid={"mu": {"start": 0.01, "stop": 2.5, "num": 40, "scale": "log"}}))
+    values = np.array(cfg.axes[0].values)
+    assert values[0] == 0.01 and values[-1] == 2.5 and len(values) == 40
+    ratios = values[1:] / values[:-1]
+    np.testing.assert_allclose(ratios, ratios[0], rtol=1e-12)
+
+
+def test_round_trip_keeps_the_fingerprint() -> None:
+    data = base(
+        grid={
+            "lam": {"start": 0.5, "stop": 5, "num": 7},
+            "mu": {"start": 0.01, "stop": 2.5, "num": 5, "scale": "log"},
+        },
+        parameters={"beta": 0.5},
+        solver={"t_end": 50, "dt": 0.01, "model": "exact"},
+        classifier={"growth_tol": "1e-3"},
+        refine={"levels": 2},
+    )
+    cfg = config_from_dict(data)
+    again = config_from_dict(yaml.safe_load(cfg.to_yaml()))
+    assert again.fingerprint() == cfg.fingerprint() and again == cfg
+
+
+def test_fingerprint_ignores_run_and_output_but_not_solver() -> None:
+    cfg = config_from_dict(base())
+    same = cfg.with_overrides({"run.n_jobs": 4, "run.chunk_size": 7, "output": "elsewhere.parquet"})
+    same = same.with_overrides({"description": "other words"})
+    assert same.fingerprint() == cfg.fingerprint() and same.output == Path("elsewhere.parquet")
+    assert cfg.with_overrides({"solver.t_end": 101}).fingerprint() != cfg.fingerprint()
+    assert cfg.with_overrides({"classifier.growth_tol": 1e-4}).fingerprint() != cfg.fingerprint()
+
+
+def test_overrides_rederive_defaults_and_skip_none() -> None:
+    cfg = config_from_dict(base())
+    longer = cfg.with_overrides({"solver.t_end": 1000, "solver.dt": None, "run.n_jobs": None})
+    assert longer.solver.t_max == 4000.0 and longer.run.n_jobs == 1
+    assert config_from_dict(base(solver={"dt": 0.1}), overrides={"solver.dt": "auto"}).solver.dt is None
+    data = base()
+    config_from_dict(data, overrides={"solver.t_end": 5, "grid.lam": {"values": [1]}})
+    assert data == base()  # the caller's mapping is not modified
+
+
+def test_config_is_hashable_and_picklable() -> None:
+    cfg = config_from_dict(base())
+    assert pickle.loads(pickle.dumps(cfg)) == cfg and hash(cfg) == hash(config_from_dict(base()))
+    with pytest.raises(TypeError):
+        cfg.fixed["c"] = 2.0  # type: ignore[index]
+    err = error_for(base(solver={"t_end": 0}))
+    assert str(pickle.loads(pickle.dumps(err))) == str(err)
+
+
+def test_smoke_config_loads() -> None:
+    cfg = load_config(ROOT / "configs" / "smoke.yaml")
+    assert isinstance(cfg, SweepConfig) and cfg.study == "smoke" and "smoke" in cfg.description.lower()
+    assert cfg.axes[0].values == (1.0, 4.0, 15.0) and cfg.axes[1].values == (0.1, 2.0)
+    assert cfg.solver.t_end == 200.0 and cfg.run.chunk_size == 2 and cfg.run.n_jobs == 1
+    assert cfg.output == Path("results") / "smoke.parquet" and cfg.source == ROOT / "configs" / "smoke.yaml"
+
+
+# --- properties -----------------------------------------------------------------------
+
+KEYS = st.sampled_from(
+    ["grid", "solver", "run", "classifier", "parameters", "initial", "refine", "study", "output", "values"]
+    + list(AXIS_NAMES)
+    + ["start", "stop", "num", "scale", "t_end", "t_max", "dt", "n_jobs", "backend", "scheduler", "levels"]
+)
+SCALARS = (
+    st.none()
+    | st.booleans()
+    | st.integers(-(10**6), 10**6)
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.sampled_from(["auto", "log", "linear", "1e-3", "nan", "dask", "", "x\ny", "tcp://h:1"])
+    | st.text(max_size=8)
+)
+TREES = st.recursive(
+    SCALARS,
+    lambda inner: (
+        st.lists(inner, max_size=4) | st.dictionaries(KEYS | st.text(max_size=6), inner, max_size=4)
+    ),
+    max_leaves=20,
+)
+
+
+VALID = {
+    "study": "full",
+    "description": "every section",
+    "grid": {
+        "lam": {"start": 0.5, "stop": 5.0, "num": 3},
+        "mu": {"start": 0.01, "stop": 2.5, "num": 2, "scale": "log"},
+    },
+    "parameters": {"c": 1.0, "kappa": 1.0},
+    "initial": {"q1_0": 0.01, "v2_0": 0},
+    "solver": {
+        "model": "cubic",
+        "engine": "auto",
+        "t_end": 400,
+        "t_max": 1600,
+        "dt": "auto",
+        "escape_radius": 2.5,
+    },
+    "classifier": {"settle_fraction": 0.5, "min_windows": 4},
+    "run": {"chunk_size": 1024, "n_jobs": 1, "backend": "loky", "scheduler": None},
+    "refine": {"levels": 1},
+    "output": "results/full.parquet",
+}
+
+
+@st.composite
+def mutated_configs(draw: st.DrawFn) -> dict:
+    """VALID with one to three entries, at any depth, replaced by random trees."""
+    data = copy.deepcopy(VALID)
+    for _ in range(draw(st.integers(1, 3))):
+        node = data
+        while True:
+            key = draw(st.sampled_from(list(node)) | KEYS) if node else draw(KEYS)
+            child = node.get(key)
+            if isinstance(child, dict) and draw(st.booleans()):
+                node = child
+                continue
+            node[key] = draw(TREES)
+            break
+    return data
+
+
+def test_the_mutated_base_is_valid() -> None:
+    assert config_from_dict(VALID).n_points == 6
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=mutated_configs() | st.dictionaries(KEYS, TREES, max_size=6) | TREES)
+def test_random_input_loads_or_raises_config_error(data: object) -> None:
+    try:
+        cfg = config_from_dict(data, source=SOURCE)
+    except ConfigError as err:
+        assert len(str(err).splitlines()) == 1 and str(err).startswith(f"{SOURCE}: ")
+    else:
+        assert cfg.n_points >= 1 and all(len(axis.values) >= 1 for axis in cfg.axes)
+        assert config_from_dict(yaml.safe_load(cfg.to_yaml())).fingerprint() == cfg.fingerprint()
+
+
+FINITE = st.floats(min_value=-1e12, max_value=1e12, allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(start=FINITE, stop=FINITE, num=st.integers(1, 500))
+def test_linear_axis_has_num_finite_values_between_its_ends(start: float, stop: float, num: int) -> None:
+    cfg = config_from_dict({"grid": {"lam": {"start": start, "stop": stop, "num": num}}})
+    values = np.array(cfg.axes[0].values)
+    assert values.shape == (num,) and np.all(np.isfinite(values))
+    assert np.all(values >= min(start, stop)) and np.all(values <= max(start, stop))
+    assert values[0] == start
+
+
+def test_default_study_comes_from_the_file_name(tmp_path: Path) -> None:
+    good = tmp_path / "lam_mu.v2.yaml"
+    good.write_text(yaml.safe_dump(base()))
+    cfg = load_config(good)
+    assert cfg.study == "lam_mu.v2" and cfg.output == Path("results") / "lam_mu.v2.parquet"
+    bad = tmp_path / "my study.yaml"
+    bad.write_text(yaml.safe_dump(base()))
+    with pytest.raises(ConfigError, match=r"study: bad study name 'my study' \(from the file name"):
+        load_config(bad)
+    assert load_config(bad, {"study": "mine"}).output == Path("results") / "my study.parquet"
