@@ -62,6 +62,10 @@ class Thresholds:
                        that it attracts)
     decay_ratio        an envelope below this fraction of the initial amplitude has
                        decayed: stable, whatever the fit says
+    amplification_limit an undamped run whose envelope grew beyond this multiple of
+                       its initial amplitude has fluttered, even if the geometry now
+                       bounds it (neutral motion beats by far less, except right at
+                       the undamped flutter load where the two modes merge)
     min_windows        fewest envelope windows (each at least two of the longest linear
                        periods) the fit needs; fewer and the run is extended
     """
@@ -71,6 +75,7 @@ class Thresholds:
     stationarity_tol: float = 0.05
     resolve_factor: float = 2.0
     decay_ratio: float = 1e-6
+    amplification_limit: float = 100.0
     min_windows: int = 4
 
     def __post_init__(self) -> None:
@@ -80,6 +85,8 @@ class Thresholds:
                 raise ValueError(f"classifier threshold {f.name} must be finite and positive, got {value!r}")
         if not 0 < self.settle_fraction < 1:
             raise ValueError(f"settle_fraction must lie in (0, 1), got {self.settle_fraction!r}")
+        if self.amplification_limit <= 1:
+            raise ValueError(f"amplification_limit must exceed 1, got {self.amplification_limit!r}")
         if self.resolve_factor <= 1:
             raise ValueError(f"resolve_factor must exceed 1, got {self.resolve_factor!r}")
 
@@ -95,7 +102,8 @@ def classify(features: dict[str, np.ndarray], mu: np.ndarray, c: np.ndarray, thr
     1. escaped (left the escape radius or non-finite)                  -> flutter
     2. settled envelope below decay_ratio x initial amplitude          -> stable
     3. resolved decay                                                  -> stable
-    4. undamped (mu = 0), envelope grew by resolve_factor or more      -> flutter
+    4. undamped (mu = 0) with resolved growth, or an envelope beyond
+       amplification_limit x its initial amplitude                     -> flutter
        (nothing can make an orbit attract without damping: the equilibrium
        fluttered and only the geometry bounds the motion)
     5. undamped, flat (|growth_rate| / sqrt(c) <= growth_tol)          -> neutral
@@ -123,7 +131,8 @@ def classify(features: dict[str, np.ndarray], mu: np.ndarray, c: np.ndarray, thr
         (escaped, Label.FLUTTER),
         (settled <= thresholds.decay_ratio * initial, Label.STABLE),
         (fitted & (trend <= -resolved), Label.STABLE),
-        (~damped & (ratio >= thresholds.resolve_factor), Label.FLUTTER),
+        (~damped & fitted & (trend >= resolved), Label.FLUTTER),
+        (~damped & (ratio >= thresholds.amplification_limit), Label.FLUTTER),
         (~damped & flat, Label.NEUTRAL),
         (damped & flat & stationary & moved, Label.LIMIT_CYCLE),
     ]

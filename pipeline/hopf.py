@@ -27,10 +27,13 @@ Both models are odd in y, so B = 0 identically (it is computed, not assumed); at
 gamma = 0 they agree up to third order, so they share l1 (gravity's sin q1 against
 q1 makes them differ at gamma != 0).
 
-Units: lam dimensionless, omega rad/s, growth_rate_slope = d(Re s)/d lam in 1/s, l1
-in 1/rad^2 (Kuznetsov's normalisation; l1 = Re c1 / omega for the complex normal
-form z' = (alpha + i omega) z + c1 z |z|^2, so l1 is invariant under the time scale
-c). The cycle of the normal form has |z|^2 = -alpha / (omega l1) with
+Units: lam dimensionless, omega rad/s, growth_rate_slope = d(Re s)/d lam in 1/s. l1
+is in Kuznetsov's normalisation: l1 = Re c1 / omega for the complex normal form
+z' = (alpha + i omega) z + c1 z |z|^2 with y ~ 2 Re(z q) and <q, q> = 1 taken on the
+state in rad and rad/s. Because that norm mixes angles and rates, the magnitude of
+l1 changes with the time scale c (the rate components of q grow like sqrt(c)); its
+sign and the predicted amplitudes do not. The cycle of the normal form has
+|z|^2 = -alpha / (omega l1) with
 alpha = growth_rate_slope (lam - lam_cr), and y ~ 2 Re(z q), so the amplitude of
 q_k is 2 |q_k| |z|:
 
@@ -48,7 +51,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from pipeline.linear import eigenvalues, flutter_load, jacobian
-from pipeline.model import MODELS, Parameters, derivative
+from pipeline.model import MODELS, PARAMETER_NAMES, Parameters, derivative
 
 #: Base step (rad for q, rad / sqrt(c) * sqrt(c) = rad/s for v after scaling) of the
 #: finite-difference derivative forms; halved FD_LEVELS - 1 times and extrapolated.
@@ -56,8 +59,8 @@ FD_STEP = 1e-2
 #: Levels of the Richardson table of the finite-difference forms (error O(h^(2 levels))).
 FD_LEVELS = 3
 #: Load step of the central difference of Re s in lam (dimensionless), Richardson once.
-SLOPE_STEP = 1e-3
-#: |l1| (1/rad^2) at or below which the bifurcation counts as degenerate (l1 ~ 0:
+SLOPE_STEP = 1e-4
+#: |l1| (Kuznetsov's normalisation) at or below which the bifurcation counts as degenerate (l1 ~ 0:
 #: the second Lyapunov coefficient would decide, not computed here).
 DEGENERATE_L1 = 1e-8
 #: |Im s| / sqrt(c) below which the critical eigenvalue counts as real (no Hopf point).
@@ -107,7 +110,8 @@ class HopfPoint:
 
     lam_cr              critical follower load (dimensionless)
     omega               frequency of the critical pair +-i omega, rad/s
-    l1                  first Lyapunov coefficient (Kuznetsov), 1/rad^2
+    l1                  first Lyapunov coefficient (Kuznetsov's normalisation, see the
+                        module docstring); only its sign is independent of c
     type                'supercritical' (l1 < 0: a stable cycle for lam > lam_cr),
                         'subcritical' (l1 > 0: an unstable cycle for lam < lam_cr) or
                         'degenerate' (|l1| <= DEGENERATE_L1)
@@ -192,7 +196,7 @@ def _analytic_forms(model: str, params: Parameters) -> tuple[np.ndarray, Form, F
     at third order because v^2 and its first derivative vanish at v = 0.)
     """
     t = TAYLOR[model]
-    lam, mu, c, kappa, beta, gamma = (float(getattr(params, n)[0]) for n in ("lam", "mu", "c", "kappa", "beta", "gamma"))
+    lam, mu, c, kappa, beta, gamma = (float(getattr(params, name)[0]) for name in PARAMETER_NAMES)
     m0, m1, m2, _ = t.coupling
     s0, s1, _, _ = t.gyroscopic
     f0, f1, f2, f3 = t.follower
@@ -211,7 +215,10 @@ def _analytic_forms(model: str, params: Parameters) -> tuple[np.ndarray, Form, F
     def dr(x: np.ndarray) -> np.ndarray:
         q1, q2, v1, v2, d = parts(x)
         return np.array([
-            lam * c * f1 * d - mu * ((1.0 + beta) * v1 - beta * v2) - c * (q1 + kappa * d) + 3.0 * gamma * g1 * q1,
+            lam * c * f1 * d
+            - mu * ((1.0 + beta) * v1 - beta * v2)
+            - c * (q1 + kappa * d)
+            + 3.0 * gamma * g1 * q1,
             mu * beta * (v1 - v2) + c * kappa * d + gamma * g1 * q2,
         ])
 
@@ -267,7 +274,8 @@ def _richardson(levels: list[np.ndarray]) -> np.ndarray:
     table = list(levels)
     for order in range(1, len(levels)):
         factor = 4.0**order
-        table = [(factor * fine - coarse) / (factor - 1.0) for coarse, fine in zip(table[:-1], table[1:], strict=True)]
+        pairs = zip(table[:-1], table[1:], strict=True)
+        table = [(factor * fine - coarse) / (factor - 1.0) for coarse, fine in pairs]
     return table[0]
 
 
@@ -292,7 +300,7 @@ def _numeric_forms(model: str, params: Parameters) -> tuple[np.ndarray, Form, Fo
     signs2 = np.array([(a, b) for a in (1.0, -1.0) for b in (1.0, -1.0)])
     signs3 = np.array([(a, b, e) for a in (1.0, -1.0) for b in (1.0, -1.0) for e in (1.0, -1.0)])
     index2 = [(j, k) for j in range(4) for k in range(4)]
-    index3 = [(j, k, l) for j in range(4) for k in range(4) for l in range(4)]
+    index3 = [(j, k, m) for j in range(4) for k in range(4) for m in range(4)]
 
     def evaluate(points: np.ndarray) -> np.ndarray:  # points (P, 4) -> F (P, 4)
         return derivative(terms, params, np.ascontiguousarray(points.T)).T
@@ -365,8 +373,11 @@ def critical_eigenvectors(a: np.ndarray) -> tuple[complex, np.ndarray, np.ndarra
     return complex(s), q, p
 
 
-def first_lyapunov_coefficient(a: np.ndarray, bilinear: Form, trilinear: Form) -> tuple[float, float, np.ndarray]:
-    """(l1 in 1/rad^2, omega in rad/s, q) by Kuznetsov's eq. 3.20 at a Hopf point of A."""
+def first_lyapunov_coefficient(
+    a: np.ndarray, bilinear: Form, trilinear: Form
+) -> tuple[float, float, np.ndarray]:
+    """(l1, omega in rad/s, q) by Kuznetsov's eq. 3.20 at the Hopf point of A; q is
+    the critical eigenvector with <q, q> = 1."""
     s, q, p = critical_eigenvectors(a)
     omega = s.imag
     qbar = np.conj(q)
@@ -431,7 +442,9 @@ def hopf_point(
     s = critical_eigenvectors(jacobian(_parameters(lam_cr, mu, c, kappa, beta, gamma))[0])[0]
     scale = math.sqrt(c)
     if abs(s.imag) <= REAL_EIGENVALUE * scale or abs(s.real) > AXIS_TOLERANCE * scale:
-        raise ValueError(f"stability is not lost through a complex pair at lam_cr={lam_cr} (s = {s}): no Hopf point")
+        raise ValueError(
+            f"stability is not lost through a complex pair at lam_cr={lam_cr} (s = {s}): no Hopf point"
+        )
     l1, omega, q = first_lyapunov_coefficient(a, bilinear, trilinear)
     slope = transversality(lam_cr, omega, mu, c, kappa, beta, gamma)
     if abs(l1) <= DEGENERATE_L1:
@@ -440,7 +453,7 @@ def hopf_point(
         kind = "supercritical" if l1 < 0 else "subcritical"
     if kind == "supercritical" and slope > 0:
         radius = math.sqrt(-slope / (omega * l1))  # |z| per sqrt(lam - lam_cr)
-        coeff1, coeff2 = 2.0 * abs(q[0]) * radius, 2.0 * abs(q[1]) * radius
+        coeff1, coeff2 = float(2.0 * abs(q[0]) * radius), float(2.0 * abs(q[1]) * radius)
     else:
         coeff1 = coeff2 = math.nan
     return HopfPoint(

@@ -69,11 +69,21 @@ def chunk_columns(config: SweepConfig, start: int, stop: int) -> dict[str, np.nd
     return columns
 
 
+#: The modules whose code determines a chunk's numbers (charts, CLI and the like don't).
+NUMERIC_MODULES: tuple[str, ...] = (
+    "model", "tableau", "integrate", "observers", "engines", "engine_numba", "features",
+    "classify", "timestep", "linear", "simulate", "grid", "sweep", "store",
+)
+
+
 @cache
 def code_digest() -> str:
-    """SHA-256 of the package's source files: a code change invalidates caches."""
+    """SHA-256 of the numeric modules' sources: a change there invalidates caches."""
     digest = hashlib.sha256(__version__.encode())
-    for source in sorted(Path(__file__).parent.glob("*.py")):
+    package = Path(__file__).parent
+    for source in sorted(package / f"{name}.py" for name in NUMERIC_MODULES):
+        if not source.exists():
+            continue
         digest.update(source.name.encode())
         digest.update(source.read_bytes())
     return digest.hexdigest()

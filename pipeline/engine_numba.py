@@ -1,0 +1,356 @@
+"""The compiled engine: RK4 and the observers fused into one numba loop.
+
+``numba_engine`` has the interface of ``pipeline.engines.numpy_engine`` and returns
+the same raw observations (final state, escape time in s, envelope in rad, tail
+amplitudes in rad, zero-crossing period in s and count). It reproduces the numpy
+engine's semantics step by step: per-trajectory ``dt`` and ``n_steps``, RK4 with the
+coefficients of ``pipeline.tableau.RK4``, the same operation order as
+``pipeline.model.accelerations`` (no fastmath, no fused multiply-adds, the same
+divisions), escape freezing, and observers that keep seeing a frozen state until
+the longest run of the batch ends. So the two engines agree to rounding, and where
+a run is not chaotic, to about 1e-12 relative.
+
+Why it is fast: the numpy engine makes ~150 passes over the whole batch per step.
+Here trajectories are processed in blocks of ``BLOCK`` lanes; a block's state,
+parameters and accumulators live in one small (fields, BLOCK) array that stays in
+L1/L2 cache, and the innermost loop runs over the lanes of the block with no
+branches that depend on the lane except as selects, so LLVM vectorises it across
+trajectories (SIMD). A block stops stepping once all its lanes have escaped or
+finished; the observations their frozen states would still have produced are filled
+in afterwards, in closed form.
+
+The kernel is single-threaded and releases the GIL (``nogil``); parallelism comes
+from running batches in separate workers. ``cache=True`` stores the machine code
+beside this file, so a second process does not recompile.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from pipeline.engines import ObservationRequest
+from pipeline.integrate import Schedule
+from pipeline.model import MODELS, PAPER_INITIAL, Parameters, initial_state
+from pipeline.observers import Recorder, _first_step_at
+from pipeline.tableau import RK4
+
+#: Trajectories per block (SIMD lanes of the inner loop share one cache-resident block).
+BLOCK = 256
+
+# Rows of the block work array (one float64 row of BLOCK lanes per quantity):
+# the state, per-lane constants, and the accumulators of escape and observers.
+Q1, Q2, V1, V2 = 0, 1, 2, 3
+LAM_C, MU, BETA, C, KAPPA, MU_BETA, C_KAPPA, GAMMA3, GAMMA = 4, 5, 6, 7, 8, 9, 10, 11, 12
+DT, N_STEPS, T_END, TAIL_FIRST, SETTLE_FIRST = 13, 14, 15, 16, 17
+ESCAPE, AMP1, AMP2, COUNT, FIRST_TIME, LAST_TIME = 18, 19, 20, 21, 22, 23
+# Envelope: running maximum of the current window, its index, and the step at which
+# the lane enters its next window (inf when in the last one).
+CURRENT, WINDOW, BOUNDARY = 24, 25, 26
+FIELDS = 27
+
+if RK4.stages != 4 or any(b == 0.0 for b in RK4.b):
+    raise ImportError("engine_numba's fused kernel is written for a 4-stage tableau with non-zero weights")
+#: The tableau as arrays: TABLEAU_A[i, j] = a_ij below the diagonal (zeros elsewhere).
+TABLEAU_A = np.zeros((RK4.stages, RK4.stages))
+for _i, _row in enumerate(RK4.a):
+    TABLEAU_A[_i, : len(_row)] = _row
+TABLEAU_B = np.array(RK4.b, dtype=np.float64)
+
+
+@numba.njit(inline="always")
+def _maximum(a, b):
+    """np.maximum for two floats: the larger one, NaN if either is NaN."""
+    return a if (a >= b or a != a) else b
+
+
+@numba.njit(inline="always")
+def _accelerations(exact, q1, q2, v1, v2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma):
+    """model.accelerations for one trajectory, with the same operation order
+    (lam_c = lam * c etc. are the products numpy forms first, left to right)."""
+    d = q1 - q2
+    if exact:
+        m12 = math.cos(d)
+        s = math.sin(d)
+        f = s
+        g1 = math.sin(q1)
+        g2 = math.sin(q2)
+    else:
+        m12 = 1.0 - 0.5 * d * d
+        s = d
+        f = d - d * d * d / 6.0
+        g1 = q1
+        g2 = q2
+    relative_rate = v1 - v2
+    r1 = lam_c * f - s * v2 * v2 - mu * (v1 + beta * relative_rate) - c * (q1 + kappa * d) + gamma3 * g1
+    r2 = s * v1 * v1 + mu_beta * relative_rate + c_kappa * d + gamma * g2
+    det = 3.0 - m12 * m12
+    return (r1 - m12 * r2) / det, (3.0 * r2 - m12 * r1) / det
+
+
+@numba.njit(inline="always")
+def _next_boundary(window, n, n_windows):
+    """First step (1-based) whose window min((step-1) W // n, W-1) exceeds ``window``."""
+    if window >= n_windows - 1:
+        return np.inf
+    return float(((window + 1) * n + n_windows - 1) // n_windows + 1)
+
+
+@numba.njit(inline="always")
+def _integrate(
+    exact, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+    y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
+):  # fmt: skip
+    n = y0.shape[1]
+    a10, a20, a21 = a[1, 0], a[2, 0], a[2, 1]
+    a30, a31, a32 = a[3, 0], a[3, 1], a[3, 2]
+    b0, b1, b2, b3 = b[0], b[1], b[2], b[3]
+    w = np.empty((FIELDS, BLOCK))
+    for start in range(0, n, BLOCK):
+        width = min(BLOCK, n - start)
+        block_last = 0
+        for lane in range(BLOCK):
+            g = start + lane
+            if lane < width:
+                q1, q2 = y0[0, g], y0[1, g]
+                w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane] = q1, q2, y0[2, g], y0[3, g]
+                lam, mu, c, kappa, beta, gamma = prm[0, g], prm[1, g], prm[2, g], prm[3, g], prm[4, g], prm[5, g]
+                steps = n_steps[g]
+                block_last = max(block_last, steps)
+                w[DT, lane] = dt[g]
+                w[N_STEPS, lane] = steps
+                w[T_END, lane] = dt[g] * steps
+                w[TAIL_FIRST, lane] = tail_first[g]
+                w[SETTLE_FIRST, lane] = settle_first[g]
+                w[CURRENT, lane] = _maximum(abs(q1), abs(q2))  # window 0 holds the initial amplitude
+                w[BOUNDARY, lane] = _next_boundary(0, steps, n_windows)
+            else:  # padding lane of the last block: never active, never observed
+                lam, mu, c, kappa, beta, gamma = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+                w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane] = 0.0, 0.0, 0.0, 0.0
+                w[DT, lane], w[N_STEPS, lane], w[T_END, lane] = 0.0, 0.0, 0.0
+                w[TAIL_FIRST, lane], w[SETTLE_FIRST, lane] = np.inf, np.inf
+                w[CURRENT, lane], w[BOUNDARY, lane] = 0.0, np.inf
+            w[LAM_C, lane], w[MU, lane], w[BETA, lane], w[C, lane], w[KAPPA, lane] = lam * c, mu, beta, c, kappa
+            w[MU_BETA, lane], w[C_KAPPA, lane], w[GAMMA3, lane], w[GAMMA, lane] = mu * beta, c * kappa, 3.0 * gamma, gamma
+            w[ESCAPE, lane] = np.nan
+            w[AMP1, lane], w[AMP2, lane], w[COUNT, lane] = 0.0, 0.0, 0.0
+            w[FIRST_TIME, lane], w[LAST_TIME, lane] = np.nan, np.nan
+            w[WINDOW, lane] = 0.0
+        next_event = np.inf
+        for lane in range(width):
+            next_event = min(next_event, w[BOUNDARY, lane])
+
+        step = 0
+        while step < block_last:
+            step += 1
+            t_step = float(step)
+            if t_step == next_event:
+                # Some lanes enter a new envelope window: store the finished window.
+                next_event = np.inf
+                for lane in range(width):
+                    if w[BOUNDARY, lane] == t_step:
+                        steps = int(w[N_STEPS, lane])
+                        envelope_out[int(w[WINDOW, lane]), start + lane] = w[CURRENT, lane]
+                        window = min((step - 1) * n_windows // steps, n_windows - 1)
+                        w[WINDOW, lane] = window
+                        w[CURRENT, lane] = 0.0
+                        w[BOUNDARY, lane] = _next_boundary(window, steps, n_windows)
+                    next_event = min(next_event, w[BOUNDARY, lane])
+            alive = 0
+            # The SIMD loop: one RK4 step, escape test and observers for every lane.
+            for lane in range(BLOCK):
+                q1, q2, v1, v2 = w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane]
+                lam_c, mu, beta, c, kappa = w[LAM_C, lane], w[MU, lane], w[BETA, lane], w[C, lane], w[KAPPA, lane]
+                mu_beta, c_kappa, gamma3, gamma = w[MU_BETA, lane], w[C_KAPPA, lane], w[GAMMA3, lane], w[GAMMA, lane]
+                h = w[DT, lane]
+                # Stages: stage_i = y + sum_j (a_ij dt) k_j, k_i = f(stage_i).
+                k0q1, k0q2 = v1, v2
+                k0v1, k0v2 = _accelerations(exact, q1, q2, v1, v2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma)
+                f10 = a10 * h
+                s1, s2, s3, s4 = q1 + f10 * k0q1, q2 + f10 * k0q2, v1 + f10 * k0v1, v2 + f10 * k0v2
+                k1q1, k1q2 = s3, s4
+                k1v1, k1v2 = _accelerations(exact, s1, s2, s3, s4, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma)
+                f20, f21 = a20 * h, a21 * h
+                s1, s2 = q1 + f20 * k0q1 + f21 * k1q1, q2 + f20 * k0q2 + f21 * k1q2
+                s3, s4 = v1 + f20 * k0v1 + f21 * k1v1, v2 + f20 * k0v2 + f21 * k1v2
+                k2q1, k2q2 = s3, s4
+                k2v1, k2v2 = _accelerations(exact, s1, s2, s3, s4, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma)
+                f30, f31, f32 = a30 * h, a31 * h, a32 * h
+                s1 = q1 + f30 * k0q1 + f31 * k1q1 + f32 * k2q1
+                s2 = q2 + f30 * k0q2 + f31 * k1q2 + f32 * k2q2
+                s3 = v1 + f30 * k0v1 + f31 * k1v1 + f32 * k2v1
+                s4 = v2 + f30 * k0v2 + f31 * k1v2 + f32 * k2v2
+                k3q1, k3q2 = s3, s4
+                k3v1, k3v2 = _accelerations(exact, s1, s2, s3, s4, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma)
+                # integrate.rk_step sums the increment from zero, weight by weight.
+                n1 = q1 + h * (0.0 + b0 * k0q1 + b1 * k1q1 + b2 * k2q1 + b3 * k3q1)
+                n2 = q2 + h * (0.0 + b0 * k0q2 + b1 * k1q2 + b2 * k2q2 + b3 * k3q2)
+                n3 = v1 + h * (0.0 + b0 * k0v1 + b1 * k1v1 + b2 * k2v1 + b3 * k3v1)
+                n4 = v2 + h * (0.0 + b0 * k0v2 + b1 * k1v2 + b2 * k2v2 + b3 * k3v2)
+
+                # Escape: a running lane whose new state is non-finite or outside the
+                # radius keeps its last state and records the end of this step (s).
+                steps = w[N_STEPS, lane]
+                escape = w[ESCAPE, lane]
+                running = (escape != escape) & (t_step <= steps)
+                a1, a2 = abs(n1), abs(n2)
+                finite = (a1 < np.inf) & (a2 < np.inf) & (abs(n3) < np.inf) & (abs(n4) < np.inf)
+                keep = running & finite & (max(a1, a2) <= radius)
+                escape = h * t_step if (running and not keep) else escape
+                alive += 1 if keep & (t_step < steps) else 0
+                previous = q1
+                if keep:
+                    q1, q2, v1, v2 = n1, n2, n3, n4
+                w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane] = q1, q2, v1, v2
+                w[ESCAPE, lane] = escape
+
+                # Observers see the (possibly frozen) state, as in the numpy engine.
+                a1, a2 = abs(q1), abs(q2)
+                w[CURRENT, lane] = _maximum(w[CURRENT, lane], _maximum(a1, a2))
+                in_tail = t_step >= w[TAIL_FIRST, lane]
+                amplitude1, amplitude2 = w[AMP1, lane], w[AMP2, lane]
+                w[AMP1, lane] = _maximum(amplitude1, a1) if in_tail else amplitude1
+                w[AMP2, lane] = _maximum(amplitude2, a2) if in_tail else amplitude2
+                # Upward zero crossing of q1, interpolated linearly within the step
+                # (computed for every lane, kept where it happened: no branch).
+                crossed = (t_step >= w[SETTLE_FIRST, lane]) & (previous < 0.0) & (q1 >= 0.0)
+                fraction = previous / (previous - q1)
+                when = min(h * t_step, w[T_END, lane]) - h * (1.0 - fraction)
+                count = w[COUNT, lane]
+                first_time, last_time = w[FIRST_TIME, lane], w[LAST_TIME, lane]
+                w[FIRST_TIME, lane] = when if crossed & (count == 0.0) else first_time
+                w[LAST_TIME, lane] = when if crossed else last_time
+                w[COUNT, lane] = count + 1.0 if crossed else count
+            if alive == 0:
+                break
+
+        for lane in range(width):
+            g = start + lane
+            steps = int(w[N_STEPS, lane])
+            window = int(w[WINDOW, lane])
+            envelope_out[window, g] = w[CURRENT, lane]
+            q1, q2 = w[Q1, lane], w[Q2, lane]
+            # The numpy observers keep seeing this frozen state for the steps
+            # step+1 .. last_step of the batch: add it to the windows they fall in...
+            frozen = _maximum(abs(q1), abs(q2))
+            later = step + 1
+            while later <= last_step:
+                window = min((later - 1) * n_windows // steps, n_windows - 1)
+                envelope_out[window, g] = _maximum(envelope_out[window, g], frozen)
+                if window == n_windows - 1:
+                    break
+                later = int(_next_boundary(window, steps, n_windows))
+            # ...and to the tail maxima when any of those steps is in the tail.
+            if max(step + 1, tail_first[g]) <= last_step:
+                w[AMP1, lane] = _maximum(w[AMP1, lane], abs(q1))
+                w[AMP2, lane] = _maximum(w[AMP2, lane], abs(q2))
+            y_out[0, g], y_out[1, g], y_out[2, g], y_out[3, g] = q1, q2, w[V1, lane], w[V2, lane]
+            escape_out[g] = w[ESCAPE, lane]
+            amplitude_out[0, g], amplitude_out[1, g] = w[AMP1, lane], w[AMP2, lane]
+            count_out[g] = int(w[COUNT, lane])
+            first_out[g], last_out[g] = w[FIRST_TIME, lane], w[LAST_TIME, lane]
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+def _kernel_cubic(
+    y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+    y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
+):  # fmt: skip
+    """The fused loop for the cubic model (see ``_integrate``)."""
+    _integrate(
+        False, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+        y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+def _kernel_exact(
+    y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+    y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
+):  # fmt: skip
+    """The fused loop for the exact (trigonometric) model (see ``_integrate``)."""
+    _integrate(
+        True, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+        y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
+    )  # fmt: skip
+
+
+KERNELS = {"cubic": _kernel_cubic, "exact": _kernel_exact}
+assert set(KERNELS) == set(MODELS), "every model of pipeline.model needs a compiled kernel"
+
+
+def numba_engine(
+    model_name: str,
+    params: Parameters,
+    y0: np.ndarray,
+    schedule: Schedule,
+    request: ObservationRequest,
+    recorder: Recorder | None = None,
+) -> dict[str, np.ndarray]:
+    """The numpy engine's observations (``pipeline.engines.numpy_engine``) from the
+    compiled kernel. Recording a trajectory is left to the numpy engine."""
+    if recorder is not None:
+        raise ValueError("the numba engine does not record trajectories; use the numpy engine")
+    if model_name not in KERNELS:
+        raise ValueError(f"unknown model {model_name!r}; allowed: {sorted(KERNELS)}")
+    y0 = np.ascontiguousarray(y0, dtype=np.float64)
+    n = y0.shape[1]
+    n_windows = int(request.n_windows)
+    if n_windows < 1:
+        raise ValueError(f"n_windows must be at least 1, got {n_windows}")
+    n_steps = np.ascontiguousarray(schedule.n_steps, dtype=np.int64)
+    if n and n_steps.min() < 1:
+        raise ValueError("every trajectory needs at least one step")
+    prm = np.ascontiguousarray(np.stack([params.lam, params.mu, params.c, params.kappa, params.beta, params.gamma]))
+    y = np.empty((4, n))
+    escape_time = np.empty(n)
+    envelope = np.zeros((n_windows, n))
+    amplitude = np.empty((2, n))
+    count = np.empty(n, dtype=np.int64)
+    first_time = np.empty(n)
+    last_time = np.empty(n)
+    KERNELS[model_name](
+        y0,
+        prm,
+        np.ascontiguousarray(schedule.dt, dtype=np.float64),
+        n_steps,
+        _first_step_at(schedule, 1.0 - request.tail_fraction),
+        _first_step_at(schedule, request.settle_fraction),
+        TABLEAU_A,
+        TABLEAU_B,
+        float(request.escape_radius),
+        n_windows,
+        int(n_steps.max()) if n else 0,
+        y,
+        escape_time,
+        envelope,
+        amplitude,
+        count,
+        first_time,
+        last_time,
+    )
+    # As observers.ZeroCrossings.result.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        period = np.where(count >= 2, (last_time - first_time) / np.maximum(count - 1, 1), np.nan)
+    return {
+        "y": y,
+        "escape_time": escape_time,
+        "envelope": envelope,
+        "amplitude_q1": amplitude[0],
+        "amplitude_q2": amplitude[1],
+        "period": period,
+        "crossings": count,
+    }
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) both kernels on a tiny batch."""
+    params = Parameters.batch(n=2)
+    y0 = initial_state(2, PAPER_INITIAL["q1_0"], PAPER_INITIAL["q2_0"])
+    schedule = Schedule.from_step(1.0, 0.1)
+    schedule = Schedule(np.full(2, schedule.dt[0]), np.full(2, schedule.n_steps[0]))
+    request = ObservationRequest(n_windows=4, tail_fraction=0.1, settle_fraction=0.5, escape_radius=2.5)
+    for model_name in KERNELS:
+        numba_engine(model_name, params, y0, schedule, request)
