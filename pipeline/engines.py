@@ -49,6 +49,7 @@ def numpy_engine(
     recorder: Recorder | None = None,
 ) -> dict[str, np.ndarray]:
     """The reference engine: numpy RK4 with the observers of ``pipeline.observers``."""
+    schedule = schedule.for_batch(y0.shape[1])
     envelope = Envelope(request.n_windows)
     tail = TailMaximum(request.tail_fraction)
     crossings = ZeroCrossings(request.settle_fraction)

@@ -53,8 +53,9 @@ import numpy as np
 from pipeline.linear import eigenvalues, flutter_load, jacobian
 from pipeline.model import MODELS, PARAMETER_NAMES, Parameters, derivative
 
-#: Base step (rad for q, rad / sqrt(c) * sqrt(c) = rad/s for v after scaling) of the
-#: finite-difference derivative forms; halved FD_LEVELS - 1 times and extrapolated.
+#: Base step of the finite-difference derivative forms: rad along q, FD_STEP sqrt(c)
+#: rad/s along v (the rates scale with the time scale); halved FD_LEVELS - 1 times and
+#: Richardson-extrapolated.
 FD_STEP = 1e-2
 #: Levels of the Richardson table of the finite-difference forms (error O(h^(2 levels))).
 FD_LEVELS = 3

@@ -47,6 +47,13 @@ class Schedule:
         """True when every trajectory shares one step and one step count."""
         return bool(np.all(self.dt == self.dt[0]) and np.all(self.n_steps == self.n_steps[0]))
 
+    def for_batch(self, n: int) -> Schedule:
+        """This schedule broadcast to n trajectories (a scalar schedule serves all)."""
+        if self.dt.shape == (n,) and self.n_steps.shape == (n,):
+            return self
+        dt, n_steps = np.broadcast_to(self.dt, (n,)), np.broadcast_to(self.n_steps, (n,))
+        return Schedule(np.ascontiguousarray(dt), np.ascontiguousarray(n_steps))
+
     def take(self, index: np.ndarray | slice) -> Schedule:
         return Schedule(np.ascontiguousarray(self.dt[index]), np.ascontiguousarray(self.n_steps[index]))
 
@@ -120,6 +127,7 @@ def integrate(
         raise ValueError(f"unknown model {model_name!r}; allowed: {sorted(MODELS)}")
     y = np.array(y0, dtype=np.float64, order="C", copy=True)
     n = y.shape[1]
+    schedule = schedule.for_batch(n)
     escape_time = np.full(n, np.nan)
     dt = schedule.dt
     uniform = schedule.uniform

@@ -1,0 +1,12 @@
+# The damping distribution: beta = mu2 / mu1 from 1e-2 to 1e2 (log) against load, at
+# a small damping mu = 0.05. As mu -> 0 the flutter load tends to lam_0(beta), which
+# differs from the undamped load 7/2 - sqrt 2 (Ziegler's paradox) and depends on
+# where the damping sits; `python -m pipeline boundary --beta ... --limit` gives it.
+study: beta_lambda
+description: "Stability map over damping ratio beta and load lam at mu = 0.05"
+grid:
+  beta: {start: 0.01, stop: 100.0, num: 33, scale: log}
+  lam: {start: 0.3, stop: 3.0, num: 55}
+parameters: {mu: 0.05}
+solver: {t_end: 800, t_max: 3200}
+run: {chunk_size: 384, n_jobs: 2}
