@@ -35,6 +35,7 @@ from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm, Normalize
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
+from matplotlib.patheffects import Normal, Stroke
 
 from pipeline.classify import LABELS
 from pipeline.linear import flutter_load, vanishing_damping_load
@@ -79,12 +80,28 @@ AXIS_LABELS: dict[str, str] = {
 
 #: Short symbols (titles, legends) and units of the axis names.
 SYMBOLS: dict[str, str] = {
-    "lam": "λ", "mu": "μ", "c": "c", "kappa": "κ", "beta": "β", "gamma": "γ",
-    "q1_0": "q₁(0)", "q2_0": "q₂(0)", "v1_0": "q₁'(0)", "v2_0": "q₂'(0)",
+    "lam": "λ",
+    "mu": "μ",
+    "c": "c",
+    "kappa": "κ",
+    "beta": "β",
+    "gamma": "γ",
+    "q1_0": "q₁(0)",
+    "q2_0": "q₂(0)",
+    "v1_0": "q₁'(0)",
+    "v2_0": "q₂'(0)",
 }
 UNITS: dict[str, str] = {
-    "lam": "", "mu": "1/s", "c": "1/s²", "kappa": "", "beta": "", "gamma": "1/s²",
-    "q1_0": "rad", "q2_0": "rad", "v1_0": "rad/s", "v2_0": "rad/s",
+    "lam": "",
+    "mu": "1/s",
+    "c": "1/s²",
+    "kappa": "",
+    "beta": "",
+    "gamma": "1/s²",
+    "q1_0": "rad",
+    "q2_0": "rad",
+    "v1_0": "rad/s",
+    "v2_0": "rad/s",
 }
 
 #: Resolution of the linear theory drawn over the maps (data, not literals in code).
@@ -113,9 +130,12 @@ _DOMAIN: dict[str, tuple[float, bool]] = {
 SAVE_FORMATS: tuple[str, ...] = ("png", "svg", "pdf")
 SAVE_DPI = 120
 FIGSIZE = (9.0, 5.5)
-BOUNDARY_STYLE = {"color": "black", "linewidth": 2.2}
-UNDAMPED_STYLE = {"color": "black", "linewidth": 1.4, "linestyle": (0, (6, 3))}
-VANISHING_STYLE = {"color": "#555555", "linewidth": 1.4, "linestyle": (0, (2, 2))}
+_HALO = [Stroke(linewidth=3.6, foreground="white", alpha=0.7), Normal()]  # readable on any cell colour
+BOUNDARY_STYLE = {"color": "black", "linewidth": 2.2, "path_effects": _HALO}
+UNDAMPED_STYLE = {"color": "black", "linewidth": 1.4, "linestyle": (0, (6, 3)), "path_effects": _HALO}
+VANISHING_STYLE = {"color": "black", "linewidth": 1.4, "linestyle": (0, (1.5, 1.5)), "path_effects": _HALO}
+#: Colours of the finite-mu curves of the damping chart (Paul Tol's muted, unlike any label colour).
+CURVE_COLOURS = ("#332288", "#882255", "#999933", "#44AA99", "#AA4499", "#661100")
 MASKED_COLOUR = "#EEEEEE"
 
 
@@ -167,7 +187,9 @@ def _title(kind: str, frame: pd.DataFrame, axes: list[str], fixed: dict[str, flo
     model = models[0] if models else "unknown"
     initial = ", ".join(_quantity(n, fixed[n]) for n in INITIAL_NAMES if n not in axes)
     params = ", ".join(_quantity(n, fixed[n]) for n in PARAMETER_NAMES if n not in axes)
-    lines = [f"{kind}: {model} model" + (f", initial {initial}" if initial else "")]
+    lines = [f"{kind}: {model} model"]
+    if initial:
+        lines.append(f"initial {initial}")
     if params:
         lines.append(f"fixed {params}")
     if notes:
@@ -278,10 +300,19 @@ def _plane(frame: pd.DataFrame, x: str | None, y: str | None) -> _Plane:
     yv = np.sort(sub[y].unique())
     xlog, ylog = _spacing_log(xv), _spacing_log(yv)
     return _Plane(
-        frame=sub, x=x, y=y, xv=xv, yv=yv,
-        xe=_edges(xv, xlog), ye=_edges(yv, ylog), xlog=xlog, ylog=ylog,
-        ix=np.searchsorted(xv, sub[x].to_numpy()), iy=np.searchsorted(yv, sub[y].to_numpy()),
-        fixed=_fixed(sub, [x, y]), notes=notes,
+        frame=sub,
+        x=x,
+        y=y,
+        xv=xv,
+        yv=yv,
+        xe=_edges(xv, xlog),
+        ye=_edges(yv, ylog),
+        xlog=xlog,
+        ylog=ylog,
+        ix=np.searchsorted(xv, sub[x].to_numpy()),
+        iy=np.searchsorted(yv, sub[y].to_numpy()),
+        fixed=_fixed(sub, [x, y]),
+        notes=notes,
     )
 
 
@@ -369,11 +400,22 @@ def _references(ax, plane: _Plane) -> None:
     log = plane.ylog if lam_on_x else plane.xlog
     varies = other in PARAMETER_NAMES and other != "mu"
     specs = (
-        ("undamped_load", "undamped", UNDAMPED_STYLE, FINE["line_points"],
-         lambda over: flutter_load(**_linear_kwargs(plane.fixed, mu=0.0, **over))),
-        ("vanishing_damping_limit", "vanishing damping", VANISHING_STYLE, FINE["reference_points"],
-         lambda over: vanishing_damping_load(**{k: v for k, v in _linear_kwargs(plane.fixed, **over).items()
-                                               if k != "mu"})),
+        (
+            "undamped_load",
+            "undamped",
+            UNDAMPED_STYLE,
+            FINE["line_points"],
+            lambda over: flutter_load(**_linear_kwargs(plane.fixed, mu=0.0, **over)),
+        ),
+        (
+            "vanishing_damping_limit",
+            "vanishing damping",
+            VANISHING_STYLE,
+            FINE["reference_points"],
+            lambda over: vanishing_damping_load(
+                **{k: v for k, v in _linear_kwargs(plane.fixed, **over).items() if k != "mu"}
+            ),
+        ),
     )
     for gid, name, style, n, compute in specs:
         if varies:
@@ -381,7 +423,16 @@ def _references(ax, plane: _Plane) -> None:
             values = np.asarray(compute({other: points}), dtype=float)
             finite = values[np.isfinite(values)]
             if finite.size and np.ptp(finite) > 1e-9 * max(1.0, np.abs(finite).max()):
-                _curve(ax, lam_on_x, values, points, gid=gid, label=f"{name} λ({SYMBOLS[other]})", zorder=4, **style)
+                _curve(
+                    ax,
+                    lam_on_x,
+                    values,
+                    points,
+                    gid=gid,
+                    label=f"{name} λ({SYMBOLS[other]})",
+                    zorder=4,
+                    **style,
+                )
                 continue
             value = float(finite[0]) if finite.size else np.nan
         else:
@@ -400,9 +451,19 @@ def _paper_markers(ax, plane: _Plane) -> None:
     for lam, mu, label, marker in PAPER_CASES:
         px, py = (lam, mu) if plane.x == "lam" else (mu, lam)
         if plane.xlim[0] <= px <= plane.xlim[1] and plane.ylim[0] <= py <= plane.ylim[1]:
-            ax.plot([px], [py], linestyle="none", marker=marker, markersize=13 if marker == "*" else 9,
-                    markerfacecolor="white", markeredgecolor="black", markeredgewidth=1.5,
-                    gid="paper_case", label=label, zorder=6)
+            ax.plot(
+                [px],
+                [py],
+                linestyle="none",
+                marker=marker,
+                markersize=13 if marker == "*" else 9,
+                markerfacecolor="white",
+                markeredgecolor="black",
+                markeredgewidth=1.5,
+                gid="paper_case",
+                label=label,
+                zorder=6,
+            )
 
 
 def _inferred(ax, plane: _Plane) -> bool:
@@ -414,8 +475,17 @@ def _inferred(ax, plane: _Plane) -> bool:
         Rectangle((plane.xe[i], plane.ye[j]), plane.xe[i + 1] - plane.xe[i], plane.ye[j + 1] - plane.ye[j])
         for i, j in zip(plane.ix[mask], plane.iy[mask], strict=True)
     ]
-    ax.add_collection(PatchCollection(rects, facecolor="none", edgecolor=(0, 0, 0, 0.35), linewidth=0,
-                                      hatch="///", gid="inferred", zorder=3))
+    ax.add_collection(
+        PatchCollection(
+            rects,
+            facecolor="none",
+            edgecolor=(0, 0, 0, 0.35),
+            linewidth=0,
+            hatch="///",
+            gid="inferred",
+            zorder=3,
+        )
+    )
     return True
 
 
@@ -427,8 +497,14 @@ def _label_codes(labels: pd.Series) -> np.ndarray:
 
 def _legend(ax, extra: list, **kwargs) -> None:
     handles, _ = ax.get_legend_handles_labels()
-    ax.legend(handles=extra + handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0,
-              fontsize="small", **kwargs)
+    ax.legend(
+        handles=extra + handles,
+        loc="upper left",
+        bbox_to_anchor=(1.02, 1.0),
+        borderaxespad=0.0,
+        fontsize="small",
+        **kwargs,
+    )
 
 
 # --------------------------------------------------------------------------- maps
@@ -443,8 +519,16 @@ def stability_map(frame: pd.DataFrame, x: str | None = None, y: str | None = Non
     codes = _label_codes(plane.frame["label"])
     cmap = ListedColormap([LABEL_COLOURS[name] for name in LABELS])
     norm = BoundaryNorm(np.arange(len(LABELS) + 1) - 0.5, len(LABELS))
-    ax.pcolormesh(plane.xe, plane.ye, plane.grid(codes), cmap=cmap, norm=norm, shading="flat",
-                  edgecolors="face", gid="labels")
+    ax.pcolormesh(
+        plane.xe,
+        plane.ye,
+        plane.grid(codes),
+        cmap=cmap,
+        norm=norm,
+        shading="flat",
+        edgecolors="face",
+        gid="labels",
+    )
     present = [name for i, name in enumerate(LABELS) if np.any(codes == i)]
     patches = [Patch(facecolor=LABEL_COLOURS[name], edgecolor="0.3", label=name) for name in present]
     if _inferred(ax, plane):
@@ -454,8 +538,9 @@ def stability_map(frame: pd.DataFrame, x: str | None = None, y: str | None = Non
     _paper_markers(ax, plane)
     _frame_axes(ax, plane)
     _legend(ax, patches)
-    ax.set_title(_title("Stability map", plane.frame, [plane.x, plane.y], plane.fixed, plane.notes),
-                 fontsize="medium")
+    ax.set_title(
+        _title("Stability map", plane.frame, [plane.x, plane.y], plane.fixed, plane.notes), fontsize="medium"
+    )
     return fig
 
 
@@ -469,8 +554,15 @@ def amplitude_map(frame: pd.DataFrame, x: str | None = None, y: str | None = Non
     amplitude = np.fmax(sub["amplitude_q1"].to_numpy(float), sub["amplitude_q2"].to_numpy(float))
     values = np.where(cycle & np.isfinite(amplitude), amplitude, np.nan)
     background = ListedColormap([MASKED_COLOUR])
-    ax.pcolormesh(plane.xe, plane.ye, plane.grid(np.zeros(len(sub))), cmap=background, shading="flat",
-                  edgecolors="face", gid="no_limit_cycle")
+    ax.pcolormesh(
+        plane.xe,
+        plane.ye,
+        plane.grid(np.zeros(len(sub))),
+        cmap=background,
+        shading="flat",
+        edgecolors="face",
+        gid="no_limit_cycle",
+    )
     finite = values[np.isfinite(values)]
     if finite.size and finite.min() > 0 and finite.max() / finite.min() > 100:
         norm = LogNorm(finite.min(), finite.max())
@@ -478,17 +570,31 @@ def amplitude_map(frame: pd.DataFrame, x: str | None = None, y: str | None = Non
         norm = Normalize(finite.min(), finite.max() if finite.max() > finite.min() else finite.min() + 1e-12)
     else:
         norm = Normalize(0.0, 1.0)
-    mesh = ax.pcolormesh(plane.xe, plane.ye, plane.grid(values), cmap="viridis", norm=norm, shading="flat",
-                         edgecolors="face", gid="amplitude")
+    mesh = ax.pcolormesh(
+        plane.xe,
+        plane.ye,
+        plane.grid(values),
+        cmap="viridis",
+        norm=norm,
+        shading="flat",
+        edgecolors="face",
+        gid="amplitude",
+    )
     fig.colorbar(mesh, ax=ax, label=AXIS_LABELS["limit_cycle_amplitude"], location="right")
     _boundary(ax, plane)
     _frame_axes(ax, plane)
     extra = [Patch(facecolor=MASKED_COLOUR, edgecolor="0.3", label="no limit cycle")]
     handles, _ = ax.get_legend_handles_labels()
-    ax.legend(handles=extra + handles, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncols=3,
-              fontsize="small", borderaxespad=0.0)
-    notes = plane.notes + ([] if finite.size else ["no limit cycles in this plane"])
-    ax.set_title(_title("Limit-cycle amplitude", sub, [plane.x, plane.y], plane.fixed, notes), fontsize="medium")
+    ax.legend(
+        handles=extra + handles,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.13),
+        ncols=3,
+        fontsize="small",
+        borderaxespad=0.0,
+    )
+    title = _title("Limit-cycle amplitude", sub, [plane.x, plane.y], plane.fixed, plane.notes)
+    ax.set_title(title + ("" if finite.size else "\n(no limit cycles in this plane)"), fontsize="medium")
     return fig
 
 
@@ -500,7 +606,9 @@ def _line_view(frame: pd.DataFrame, axis: str) -> tuple[pd.DataFrame, dict[str, 
         raise ValueError(f"axis must be one of {', '.join(AXIS_NAMES)}, got {axis!r}")
     swept = swept_axes(frame)
     if axis not in swept:
-        raise ValueError(f"axis {axis!r} is not swept in this table; swept axes: {', '.join(swept) or 'none'}")
+        raise ValueError(
+            f"axis {axis!r} is not swept in this table; swept axes: {', '.join(swept) or 'none'}"
+        )
     sub, notes = _select(frame, [axis])
     sub = sub.sort_values(axis, kind="stable")
     return sub, _fixed(sub, [axis]), notes
@@ -513,8 +621,15 @@ def _flutter_marks(ax, axis: str, fixed: dict[str, float], values: np.ndarray) -
     if axis == "lam":
         lam_cr = float(flutter_load(**_linear_kwargs(fixed))[0])
         if np.isfinite(lam_cr):
-            ax.axvline(lam_cr, color="black", linewidth=1.5, linestyle="--", gid="flutter_load",
-                       label=f"linear flutter load λ = {lam_cr:.4g}", zorder=4)
+            ax.axvline(
+                lam_cr,
+                color="black",
+                linewidth=1.5,
+                linestyle="--",
+                gid="flutter_load",
+                label=f"linear flutter load λ = {lam_cr:.4g}",
+                zorder=4,
+            )
         return
     if axis not in PARAMETER_NAMES:
         return
@@ -524,50 +639,63 @@ def _flutter_marks(ax, axis: str, fixed: dict[str, float], values: np.ndarray) -
         return
     excess = flutter_load(**_linear_kwargs(fixed, **{axis: points})) - fixed["lam"]
     label = f"linear flutter boundary (λ_cr = {fixed['lam']:.4g})"
-    for i in np.flatnonzero(np.isfinite(excess[:-1]) & np.isfinite(excess[1:]) & (np.sign(excess[:-1])
-                                                                                  != np.sign(excess[1:]))):
+    for i in np.flatnonzero(
+        np.isfinite(excess[:-1]) & np.isfinite(excess[1:]) & (np.sign(excess[:-1]) != np.sign(excess[1:]))
+    ):
         t = excess[i] / (excess[i] - excess[i + 1])
         at = points[i] + t * (points[i + 1] - points[i])
-        ax.axvline(at, color="black", linewidth=1.5, linestyle="--", gid="flutter_load", label=label, zorder=4)
+        ax.axvline(
+            at, color="black", linewidth=1.5, linestyle="--", gid="flutter_load", label=label, zorder=4
+        )
         label = "_nolegend_"
 
 
 def _hopf_curves(ax, sub: pd.DataFrame, fixed: dict[str, float]) -> None:
-    """Hopf normal-form prediction amp ~ sqrt(lam - lam_cr) over the plotted lam range,
-    skipped silently if pipeline.hopf is unavailable or declines (ValueError)."""
+    """Hopf normal-form prediction amp ~ sqrt(lam - lam_cr) from lam_cr to the largest
+    plotted lam, skipped silently if pipeline.hopf is unavailable or declines
+    (ValueError), and where it predicts no stable cycle (NaN amplitudes)."""
     if not fixed["mu"] > 0:
         return
     try:
         from pipeline.hopf import hopf_point
 
         models = _models(sub)
-        point = hopf_point(fixed["mu"], fixed["c"], fixed["kappa"], fixed["beta"], fixed["gamma"],
-                           models[0] if models else "cubic")
+        point = hopf_point(
+            fixed["mu"],
+            fixed["c"],
+            fixed["kappa"],
+            fixed["beta"],
+            fixed["gamma"],
+            models[0] if models else "cubic",
+        )
         lam_cr = float(point.lam_cr)
     except (ImportError, ValueError):
         return
     if not np.isfinite(lam_cr):
         return
-    lam = sub["lam"].to_numpy(float)
-    fine = np.linspace(min(lam.min(), lam_cr), lam.max(), FINE["line_points"])
+    lam_max = float(sub["lam"].max())
+    if not lam_max > lam_cr:
+        return
+    fine = np.linspace(lam_cr, lam_max, FINE["line_points"])
+    try:
+        amps = np.broadcast_to(np.asarray(point.predicted_amplitude(fine), dtype=float), (2, fine.size))
+    except ValueError:
+        return
     kind = str(getattr(point, "type", "")).split(".")[-1].lower()
-    drawn = False
-    for side in (fine[fine > lam_cr], fine[fine < lam_cr]):
-        if side.size < 2:
-            continue
-        try:
-            amps = np.array([point.predicted_amplitude(v) for v in side], dtype=float)  # (n, 2)
-        except ValueError:
-            continue
-        for column, name, style in ((0, "q₁", "-"), (1, "q₂", ":")):
-            curve = amps[:, column]
-            ok = np.isfinite(curve) & (curve > 0)
-            if ok.sum() < 2:
-                continue
-            label = f"Hopf prediction {name}" + (f" ({kind})" if kind else "")
-            ax.plot(side[ok], curve[ok], color="#333333", linewidth=1.3, linestyle=style, gid="hopf_prediction",
-                    label="_nolegend_" if drawn else label, zorder=3)
-        drawn = True
+    for curve, name, style in ((amps[0], "q₁", "-"), (amps[1], "q₂", ":")):
+        ok = np.isfinite(curve)
+        if ok.sum() < 2:
+            continue  # NaN: no stable cycle predicted (subcritical or degenerate)
+        ax.plot(
+            fine[ok],
+            curve[ok],
+            color="#333333",
+            linewidth=1.3,
+            linestyle=style,
+            gid="hopf_prediction",
+            label=f"Hopf prediction {name}" + (f" ({kind})" if kind else ""),
+            zorder=3,
+        )
 
 
 def _label_patches(labels: pd.Series) -> list[Patch]:
@@ -579,7 +707,9 @@ def _colours(labels: pd.Series) -> list[str]:
     return [LABEL_COLOURS.get(str(v), "#000000") for v in labels]
 
 
-def bifurcation_chart(frame: pd.DataFrame, axis: str = "lam", hopf: bool = True, log_y: bool | None = None) -> Figure:
+def bifurcation_chart(
+    frame: pd.DataFrame, axis: str = "lam", hopf: bool = True, log_y: bool | None = None
+) -> Figure:
     """amplitude_q1 and amplitude_q2 against one swept axis (rows at the first value of
     any other swept axis), points coloured by label, with the linear flutter load and,
     if ``hopf`` and pipeline.hopf is available and mu > 0, the Hopf amplitude curves.
@@ -589,11 +719,20 @@ def bifurcation_chart(frame: pd.DataFrame, axis: str = "lam", hopf: bool = True,
     xs = sub[axis].to_numpy(float)
     colours = np.array(_colours(sub["label"]), dtype=object)
     spans = []
-    for column, marker, name in (("amplitude_q1", "o", "q₁"), ("amplitude_q2", "s", "q₂")):
+    for column, marker in (("amplitude_q1", "o"), ("amplitude_q2", "s")):
         amp = sub[column].to_numpy(float)
         ok = np.isfinite(amp)
-        ax.scatter(xs[ok], amp[ok], c=list(colours[ok]), marker=marker, s=36, edgecolors="black", linewidths=0.6,
-                   gid=f"measured_{column[-2:]}", zorder=5)
+        ax.scatter(
+            xs[ok],
+            amp[ok],
+            c=list(colours[ok]),
+            marker=marker,
+            s=36,
+            edgecolors="black",
+            linewidths=0.6,
+            gid=f"measured_{column[-2:]}",
+            zorder=5,
+        )
         spans.append(amp[ok & (amp > 0)])
     _flutter_marks(ax, axis, fixed, xs)
     if hopf and axis == "lam":
@@ -607,8 +746,18 @@ def bifurcation_chart(frame: pd.DataFrame, axis: str = "lam", hopf: bool = True,
         ax.set_xscale("log")
     ax.set_xlabel(AXIS_LABELS.get(axis, axis))
     ax.set_ylabel(AXIS_LABELS["amplitude"])
-    markers = [Line2D([], [], linestyle="none", marker=m, markerfacecolor="white", markeredgecolor="black",
-                      label=f"measured max |{n}|") for m, n in (("o", "q₁"), ("s", "q₂"))]
+    markers = [
+        Line2D(
+            [],
+            [],
+            linestyle="none",
+            marker=m,
+            markerfacecolor="white",
+            markeredgecolor="black",
+            label=f"measured max |{n}|",
+        )
+        for m, n in (("o", "q₁"), ("s", "q₂"))
+    ]
     _legend(ax, _label_patches(sub["label"]) + markers)
     ax.set_title(_title("Bifurcation chart", sub, [axis], fixed, notes), fontsize="medium")
     return fig
@@ -625,17 +774,42 @@ def growth_rate_chart(frame: pd.DataFrame, axis: str = "lam") -> Figure:
     ok = np.isfinite(rate)
     colours = np.array(_colours(sub["label"]), dtype=object)
     ax.axhline(0.0, color="0.6", linewidth=0.8, zorder=1)
-    ax.plot(xs, abscissa, color="black", linewidth=1.5, marker="x", markersize=5, gid="linear_abscissa",
-            label="linear spectral abscissa", zorder=3)
-    ax.scatter(xs[ok], rate[ok], c=list(colours[ok]), marker="o", s=40, edgecolors="black", linewidths=0.6,
-               gid="growth_rate", zorder=5)
+    ax.plot(
+        xs,
+        abscissa,
+        color="black",
+        linewidth=1.5,
+        marker="x",
+        markersize=5,
+        gid="linear_abscissa",
+        label="linear spectral abscissa",
+        zorder=3,
+    )
+    ax.scatter(
+        xs[ok],
+        rate[ok],
+        c=list(colours[ok]),
+        marker="o",
+        s=40,
+        edgecolors="black",
+        linewidths=0.6,
+        gid="growth_rate",
+        zorder=5,
+    )
     _flutter_marks(ax, axis, fixed, xs)
     if _spacing_log(np.unique(xs)):
         ax.set_xscale("log")
     ax.set_xlabel(AXIS_LABELS.get(axis, axis))
     ax.set_ylabel(AXIS_LABELS["rate"])
-    measured = Line2D([], [], linestyle="none", marker="o", markerfacecolor="white", markeredgecolor="black",
-                      label="measured envelope growth rate")
+    measured = Line2D(
+        [],
+        [],
+        linestyle="none",
+        marker="o",
+        markerfacecolor="white",
+        markeredgecolor="black",
+        label="measured envelope growth rate",
+    )
     _legend(ax, _label_patches(sub["label"]) + [measured])
     ax.set_title(_title("Growth rate vs linear theory", sub, [axis], fixed, notes), fontsize="medium")
     return fig
@@ -653,7 +827,9 @@ def damping_distribution_chart(
     beta = np.asarray(beta, dtype=float)
     lam_0 = np.asarray(lam_0, dtype=float)
     if beta.ndim != 1 or beta.shape != lam_0.shape or beta.size < 2:
-        raise ValueError(f"beta and lam_0 must be 1-d arrays of one length >= 2, got {beta.shape} and {lam_0.shape}")
+        raise ValueError(
+            f"beta and lam_0 must be 1-d arrays of one length >= 2, got {beta.shape} and {lam_0.shape}"
+        )
     if np.any(beta <= 0):
         raise ValueError("beta must be positive for a log axis")
     order = np.argsort(beta)
@@ -661,25 +837,56 @@ def damping_distribution_chart(
     undamped = float(lam_undamped)
     fig, ax = _new_axes()
     ax.set_xscale("log")
-    ax.fill_between(beta, lam_0, undamped, where=lam_0 < undamped, interpolate=True, color=LABEL_COLOURS["flutter"],
-                    alpha=0.25, linewidth=0, gid="destabilising", label="damping destabilises (λ₀ < undamped)")
-    ax.fill_between(beta, lam_0, undamped, where=lam_0 > undamped, interpolate=True, color=LABEL_COLOURS["stable"],
-                    alpha=0.25, linewidth=0, gid="stabilising", label="damping stabilises (λ₀ > undamped)")
-    ax.axhline(undamped, gid="undamped_load", label=f"undamped λ = {undamped:.4g}", **UNDAMPED_STYLE)
-    ax.plot(beta, lam_0, color="black", linewidth=2.0, gid="vanishing_damping_limit",
-            label="vanishing-damping limit λ₀(β)")
+    for where, colour, gid, label in (
+        (lam_0 < undamped, LABEL_COLOURS["flutter"], "destabilising", "damping destabilises (λ₀ < undamped)"),
+        (lam_0 > undamped, LABEL_COLOURS["stable"], "stabilising", "damping stabilises (λ₀ > undamped)"),
+    ):
+        if where.any():
+            ax.fill_between(
+                beta,
+                lam_0,
+                undamped,
+                where=where,
+                interpolate=True,
+                color=colour,
+                alpha=0.25,
+                linewidth=0,
+                gid=gid,
+                label=label,
+            )
+    ax.axhline(
+        undamped,
+        gid="undamped_load",
+        label=f"undamped λ = {undamped:.4g}",
+        **{k: v for k, v in UNDAMPED_STYLE.items() if k != "path_effects"},
+    )
+    ax.plot(
+        beta,
+        lam_0,
+        color="black",
+        linewidth=2.0,
+        gid="vanishing_damping_limit",
+        label="vanishing-damping limit λ₀(β)",
+    )
     for i, (mu, curve) in enumerate(sorted((mu_curves or {}).items())):
         curve = np.asarray(curve, dtype=float)
         if curve.shape != order.shape:
             raise ValueError(f"mu_curves[{mu!r}] has shape {curve.shape}, beta has {order.shape}")
-        ax.plot(beta, curve[order], linewidth=1.2, color=f"C{i}", gid="finite_mu_boundary",
-                label=f"flutter boundary at μ = {mu:g} 1/s")
+        ax.plot(
+            beta,
+            curve[order],
+            linewidth=1.3,
+            color=CURVE_COLOURS[i % len(CURVE_COLOURS)],
+            gid="finite_mu_boundary",
+            label=f"flutter boundary at μ = {mu:g} 1/s",
+        )
     ax.set_xlim(beta[0], beta[-1])
     ax.set_xlabel(AXIS_LABELS["beta"])
     ax.set_ylabel(AXIS_LABELS["lam_0"])
     _legend(ax, [])
-    ax.set_title("Damping distribution: vanishing-damping flutter load λ₀(β) vs the undamped load",
-                 fontsize="medium")
+    ax.set_title(
+        "Damping distribution: vanishing-damping flutter load λ₀(β) vs the undamped load", fontsize="medium"
+    )
     return fig
 
 
@@ -692,13 +899,21 @@ def charts_for(frame: pd.DataFrame) -> dict[str, Figure]:
     at the first values of the others (said in its title); none -> {}."""
     swept = swept_axes(frame)
     if len(swept) == 1:
-        return {"bifurcation": bifurcation_chart(frame, axis=swept[0]),
-                "growth": growth_rate_chart(frame, axis=swept[0])}
+        return {
+            "bifurcation": bifurcation_chart(frame, axis=swept[0]),
+            "growth": growth_rate_chart(frame, axis=swept[0]),
+        }
     if len(swept) == 2:
         return {"stability": stability_map(frame), "amplitude": amplitude_map(frame)}
     if len(swept) > 2:
         return {"stability": stability_map(frame)}
     return {}
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def save_figure(fig: Figure, path: str | os.PathLike, fmt: str | None = None) -> Path:
@@ -709,15 +924,20 @@ def save_figure(fig: Figure, path: str | os.PathLike, fmt: str | None = None) ->
     suffix = path.suffix.lstrip(".").lower()
     chosen = (fmt or suffix).lower().lstrip(".")
     if chosen not in SAVE_FORMATS:
-        raise ValueError(f"figure format must be one of {', '.join(SAVE_FORMATS)}, got {chosen or 'none'!r}"
-                         f" (from {'fmt' if fmt else 'the suffix of ' + str(path)})")
+        raise ValueError(
+            f"figure format must be one of {', '.join(SAVE_FORMATS)}, got {chosen or 'none'!r}"
+            f" (from {'fmt' if fmt else 'the suffix of ' + str(path)})"
+        )
     if not suffix:
         path = path.with_name(f"{path.name}.{chosen}")
     elif fmt and suffix != chosen:
-        raise ValueError(f"fmt {chosen!r} contradicts the suffix of {path}; allowed: {', '.join(SAVE_FORMATS)}")
+        raise ValueError(
+            f"fmt {chosen!r} contradicts the suffix of {path}; allowed: {', '.join(SAVE_FORMATS)}"
+        )
     tmp = atomic_path(path)  # creates the parent directories
     try:
         fig.savefig(tmp, format=chosen, dpi=SAVE_DPI)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file ordinary permissions
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)

@@ -1,0 +1,141 @@
+"""Labels from measured features, checked against scipy DOP853 reference runs.
+
+The reference trajectory (DOP853 at rtol 1e-11) is sampled on the RK4 time grid and
+fed through the same observers; its features and label must match the RK4 pipeline's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pipeline.classify import LABEL_MEANINGS, LABELS, Label, Thresholds, classify
+from pipeline.features import fit_envelope
+from pipeline.integrate import Schedule
+from pipeline.model import Parameters, initial_state
+from pipeline.observers import Envelope, TailMaximum, ZeroCrossings
+from pipeline.simulate import AMPLITUDE_TAIL, ENVELOPE_WINDOWS, SolverSettings, run_batch
+from pipeline.timestep import longest_period
+
+SOLVER = SolverSettings(model="cubic", t_end=400.0, t_max=1600.0, dt=None, escape_radius=2.5, engine="numpy")
+
+
+def reference_label(model, lam, mu, t_end, dt, thresholds=Thresholds(), radius=2.5):
+    """Features and label of a DOP853 run sampled every dt up to t_end."""
+    params = Parameters.batch(lam=lam, mu=mu)
+    schedule = Schedule.from_step(t_end, dt).for_batch(1)
+    n = int(schedule.n_steps[0])
+    times = schedule.dt[0] * np.arange(1, n + 1)
+
+    def leaves(_t, y):
+        return radius - max(abs(y[0]), abs(y[1]))
+
+    leaves.terminal = True
+    from scipy.integrate import solve_ivp
+
+    from pipeline.model import MODELS, derivative
+
+    sol = solve_ivp(lambda _t, y: derivative(MODELS[model], params, y.reshape(4, 1)).ravel(), (0, t_end),
+                    [0.01, 0.01, 0, 0], method="DOP853", rtol=1e-11, atol=1e-30, events=leaves, dense_output=True)
+    escape = sol.t_events[0][0] if sol.t_events[0].size else np.nan
+    observers = [Envelope(min(ENVELOPE_WINDOWS, n)), TailMaximum(AMPLITUDE_TAIL), ZeroCrossings(thresholds.settle_fraction)]
+    y0 = initial_state(1, 0.01, 0.01)
+    for observer in observers:
+        observer.start(y0, schedule)
+    frozen = y0[:, 0]
+    for step, t in enumerate(times, start=1):
+        if not np.isfinite(escape) or t < escape:
+            frozen = sol.sol(t)
+        for observer in observers:
+            observer.update(step, np.array([t]), frozen.reshape(4, 1))
+    features = {**observers[1].result(), **observers[2].result(), "escape_time": np.array([escape])}
+    window = schedule.t_end / observers[0].n_windows
+    filled = np.array([observers[0].n_windows if np.isnan(escape) else int(np.ceil(escape / window[0]))])
+    period = np.maximum(longest_period(params), np.nan_to_num(features["period"]))
+    features.update(fit_envelope(observers[0].result()["envelope"], window, period,
+                                 thresholds.settle_fraction, np.clip(filled, 1, None)))
+    return features, classify(features, params.mu, params.c, thresholds)[0]
+
+
+CASES = [
+    # model, lam, mu, expected label: well inside each region
+    ("cubic", 1.0, 0.1, Label.STABLE),  # the paper's stable case
+    ("cubic", 4.0, 2.0, Label.LIMIT_CYCLE),  # the paper's limit cycle
+    ("cubic", 15.0, 0.1, Label.FLUTTER),  # far beyond the boundary: escapes
+    ("cubic", 1.0, 0.0, Label.NEUTRAL),  # undamped, below 7/2 - sqrt 2
+    ("exact", 0.5, 0.0, Label.NEUTRAL),
+    ("exact", 3.0, 0.5, Label.LIMIT_CYCLE),
+    ("cubic", 1.0, 2.0, Label.STABLE),
+]
+
+
+@pytest.mark.parametrize(("model", "lam", "mu", "expected"), CASES)
+def test_label_matches_dop853_reference(model, lam, mu, expected):
+    solver = SolverSettings(**{**SOLVER.__dict__, "model": model})
+    ours = run_batch(Parameters.batch(lam=lam, mu=mu), initial_state(1, 0.01, 0.01), solver, Thresholds())
+    reference, label = reference_label(model, lam, mu, ours["t_end_used"][0], ours["dt"][0])
+    assert label == expected
+    assert ours["label"][0] == str(expected)
+    if expected is Label.FLUTTER:
+        # escape is detected at the end of the RK4 step that left: at most one dt late
+        assert 0 <= ours["escape_time"][0] - reference["escape_time"][0] <= ours["dt"][0]
+    else:
+        for name in ("amplitude_q1", "amplitude_q2", "settled_amplitude"):
+            # equal up to RK4's truncation error at the automatic step (its order is
+            # checked in test_integrate)
+            assert ours[name][0] == pytest.approx(reference[name][0], rel=1e-3), name
+        assert ours["growth_rate"][0] == pytest.approx(reference["growth_rate"][0], rel=1e-3, abs=1e-6)
+        assert ours["period"][0] == pytest.approx(reference["period"][0], rel=1e-5)
+
+
+def _features(**overrides):
+    base = {
+        "escape_time": np.array([np.nan]),
+        "growth_rate": np.array([0.0]),
+        "settled_duration": np.array([200.0]),
+        "initial_amplitude": np.array([0.01]),
+        "settled_amplitude": np.array([1.0]),
+        "envelope_spread": np.array([0.001]),
+    }
+    return base | {k: np.array([v]) for k, v in overrides.items()}
+
+
+@pytest.mark.parametrize(
+    ("overrides", "mu", "expected"),
+    [
+        ({"escape_time": 12.0}, 0.1, Label.FLUTTER),
+        ({"settled_amplitude": 1e-12}, 0.1, Label.STABLE),
+        ({"growth_rate": -0.01, "settled_amplitude": 0.001}, 0.1, Label.STABLE),
+        ({}, 0.1, Label.LIMIT_CYCLE),
+        ({"settled_amplitude": 0.012}, 0.1, Label.UNDETERMINED),  # flat but never shown to attract
+        ({"envelope_spread": 0.3}, 0.1, Label.UNDETERMINED),  # not stationary
+        ({"growth_rate": 0.0015}, 0.1, Label.UNDETERMINED),  # still growing, not resolved
+        ({"settled_amplitude": 0.012}, 0.0, Label.NEUTRAL),
+        ({"growth_rate": 0.02, "settled_amplitude": 0.5}, 0.0, Label.FLUTTER),
+        ({"settled_amplitude": 1.5}, 0.0, Label.FLUTTER),  # grew 150x without damping
+    ],
+)
+def test_rules(overrides, mu, expected):
+    labels = classify(_features(**overrides), np.array([mu]), np.array([1.0]), Thresholds())
+    assert labels[0] is expected
+
+
+def test_thresholds_are_dimensionless_in_c():
+    """Scaling time by sqrt(c) scales growth rates by sqrt(c): labels must not move."""
+    feats = _features(growth_rate=0.0008, settled_amplitude=0.012)
+    scaled = feats | {"growth_rate": feats["growth_rate"] * 2.0, "settled_duration": feats["settled_duration"] / 2}
+    a = classify(feats, np.array([0.0]), np.array([1.0]), Thresholds())
+    b = classify(scaled, np.array([0.0]), np.array([4.0]), Thresholds())
+    assert a[0] is b[0]
+
+
+def test_every_label_has_a_meaning():
+    assert set(LABEL_MEANINGS) == set(Label)
+    assert LABELS == tuple(label.value for label in Label)
+    assert all(label.meaning.endswith(".") or label.meaning.endswith(")") for label in Label)
+
+
+@pytest.mark.parametrize("bad", [{"growth_tol": 0.0}, {"settle_fraction": 1.0}, {"resolve_factor": 1.0},
+                                 {"stationarity_tol": float("nan")}])
+def test_bad_thresholds_are_refused(bad):
+    with pytest.raises(ValueError):
+        Thresholds(**bad)
