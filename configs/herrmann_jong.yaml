@@ -12,7 +12,7 @@ undamped:
     lam: {start: 2.0, stop: 2.2, num: 21}
   parameters: {mu: 0.0}
   initial: {q1_0: 1.0e-14, q2_0: 1.0e-14}
-  solver: {t_end: 300, t_max: 300, dt: 0.05, engine: numpy}
+  solver: {t_end: 300, t_max: 300, dt: 0.05}
   run: {chunk_size: 32}
   output: results/herrmann_jong_undamped.parquet
 damped:
@@ -22,7 +22,7 @@ damped:
     lam: {start: 1.40, stop: 1.53, num: 14}
   parameters: {mu: 0.02}
   initial: {q1_0: 1.0e-3, q2_0: 1.0e-3}
-  solver: {t_end: 3000, t_max: 3000, dt: 0.1, engine: numpy}
+  solver: {t_end: 3000, t_max: 3000, dt: 0.1}
   run: {chunk_size: 32}
   output: results/herrmann_jong_damped.parquet
 tolerance:

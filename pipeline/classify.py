@@ -100,12 +100,12 @@ def classify(features: dict[str, np.ndarray], mu: np.ndarray, c: np.ndarray, thr
     caller extends undetermined runs up to t_max. Rules, first match wins:
 
     1. escaped (left the escape radius or non-finite)                  -> flutter
-    2. settled envelope below decay_ratio x initial amplitude          -> stable
-    3. resolved decay                                                  -> stable
-    4. undamped (mu = 0) with resolved growth, or an envelope beyond
+    2. undamped (mu = 0) with resolved growth, or an envelope beyond
        amplification_limit x its initial amplitude                     -> flutter
        (nothing can make an orbit attract without damping: the equilibrium
        fluttered and only the geometry bounds the motion)
+    3. settled envelope below decay_ratio x initial amplitude          -> stable
+    4. resolved decay                                                  -> stable
     5. undamped, flat (|growth_rate| / sqrt(c) <= growth_tol)          -> neutral
     6. damped, flat, stationary (spread <= stationarity_tol) and moved from its
        initial amplitude by resolve_factor or more (it was attracted)   -> limit_cycle
@@ -129,10 +129,10 @@ def classify(features: dict[str, np.ndarray], mu: np.ndarray, c: np.ndarray, thr
 
     rules = [
         (escaped, Label.FLUTTER),
-        (settled <= thresholds.decay_ratio * initial, Label.STABLE),
-        (fitted & (trend <= -resolved), Label.STABLE),
         (~damped & fitted & (trend >= resolved), Label.FLUTTER),
         (~damped & (ratio >= thresholds.amplification_limit), Label.FLUTTER),
+        (settled <= thresholds.decay_ratio * initial, Label.STABLE),
+        (fitted & (trend <= -resolved), Label.STABLE),
         (~damped & flat, Label.NEUTRAL),
         (damped & flat & stationary & moved, Label.LIMIT_CYCLE),
     ]

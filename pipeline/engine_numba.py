@@ -49,7 +49,12 @@ ESCAPE, AMP1, AMP2, COUNT, FIRST_TIME, LAST_TIME = 18, 19, 20, 21, 22, 23
 # Envelope: running maximum of the current window, its index, and the step at which
 # the lane enters its next window (inf when in the last one).
 CURRENT, WINDOW, BOUNDARY = 24, 25, 26
-FIELDS = 27
+# RK4 stage slopes k_i (dq1, dq2, dv1, dv2); k_0 of q is the state's own velocity.
+K0V1, K0V2 = 27, 28
+K1Q1, K1Q2, K1V1, K1V2 = 29, 30, 31, 32
+K2Q1, K2Q2, K2V1, K2V2 = 33, 34, 35, 36
+K3Q1, K3Q2, K3V1, K3V2 = 37, 38, 39, 40
+FIELDS = 41
 
 if RK4.stages != 4 or any(b == 0.0 for b in RK4.b):
     raise ImportError("engine_numba's fused kernel is written for a 4-stage tableau with non-zero weights")
@@ -60,29 +65,17 @@ for _i, _row in enumerate(RK4.a):
 TABLEAU_B = np.array(RK4.b, dtype=np.float64)
 
 
-@numba.njit(inline="always")
+@numba.njit
 def _maximum(a, b):
     """np.maximum for two floats: the larger one, NaN if either is NaN."""
     return a if (a >= b or a != a) else b
 
 
-@numba.njit(inline="always")
-def _accelerations(exact, q1, q2, v1, v2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma):
-    """model.accelerations for one trajectory, with the same operation order
+@numba.njit
+def _solve(q1, d, v1, v2, m12, s, f, g1, g2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma):
+    """model.accelerations for one trajectory, given the model terms m12 (coupling),
+    s (gyroscopic), f (follower) and g1, g2 (gravity), in numpy's operation order
     (lam_c = lam * c etc. are the products numpy forms first, left to right)."""
-    d = q1 - q2
-    if exact:
-        m12 = math.cos(d)
-        s = math.sin(d)
-        f = s
-        g1 = math.sin(q1)
-        g2 = math.sin(q2)
-    else:
-        m12 = 1.0 - 0.5 * d * d
-        s = d
-        f = d - d * d * d / 6.0
-        g1 = q1
-        g2 = q2
     relative_rate = v1 - v2
     r1 = lam_c * f - s * v2 * v2 - mu * (v1 + beta * relative_rate) - c * (q1 + kappa * d) + gamma3 * g1
     r2 = s * v1 * v1 + mu_beta * relative_rate + c_kappa * d + gamma * g2
@@ -90,7 +83,42 @@ def _accelerations(exact, q1, q2, v1, v2, lam_c, mu, beta, c, kappa, mu_beta, c_
     return (r1 - m12 * r2) / det, (3.0 * r2 - m12 * r1) / det
 
 
-@numba.njit(inline="always")
+@numba.njit
+def _accelerations_cubic(q1, q2, v1, v2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma):
+    """(q1'', q2'') of the cubic model, rad/s^2 (MODELS["cubic"])."""
+    d = q1 - q2
+    m12 = 1.0 - 0.5 * d * d
+    f = d - d * d * d / 6.0
+    return _solve(q1, d, v1, v2, m12, d, f, q1, q2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma)
+
+
+@numba.njit
+def _accelerations_exact(q1, q2, v1, v2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma):
+    """(q1'', q2'') of the exact model, rad/s^2 (MODELS["exact"])."""
+    d = q1 - q2
+    s = math.sin(d)
+    # Without gravity its terms are gamma * g = 0 whatever g: skip the two sines.
+    g1 = math.sin(q1) if gamma != 0.0 else 0.0
+    g2 = math.sin(q2) if gamma != 0.0 else 0.0
+    return _solve(q1, d, v1, v2, math.cos(d), s, s, g1, g2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma)
+
+
+@numba.njit
+def _rate(exact, w, lane, q1, q2, v1, v2):
+    """The accelerations of lane ``lane`` of block ``w`` at the state (q1, q2, v1, v2)."""
+    numba.literally(exact)  # compile-time model choice: the other branch is pruned
+    if exact:
+        return _accelerations_exact(
+            q1, q2, v1, v2, w[LAM_C, lane], w[MU, lane], w[BETA, lane], w[C, lane], w[KAPPA, lane],
+            w[MU_BETA, lane], w[C_KAPPA, lane], w[GAMMA3, lane], w[GAMMA, lane],
+        )  # fmt: skip
+    return _accelerations_cubic(
+        q1, q2, v1, v2, w[LAM_C, lane], w[MU, lane], w[BETA, lane], w[C, lane], w[KAPPA, lane],
+        w[MU_BETA, lane], w[C_KAPPA, lane], w[GAMMA3, lane], w[GAMMA, lane],
+    )  # fmt: skip
+
+
+@numba.njit
 def _next_boundary(window, n, n_windows):
     """First step (1-based) whose window min((step-1) W // n, W-1) exceeds ``window``."""
     if window >= n_windows - 1:
@@ -98,11 +126,12 @@ def _next_boundary(window, n, n_windows):
     return float(((window + 1) * n + n_windows - 1) // n_windows + 1)
 
 
-@numba.njit(inline="always")
+@numba.njit
 def _integrate(
     exact, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
     y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
 ):  # fmt: skip
+    numba.literally(exact)
     n = y0.shape[1]
     a10, a20, a21 = a[1, 0], a[2, 0], a[2, 1]
     a30, a31, a32 = a[3, 0], a[3, 1], a[3, 2]
@@ -158,37 +187,46 @@ def _integrate(
                         w[CURRENT, lane] = 0.0
                         w[BOUNDARY, lane] = _next_boundary(window, steps, n_windows)
                     next_event = min(next_event, w[BOUNDARY, lane])
+            # One RK4 step in five SIMD loops over the lanes: one per stage, then the
+            # update, escape test and observers. Splitting keeps each iteration's
+            # dependency chain short, so the CPU overlaps neighbouring lanes.
+            # Stage i is y + sum_j (a_ij dt) k_j, summed in j order as rk_step does;
+            # the k_j of q are the stage velocities, stored with those of v in K*.
+            for lane in range(BLOCK):
+                w[K0V1, lane], w[K0V2, lane] = _rate(exact, w, lane, w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane])
+            for lane in range(BLOCK):
+                f10 = a10 * w[DT, lane]
+                s1 = w[Q1, lane] + f10 * w[V1, lane]
+                s2 = w[Q2, lane] + f10 * w[V2, lane]
+                s3 = w[V1, lane] + f10 * w[K0V1, lane]
+                s4 = w[V2, lane] + f10 * w[K0V2, lane]
+                w[K1Q1, lane], w[K1Q2, lane] = s3, s4
+                w[K1V1, lane], w[K1V2, lane] = _rate(exact, w, lane, s1, s2, s3, s4)
+            for lane in range(BLOCK):
+                f20, f21 = a20 * w[DT, lane], a21 * w[DT, lane]
+                s1 = w[Q1, lane] + f20 * w[V1, lane] + f21 * w[K1Q1, lane]
+                s2 = w[Q2, lane] + f20 * w[V2, lane] + f21 * w[K1Q2, lane]
+                s3 = w[V1, lane] + f20 * w[K0V1, lane] + f21 * w[K1V1, lane]
+                s4 = w[V2, lane] + f20 * w[K0V2, lane] + f21 * w[K1V2, lane]
+                w[K2Q1, lane], w[K2Q2, lane] = s3, s4
+                w[K2V1, lane], w[K2V2, lane] = _rate(exact, w, lane, s1, s2, s3, s4)
+            for lane in range(BLOCK):
+                f30, f31, f32 = a30 * w[DT, lane], a31 * w[DT, lane], a32 * w[DT, lane]
+                s1 = w[Q1, lane] + f30 * w[V1, lane] + f31 * w[K1Q1, lane] + f32 * w[K2Q1, lane]
+                s2 = w[Q2, lane] + f30 * w[V2, lane] + f31 * w[K1Q2, lane] + f32 * w[K2Q2, lane]
+                s3 = w[V1, lane] + f30 * w[K0V1, lane] + f31 * w[K1V1, lane] + f32 * w[K2V1, lane]
+                s4 = w[V2, lane] + f30 * w[K0V2, lane] + f31 * w[K1V2, lane] + f32 * w[K2V2, lane]
+                w[K3Q1, lane], w[K3Q2, lane] = s3, s4
+                w[K3V1, lane], w[K3V2, lane] = _rate(exact, w, lane, s1, s2, s3, s4)
             alive = 0
-            # The SIMD loop: one RK4 step, escape test and observers for every lane.
             for lane in range(BLOCK):
                 q1, q2, v1, v2 = w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane]
-                lam_c, mu, beta, c, kappa = w[LAM_C, lane], w[MU, lane], w[BETA, lane], w[C, lane], w[KAPPA, lane]
-                mu_beta, c_kappa, gamma3, gamma = w[MU_BETA, lane], w[C_KAPPA, lane], w[GAMMA3, lane], w[GAMMA, lane]
                 h = w[DT, lane]
-                # Stages: stage_i = y + sum_j (a_ij dt) k_j, k_i = f(stage_i).
-                k0q1, k0q2 = v1, v2
-                k0v1, k0v2 = _accelerations(exact, q1, q2, v1, v2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma)
-                f10 = a10 * h
-                s1, s2, s3, s4 = q1 + f10 * k0q1, q2 + f10 * k0q2, v1 + f10 * k0v1, v2 + f10 * k0v2
-                k1q1, k1q2 = s3, s4
-                k1v1, k1v2 = _accelerations(exact, s1, s2, s3, s4, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma)
-                f20, f21 = a20 * h, a21 * h
-                s1, s2 = q1 + f20 * k0q1 + f21 * k1q1, q2 + f20 * k0q2 + f21 * k1q2
-                s3, s4 = v1 + f20 * k0v1 + f21 * k1v1, v2 + f20 * k0v2 + f21 * k1v2
-                k2q1, k2q2 = s3, s4
-                k2v1, k2v2 = _accelerations(exact, s1, s2, s3, s4, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma)
-                f30, f31, f32 = a30 * h, a31 * h, a32 * h
-                s1 = q1 + f30 * k0q1 + f31 * k1q1 + f32 * k2q1
-                s2 = q2 + f30 * k0q2 + f31 * k1q2 + f32 * k2q2
-                s3 = v1 + f30 * k0v1 + f31 * k1v1 + f32 * k2v1
-                s4 = v2 + f30 * k0v2 + f31 * k1v2 + f32 * k2v2
-                k3q1, k3q2 = s3, s4
-                k3v1, k3v2 = _accelerations(exact, s1, s2, s3, s4, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma)
-                # integrate.rk_step sums the increment from zero, weight by weight.
-                n1 = q1 + h * (0.0 + b0 * k0q1 + b1 * k1q1 + b2 * k2q1 + b3 * k3q1)
-                n2 = q2 + h * (0.0 + b0 * k0q2 + b1 * k1q2 + b2 * k2q2 + b3 * k3q2)
-                n3 = v1 + h * (0.0 + b0 * k0v1 + b1 * k1v1 + b2 * k2v1 + b3 * k3v1)
-                n4 = v2 + h * (0.0 + b0 * k0v2 + b1 * k1v2 + b2 * k2v2 + b3 * k3v2)
+                # rk_step sums the increment from zero, weight by weight.
+                n1 = q1 + h * (0.0 + b0 * v1 + b1 * w[K1Q1, lane] + b2 * w[K2Q1, lane] + b3 * w[K3Q1, lane])
+                n2 = q2 + h * (0.0 + b0 * v2 + b1 * w[K1Q2, lane] + b2 * w[K2Q2, lane] + b3 * w[K3Q2, lane])
+                n3 = v1 + h * (0.0 + b0 * w[K0V1, lane] + b1 * w[K1V1, lane] + b2 * w[K2V1, lane] + b3 * w[K3V1, lane])
+                n4 = v2 + h * (0.0 + b0 * w[K0V2, lane] + b1 * w[K1V2, lane] + b2 * w[K2V2, lane] + b3 * w[K3V2, lane])
 
                 # Escape: a running lane whose new state is non-finite or outside the
                 # radius keeps its last state and records the end of this step (s).

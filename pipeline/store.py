@@ -65,7 +65,11 @@ def to_frame(columns: dict[str, np.ndarray]) -> pd.DataFrame:
     data = {}
     for name, (dtype, _, _) in COLUMNS.items():
         if dtype == "category":
-            data[name] = pd.Categorical(np.asarray(columns[name], dtype=object), categories=list(CATEGORIES[name]))
+            values = np.asarray(columns[name], dtype=object)
+            unknown = set(values.tolist()) - set(CATEGORIES[name])
+            if unknown:
+                raise ValueError(f"column {name} has {sorted(map(str, unknown))}; allowed: {CATEGORIES[name]}")
+            data[name] = pd.Categorical(values, categories=list(CATEGORIES[name]))
         else:
             data[name] = np.asarray(columns[name]).astype(dtype)
     return pd.DataFrame(data)
@@ -76,6 +80,10 @@ def atomic_path(path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(handle)
+    # mkstemp makes the file owner-only; results are ordinary files (umask applies).
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(name, 0o666 & ~umask)
     return Path(name)
 
 

@@ -78,7 +78,10 @@ def test_fourth_order_convergence_against_dop853(model: str, lam: float, mu: flo
     reference = dop853(model, params, y0, t_end)
     steps = np.array([0.1, 0.05, 0.025])
     errors = np.array(
-        [np.abs(integrate(model, params, y0, Schedule.from_step(t_end, dt)).y[:, 0] - reference).max() for dt in steps]
+        [
+            np.abs(integrate(model, params, y0, Schedule.from_step(t_end, dt)).y[:, 0] - reference).max()
+            for dt in steps
+        ]
     )
     ratios = errors[:-1] / errors[1:]
     assert np.all((ratios > 13) & (ratios < 19)), ratios
@@ -126,7 +129,9 @@ def linear_modes(c: float = 1.0, kappa: float = 1.0, lam: float = 0.0) -> tuple[
     """Angular frequencies (2,) and mode shapes (2, 2, columns) of M0 q'' + S q = 0,
     S = c (K - lam B), built from model.md (gamma = 0)."""
     m0 = np.array([[3.0, 1.0], [1.0, 1.0]])
-    stiffness = c * (np.array([[1 + kappa, -kappa], [-kappa, kappa]]) - lam * np.array([[1.0, -1.0], [0.0, 0.0]]))
+    stiffness = c * (
+        np.array([[1 + kappa, -kappa], [-kappa, kappa]]) - lam * np.array([[1.0, -1.0], [0.0, 0.0]])
+    )
     squares, shapes = np.linalg.eig(np.linalg.solve(m0, stiffness))
     assert np.all(np.isreal(squares)) and np.all(squares.real > 0)
     return np.sqrt(squares.real), shapes.real
@@ -160,9 +165,13 @@ def test_vectorised_batch_equals_each_trajectory_alone(model: str) -> None:
     rng = np.random.default_rng(2024)
     n = 64
     params = Parameters.batch(
-        lam=rng.uniform(0, 6, n), mu=rng.uniform(0, 2, n), c=rng.uniform(0.5, 3, n),
-        kappa=rng.uniform(0.5, 2, n), beta=rng.uniform(0, 2, n), gamma=rng.uniform(0, 0.3, n),
-    )  # fmt: skip
+        lam=rng.uniform(0, 6, n),
+        mu=rng.uniform(0, 2, n),
+        c=rng.uniform(0.5, 3, n),
+        kappa=rng.uniform(0.5, 2, n),
+        beta=rng.uniform(0, 2, n),
+        gamma=rng.uniform(0, 0.3, n),
+    )
     y0 = np.vstack([rng.uniform(-0.3, 0.3, (2, n)), rng.uniform(-0.5, 0.5, (2, n))])
     schedule = Schedule.from_step(np.full(n, 1.0), np.full(n, 0.02))
 
@@ -179,34 +188,38 @@ def test_vectorised_batch_equals_each_trajectory_alone(model: str) -> None:
         np.testing.assert_array_equal(batch.y[:, i], alone.y[:, 0])
         for whole, single in zip(batch_observers, alone_observers, strict=True):
             for key, value in whole.result().items():
-                np.testing.assert_array_equal(np.asarray(value)[..., i], np.asarray(single.result()[key])[..., 0])
+                np.testing.assert_array_equal(
+                    np.asarray(value)[..., i], np.asarray(single.result()[key])[..., 0]
+                )
 
 
 # --- escape ---------------------------------------------------------------------------------------
 
 
 @pytest.mark.filterwarnings("error")
-@pytest.mark.parametrize("radius", [np.inf, 1.0], ids=["blow-up", "radius"])
-def test_escaping_trajectory_is_frozen_and_isolated(radius: float) -> None:
+@pytest.mark.parametrize(("radius", "t_end"), [(np.inf, 40.0), (1.0, 5.0)], ids=["blow-up", "radius"])
+def test_escaping_trajectory_is_frozen_and_isolated(radius: float, t_end: float) -> None:
     """cubic, lam = 15, mu = 0.1 runs away (to non-finite values with no radius);
     ordinary neighbours are untouched and nothing warns."""
     params = Parameters.batch(lam=[1.0, 15.0, 4.0, 2.0], mu=[0.1, 0.1, 2.0, 0.5])
     y0 = initial_state(4, 0.01, 0.01)
     dt = 0.02
-    schedule = Schedule.from_step(np.full(4, 40.0), np.full(4, dt))
+    schedule = Schedule.from_step(np.full(4, t_end), np.full(4, dt))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         outcome = integrate("cubic", params, y0, schedule, [Envelope(8)], escape_radius=radius)
     np.testing.assert_array_equal(outcome.escaped, [False, True, False, False])
     escape_time = outcome.escape_time[1]
-    assert 0.0 < escape_time < 40.0
+    assert 0.0 < escape_time < t_end
     frozen = outcome.y[:, 1]
     assert np.all(np.isfinite(frozen))
     assert np.max(np.abs(frozen[:2])) <= radius
     # The frozen state is the state after the last step inside ...
     steps_inside = round(escape_time / dt) - 1
     assert escape_time == pytest.approx((steps_inside + 1) * dt, rel=1e-12)
-    before = integrate("cubic", params.take([1]), y0[:, [1]], Schedule(np.array([dt]), np.array([steps_inside])))
+    before = integrate(
+        "cubic", params.take([1]), y0[:, [1]], Schedule(np.array([dt]), np.array([steps_inside]))
+    )
     np.testing.assert_array_equal(before.y[:, 0], frozen)
     # ... and one more step from it leaves (or is not finite).
     with np.errstate(all="ignore"):
@@ -249,9 +262,13 @@ def test_time_scale_invariance(model: str) -> None:
     root = np.sqrt(scales)
     base = {"lam": 2.0, "mu": 0.3, "c": 1.3, "kappa": 1.5, "beta": 0.7, "gamma": 0.2}
     params = Parameters.batch(
-        lam=base["lam"], mu=base["mu"] * root, c=base["c"] * scales,
-        kappa=base["kappa"], beta=base["beta"], gamma=base["gamma"] * scales,
-    )  # fmt: skip
+        lam=base["lam"],
+        mu=base["mu"] * root,
+        c=base["c"] * scales,
+        kappa=base["kappa"],
+        beta=base["beta"],
+        gamma=base["gamma"] * scales,
+    )
     y0 = np.vstack([np.full(4, 0.3), np.full(4, -0.2), 0.4 * root, -0.1 * root])
     schedule = Schedule(dt=0.02 / root, n_steps=np.full(4, 1000))
     recorder = Recorder(stride=50)
@@ -273,7 +290,9 @@ def test_per_trajectory_schedules_equal_each_run_alone(model: str) -> None:
     n_steps = np.array([300, 40, 100, 7, 150])
     schedule = Schedule(dt=dt, n_steps=n_steps)
     assert not schedule.uniform
-    params = Parameters.batch(lam=[1.0, 4.0, 2.5, 1.0, 3.0], mu=[0.1, 2.0, 0.5, 0.0, 0.3], kappa=[1.0, 1.0, 2.0, 1.0, 0.5])
+    params = Parameters.batch(
+        lam=[1.0, 4.0, 2.5, 1.0, 3.0], mu=[0.1, 2.0, 0.5, 0.0, 0.3], kappa=[1.0, 1.0, 2.0, 1.0, 0.5]
+    )
     y0 = initial_state(5, [0.2, -0.1, 0.3, 0.05, 0.1], [0.1, 0.2, -0.3, 0.0, 0.1], [0.0, 0.3, 0.1, 0.0, -0.2])
     recorder = Recorder()
     outcome = integrate(model, params, y0, schedule, [recorder])
@@ -289,7 +308,10 @@ def test_per_trajectory_schedules_equal_each_run_alone(model: str) -> None:
         recorded = alone_recorder.result()["y"][:, :, 0]
         np.testing.assert_array_equal(recorder.result()["y"][: n_steps[i] + 1, :, i], recorded)
         # After its last step a trajectory stays put.
-        np.testing.assert_array_equal(recorder.result()["y"][n_steps[i] :, :, i], np.broadcast_to(recorded[-1], (n_steps.max() - n_steps[i] + 1, 4)))
+        np.testing.assert_array_equal(
+            recorder.result()["y"][n_steps[i] :, :, i],
+            np.broadcast_to(recorded[-1], (n_steps.max() - n_steps[i] + 1, 4)),
+        )
 
 
 @settings(max_examples=300, deadline=None)
@@ -311,8 +333,9 @@ def test_from_step_lands_on_t_end_with_the_largest_step_not_above_dt(t_end: floa
 
 @pytest.mark.xfail(
     strict=True,
-    reason="pipeline/integrate.py Schedule.from_step: dt = t_end / n_steps, and t_end property = dt * n_steps "
-    "is not t_end in floating point (1/49*49 = 0.9999999999999999): the grid misses t_end by 1 ulp",
+    reason="pipeline/integrate.py Schedule.from_step: dt = t_end / n_steps, and the t_end property "
+    "dt * n_steps is not t_end in floating point (1/49*49 = 0.9999999999999999): "
+    "the grid misses t_end by 1 ulp",
 )
 def test_from_step_lands_exactly_on_t_end() -> None:
     schedule = Schedule.from_step(1.0, 0.0205)  # 49 steps of 1/49

@@ -247,7 +247,9 @@ def test_batched_accelerations_equal_one_state_at_a_time(model: str) -> None:
     got = np.array(accelerations(MODELS[model], Parameters.batch(**p), y))
     for i in range(n):
         pi = {k: v[i] for k, v in p.items()}
-        np.testing.assert_allclose(got[:, i], reference_accelerations(model, pi, y[:, i]), rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(
+            got[:, i], reference_accelerations(model, pi, y[:, i]), rtol=1e-11, atol=1e-11
+        )
 
 
 def test_derivative_stacks_velocities_and_accelerations() -> None:
@@ -341,9 +343,13 @@ def test_cubic_and_exact_accelerations_agree_to_fifth_order(amplitude: float) ->
     n = 40
     directions = np.vstack([rng.uniform(-1, 1, (2, n)), rng.uniform(-2, 2, (2, n))])
     p = Parameters.batch(
-        lam=rng.uniform(0, 5, n), mu=rng.uniform(0, 2, n), c=rng.uniform(0.5, 3, n),
-        kappa=rng.uniform(0.5, 2, n), beta=rng.uniform(0.5, 2, n), gamma=0.0,
-    )  # fmt: skip
+        lam=rng.uniform(0, 5, n),
+        mu=rng.uniform(0, 2, n),
+        c=rng.uniform(0.5, 3, n),
+        kappa=rng.uniform(0.5, 2, n),
+        beta=rng.uniform(0.5, 2, n),
+        gamma=0.0,
+    )
 
     def difference(scale: float) -> np.ndarray:
         y = scale * directions
@@ -378,11 +384,11 @@ linear_parameter_sets = st.fixed_dictionaries(
 def test_finite_difference_jacobian_at_rest_equals_linear_jacobian(model: str, p: dict) -> None:
     params = one(p)
     h = 1e-6
-    basis = np.eye(4)
-    fd = np.column_stack(
-        [(derivative(MODELS[model], params, h * e[:, None]) - derivative(MODELS[model], params, -h * e[:, None]))[:, 0]
-         / (2 * h) for e in basis]
-    )  # fmt: skip
+    terms = MODELS[model]
+    columns = []
+    for e in np.eye(4)[:, :, None]:
+        columns.append((derivative(terms, params, h * e) - derivative(terms, params, -h * e))[:, 0] / (2 * h))
+    fd = np.column_stack(columns)
     want = jacobian(params)[0]
     scale = np.abs(want).max()
     np.testing.assert_allclose(fd, want, rtol=0, atol=1e-8 * scale)

@@ -1,0 +1,112 @@
+"""Batches to labelled features: paper cases, extension to t_max, agreement with
+linear theory away from the boundary and with the spectral abscissa near it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import dop853
+
+from pipeline.classify import Thresholds
+from pipeline.linear import flutter_load, spectral_abscissa
+from pipeline.model import Parameters, initial_state
+from pipeline.simulate import FEATURE_COLUMNS, SolverSettings, record_trajectory, run_batch, step_sizes
+from pipeline.timestep import auto_step
+
+SOLVER = SolverSettings(model="cubic", t_end=400.0, t_max=1600.0, dt=None, escape_radius=2.5, engine="numpy")
+
+
+def test_paper_cases_decay_and_settle_on_a_limit_cycle():
+    params = Parameters.batch(lam=[1.0, 4.0], mu=[0.1, 2.0])
+    out = run_batch(params, initial_state(2, 0.01, 0.01), SOLVER, Thresholds())
+    assert list(out["label"]) == ["stable", "limit_cycle"]
+    # lam = 1, mu = 0.1 decays at the rate of the least damped linear mode
+    assert out["growth_rate"][0] == pytest.approx(spectral_abscissa(params)[0], rel=0.01)
+    # lam = 4, mu = 2: the reference orbit (DOP853) over the last 10 % of the run
+    t_end = out["t_end_used"][1]
+    t_eval = np.linspace(0.9 * t_end, t_end, 20001)
+    ref = dop853("cubic", params.take(slice(1, 2)), [0.01, 0.01, 0, 0], t_end, t_eval=t_eval)
+    assert out["amplitude_q1"][1] == pytest.approx(np.abs(ref.y[0]).max(), rel=1e-3)
+    assert out["amplitude_q2"][1] == pytest.approx(np.abs(ref.y[1]).max(), rel=1e-3)
+    assert 1.2 < out["amplitude_q2"][1] < 1.6  # the paper's Figure 3: |q2| near 1.4 rad
+
+
+def test_every_column_is_returned_with_its_length():
+    params = Parameters.batch(lam=[1.0, 2.0, 15.0], mu=0.1)
+    out = run_batch(params, initial_state(3, 0.01, 0.01), SOLVER, Thresholds())
+    for name in (*FEATURE_COLUMNS, "label", "t_end_used", "dt", "linear_abscissa"):
+        assert out[name].shape == (3,), name
+
+
+def test_undecided_runs_are_extended_up_to_t_max():
+    """lam = 1.4, mu = 0.1 decays so slowly (abscissa -1.4e-3 1/s) that 400 s cannot
+    resolve it; doubling to 1600 s can."""
+    params = Parameters.batch(lam=[1.0, 1.4], mu=0.1)
+    out = run_batch(params, initial_state(2, 0.01, 0.01), SOLVER, Thresholds())
+    assert out["t_end_used"][0] == pytest.approx(400.0)
+    assert out["t_end_used"][1] == pytest.approx(1600.0)
+    assert out["label"][1] == "stable"
+
+
+def test_runs_still_undecided_at_t_max_are_undetermined():
+    lam = flutter_load(0.1)[0] + 0.005  # practically on the boundary
+    out = run_batch(Parameters.batch(lam=lam, mu=0.1), initial_state(1, 0.01, 0.01),
+                    SolverSettings(**{**SOLVER.__dict__, "t_max": 800.0}), Thresholds())
+    assert out["label"][0] == "undetermined"
+    assert out["t_end_used"][0] == pytest.approx(800.0)
+
+
+def test_labels_agree_with_linear_theory_away_from_the_boundary():
+    rng = np.random.default_rng(3)
+    mu = rng.uniform(0.2, 2.0, 40)
+    lam_cr = flutter_load(mu)
+    offset = rng.choice([-1.0, 1.0], 40) * rng.uniform(0.3, 0.8, 40)
+    params = Parameters.batch(lam=np.clip(lam_cr + offset, 0.1, None), mu=mu)
+    out = run_batch(params, initial_state(40, 0.01, 0.01), SOLVER, Thresholds())
+    linear_stable = spectral_abscissa(params) < 0
+    simulated_stable = out["label"] == "stable"
+    np.testing.assert_array_equal(simulated_stable, linear_stable)
+    assert not np.any(out["label"] == "undetermined")
+
+
+@pytest.mark.parametrize("mu", [0.02, 0.5])
+def test_small_amplitude_growth_rate_is_the_spectral_abscissa_near_the_boundary(mu):
+    lam = flutter_load(mu)[0] + np.array([-0.05, -0.01, 0.01, 0.05])
+    params = Parameters.batch(lam=lam, mu=mu)
+    solver = SolverSettings(**{**SOLVER.__dict__, "t_end": 3000.0, "t_max": 3000.0})
+    out = run_batch(params, initial_state(4, 1e-6, 1e-6), solver, Thresholds())
+    abscissa = spectral_abscissa(params)
+    np.testing.assert_allclose(out["growth_rate"], abscissa, rtol=0.03, atol=2e-6)
+
+
+def test_auto_step_keeps_the_growth_rate_within_tolerance_when_halved():
+    """dt: auto must already be fine enough: halving it moves the measured growth
+    rate by far less than the classifier's tolerance."""
+    params = Parameters.batch(lam=[1.0, 1.6, 4.0, 2.0], mu=[0.1, 0.5, 2.0, 1.0], c=[1.0, 1.0, 1.0, 4.0])
+    thresholds = Thresholds()
+    dt = auto_step(params, thresholds.growth_tol)
+    y0 = initial_state(4, 0.01, 0.01)
+    coarse = run_batch(params, y0, SolverSettings(**{**SOLVER.__dict__, "t_max": 400.0}), thresholds)
+    assert np.all(coarse["dt"] == dt)
+    # rerun with half the automatic step, per trajectory
+    halved = {}
+    for i in range(4):
+        solver = SolverSettings(**{**SOLVER.__dict__, "t_max": 400.0, "dt": float(dt[i] / 2)})
+        halved[i] = run_batch(params.take([i]), y0[:, [i]], solver, thresholds)
+    for i in range(4):
+        difference = abs(halved[i]["growth_rate"][0] - coarse["growth_rate"][i]) / np.sqrt(params.c[i])
+        assert difference < 0.1 * thresholds.growth_tol
+        assert halved[i]["label"][0] == coarse["label"][i]
+
+
+def test_configured_step_is_used_as_given():
+    params = Parameters.batch(lam=[1.0, 2.0], mu=0.1)
+    assert np.all(step_sizes(params, SolverSettings(dt=0.05), Thresholds()) == 0.05)
+
+
+def test_recorded_trajectory_matches_dop853():
+    params = Parameters.batch(lam=4.0, mu=2.0)
+    t, y = record_trajectory(params, initial_state(1, 0.01, 0.01), SOLVER, 50.0, 0.01)
+    assert t[0] == 0 and t[-1] == pytest.approx(50.0)
+    ref = dop853("cubic", params, [0.01, 0.01, 0, 0], 50.0, t_eval=t)
+    np.testing.assert_allclose(y, ref.y.T, atol=1e-8)

@@ -1,0 +1,77 @@
+"""Sweeps: determinism across n_jobs, chunk sizes and backends; resume; cache."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from pipeline.config import config_from_dict
+from pipeline.store import read_results
+from pipeline.sweep import cache_directory, run_sweep
+
+
+class Interrupt(Exception):
+    pass
+
+
+def _config(smoke_dict, **run):
+    data = {**smoke_dict, "run": {**smoke_dict["run"], **run}}
+    return config_from_dict(data, source="test.yaml")
+
+
+def test_sweep_writes_labelled_rows_with_metadata(smoke_dict):
+    outcome = run_sweep(_config(smoke_dict), progress=False)
+    frame, config = read_results(outcome.path)
+    assert len(frame) == 6 and config["study"] == "tiny"
+    by_point = frame.set_index(["lam", "mu"])["label"]
+    assert by_point[(1.0, 0.1)] == "stable"  # the paper's stable case
+    assert by_point[(4.0, 2.0)] == "limit_cycle"  # the paper's limit cycle
+    assert by_point[(15.0, 0.1)] == "flutter"
+    assert list(frame["point"]) == list(range(6))
+    assert outcome.label_counts()["flutter"] >= 1
+
+
+def test_same_numbers_whatever_n_jobs_and_chunk_size(smoke_dict):
+    reference = run_sweep(_config(smoke_dict, chunk_size=6), progress=False).frame
+    for run in ({"chunk_size": 1, "backend": "loky", "n_jobs": 2}, {"chunk_size": 4, "backend": "sequential"}):
+        config = _config({**smoke_dict, "output": smoke_dict["output"].replace("tiny", f"tiny{run['chunk_size']}")},
+                         **run)
+        pd.testing.assert_frame_equal(run_sweep(config, progress=False).frame, reference)
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+@pytest.mark.filterwarnings("ignore::ResourceWarning")
+def test_same_numbers_on_a_dask_cluster(smoke_dict, tmp_path):
+    pytest.importorskip("distributed")
+    reference = run_sweep(_config(smoke_dict, chunk_size=6), progress=False).frame
+    config = _config({**smoke_dict, "output": str(tmp_path / "dask.parquet")}, backend="dask", n_jobs=2,
+                     chunk_size=2)
+    pd.testing.assert_frame_equal(run_sweep(config, progress=False).frame, reference)
+
+
+def test_interrupted_sweep_resumes_without_recomputing(smoke_dict):
+    config = _config(smoke_dict)
+    finished = []
+
+    def stop_after_two(start, stop):
+        finished.append((start, stop))
+        if len(finished) == 2:
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        run_sweep(config, progress=False, on_chunk=stop_after_two)
+    assert not config.output.exists()  # nothing half-written
+    resumed = run_sweep(config, progress=False)
+    assert (resumed.cached_chunks, resumed.computed_chunks) == (2, 1)
+    again = run_sweep(config, progress=False)
+    assert (again.cached_chunks, again.computed_chunks) == (3, 0)
+    fresh = run_sweep(config, progress=False, force=True)
+    assert fresh.computed_chunks == 3
+    pd.testing.assert_frame_equal(resumed.frame, fresh.frame)
+
+
+def test_cache_key_follows_the_numbers_not_the_run_settings(smoke_dict):
+    base = _config(smoke_dict)
+    assert cache_directory(base) == cache_directory(_config(smoke_dict, n_jobs=2))
+    changed = config_from_dict({**smoke_dict, "solver": {**smoke_dict["solver"], "t_end": 300}})
+    assert cache_directory(base) != cache_directory(changed)

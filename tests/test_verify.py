@@ -1,0 +1,73 @@
+"""Herrmann-Jong check: its locating rules on synthetic growth rates, its config
+validation, and (slow) the whole check on the shipped config."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.config import ConfigError
+from pipeline.verify import REFERENCE, damped_crossing, herrmann_jong, load_verify_config, undamped_onset
+
+CONFIG = Path(__file__).parent.parent / "configs" / "herrmann_jong.yaml"
+
+
+def test_reference_values_are_the_closed_forms():
+    assert REFERENCE["undamped"] == pytest.approx(2.085786437626905)
+    assert REFERENCE["damped_limit"] == pytest.approx(1.4642857142857142)
+    assert REFERENCE["ratio"] == pytest.approx(0.70203, abs=1e-5)
+
+
+def test_damped_crossing_interpolates_the_zero():
+    lam = np.linspace(1.40, 1.53, 14)
+    growth = 0.0046 * (lam - 1.4645)
+    frame = pd.DataFrame({"lam": lam[::-1], "growth_rate": growth[::-1]})
+    assert damped_crossing(frame) == pytest.approx(1.4645, rel=1e-12)
+
+
+def test_undamped_onset_fits_the_square_root_branch():
+    lam = np.linspace(2.0, 2.2, 21)
+    growth = np.sqrt(np.clip(0.25 * (lam - 2.0858), 0, None))
+    amplitude = np.where(lam > 2.13, 0.5, 1e-6)  # the far runs went nonlinear
+    frame = pd.DataFrame({"lam": lam, "growth_rate": growth, "settled_duration": 150.0,
+                          "settled_amplitude": amplitude, "escape_time": np.nan})
+    assert undamped_onset(frame) == pytest.approx(2.0858, rel=1e-10)
+
+
+def test_undamped_onset_needs_growing_runs():
+    frame = pd.DataFrame({"lam": [2.0, 2.01], "growth_rate": [0.0, 0.0], "settled_duration": 150.0,
+                          "settled_amplitude": 1e-9, "escape_time": np.nan})
+    with pytest.raises(RuntimeError, match="growing"):
+        undamped_onset(frame)
+
+
+def test_shipped_config_loads():
+    undamped, damped, tolerance = load_verify_config(CONFIG)
+    assert undamped.fixed["mu"] == 0.0 and damped.fixed["mu"] > 0
+    assert tolerance == {"linear": 1e-6, "simulation": 5e-3}
+
+
+def test_bad_section_names_its_key(tmp_path):
+    text = CONFIG.read_text().replace("parameters: {mu: 0.02}", "parameters: {mu: -0.02}")
+    path = tmp_path / "hj.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=r"hj.yaml: damped.parameters.mu"):
+        load_verify_config(path)
+    path.write_text("undamped: {}\n")
+    with pytest.raises(ConfigError, match="allowed: exactly the sections"):
+        load_verify_config(path)
+
+
+@pytest.mark.slow
+def test_whole_check_reproduces_the_ratio(tmp_path):
+    out = tmp_path / "hj.json"
+    report = herrmann_jong(CONFIG, out=out)
+    assert report["passed"]
+    assert report["simulation"]["ratio"] == pytest.approx(REFERENCE["ratio"], rel=5e-3)
+    assert json.loads(out.read_text())["linear"]["ratio"] == pytest.approx(REFERENCE["ratio"], rel=1e-9)
+    assert math.isclose(report["linear"]["lam_cr_sequence"][-1], REFERENCE["damped_limit"], rel_tol=1e-5)
