@@ -7,6 +7,7 @@ description: "Stability map over damping ratio beta and load lam at mu = 0.05"
 grid:
   beta: {start: 0.01, stop: 100.0, num: 33, scale: log}
   lam: {start: 0.3, stop: 3.0, num: 55}
-parameters: {mu: 0.05}
+parameters: {mu: 0.05, c: 1.0, kappa: 1.0, gamma: 0.0}
+initial: {q1_0: 0.01, q2_0: 0.01, v1_0: 0.0, v2_0: 0.0}
 solver: {t_end: 800, t_max: 3200}
 run: {chunk_size: 384, n_jobs: 2}

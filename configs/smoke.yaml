@@ -6,6 +6,8 @@ description: "CI smoke study: a tiny lam x mu grid for the end-to-end test."
 grid:
   lam: {values: [1.0, 4.0, 15.0]}
   mu: {values: [0.1, 2.0]}
+parameters: {c: 1.0, kappa: 1.0, beta: 1.0, gamma: 0.0}
+initial: {q1_0: 0.01, q2_0: 0.01, v1_0: 0.0, v2_0: 0.0}
 solver:
   t_end: 200
 run:

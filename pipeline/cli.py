@@ -120,6 +120,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
           f"({outcome.runs_per_second:.1f} runs/s; {outcome.computed_chunks} chunks computed, "
           f"{outcome.cached_chunks} cached)")
     print(f"labels: {counts}")
+    if args.metrics:
+        from pipeline.store import write_atomic_bytes
+
+        path = Path(args.metrics)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic_bytes(path, (json.dumps(outcome.metrics(), indent=2) + "\n").encode())
     return EXIT_OK
 
 
@@ -208,6 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dt", default=None, help="s, or auto")
     p.add_argument("--force", action="store_true", help="recompute cached chunks")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--metrics", default=None, help="also write label counts as JSON here (for DVC)")
     p.set_defaults(handler=cmd_sweep)
 
     p = sub.add_parser("plot", help="stability charts of a results file")

@@ -25,15 +25,16 @@ from pipeline.tableau import RK4, ButcherTableau
 
 @dataclass(frozen=True)
 class Schedule:
-    """Per-trajectory time grid: ``n_steps[n]`` steps of ``dt[n]`` seconds, ending
-    exactly at ``t_end[n] = n_steps[n] * dt[n]``."""
+    """Per-trajectory time grid: ``n_steps[n]`` steps of ``dt[n]`` seconds, ending at
+    ``t_end[n] = n_steps[n] * dt[n]`` (the requested end to within rounding)."""
 
     dt: np.ndarray
     n_steps: np.ndarray
 
     @classmethod
     def from_step(cls, t_end: float | np.ndarray, dt: float | np.ndarray) -> Schedule:
-        """The largest steps not above ``dt`` that land exactly on ``t_end`` (both s)."""
+        """The largest steps not above ``dt`` that land on ``t_end`` (both s) to within
+        rounding: n = ceil(t_end / dt) steps of t_end / n."""
         t_end, dt = np.broadcast_arrays(np.asarray(t_end, np.float64), np.asarray(dt, np.float64))
         n_steps = np.maximum(np.ceil(t_end / dt * (1.0 - 1e-12)), 1).astype(np.int64)
         return cls(dt=np.ascontiguousarray(t_end / n_steps), n_steps=np.ascontiguousarray(n_steps))

@@ -111,7 +111,9 @@ class Parameters:
         if len(shape) > 1:
             raise ValueError(f"parameters must be scalars or 1-d arrays, got shape {shape}")
         shape = shape or (1,)
-        return cls(*(np.ascontiguousarray(np.broadcast_to(a, shape)) for a in arrays))
+        # Copies, never views: the frozen batch must not change when the caller's
+        # arrays do.
+        return cls(*(np.array(np.broadcast_to(a, shape), dtype=np.float64, order="C") for a in arrays))
 
     def __len__(self) -> int:
         return self.lam.shape[0]

@@ -49,11 +49,23 @@ class SweepOutcome:
 
     @property
     def runs_per_second(self) -> float:
-        computed = self.frame.shape[0] if self.cached_chunks == 0 else None
-        return (computed or self.frame.shape[0]) / self.seconds if self.seconds > 0 else float("inf")
+        """Grid points delivered per second of wall time (cached chunks included)."""
+        return len(self.frame) / self.seconds if self.seconds > 0 else float("inf")
 
     def label_counts(self) -> dict[str, int]:
         return {str(k): int(v) for k, v in self.frame["label"].value_counts(sort=False).items()}
+
+    def metrics(self) -> dict:
+        """Deterministic summary numbers (DVC metrics): points and labels."""
+        counts = self.label_counts()
+        return {
+            "points": len(self.frame),
+            "labels": counts,
+            "undetermined_fraction": counts.get("undetermined", 0) / max(len(self.frame), 1),
+            "agreement_with_linear": float(
+                ((self.frame["label"] == "stable") == (self.frame["linear_label"] == "stable")).mean()
+            ),
+        }
 
 
 def chunk_columns(config: SweepConfig, start: int, stop: int) -> dict[str, np.ndarray]:

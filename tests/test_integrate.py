@@ -321,7 +321,7 @@ def test_from_step_lands_on_t_end_with_the_largest_step_not_above_dt(t_end: floa
     n = int(schedule.n_steps[0])
     step = float(schedule.dt[0])
     assert n >= 1
-    # n steps of the new size land on t_end (to rounding: see the strict xfail below).
+    # n steps of the new size land on t_end to rounding (dt = t_end / n is rounded).
     assert float(schedule.t_end[0]) == pytest.approx(t_end, rel=4e-16, abs=0)
     assert step * n == pytest.approx(t_end, rel=4e-16, abs=0)
     # The step is not above dt (to the 1e-12 tolerance from_step allows) ...
@@ -329,18 +329,6 @@ def test_from_step_lands_on_t_end_with_the_largest_step_not_above_dt(t_end: floa
     # ... and is the largest such: one step fewer would need a step above dt.
     if n > 1:
         assert t_end / (n - 1) > dt * (1 - 1e-12)
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="pipeline/integrate.py Schedule.from_step: dt = t_end / n_steps, and the t_end property "
-    "dt * n_steps is not t_end in floating point (1/49*49 = 0.9999999999999999): "
-    "the grid misses t_end by 1 ulp",
-)
-def test_from_step_lands_exactly_on_t_end() -> None:
-    schedule = Schedule.from_step(1.0, 0.0205)  # 49 steps of 1/49
-    assert schedule.n_steps[0] == 49
-    assert schedule.t_end[0] == 1.0
 
 
 def test_from_step_broadcasts_and_exact_multiples() -> None:

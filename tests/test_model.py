@@ -175,12 +175,6 @@ def test_batch_rejects_unknown_names() -> None:
         Parameters.batch(lamda=1.0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="pipeline/model.py Parameters.batch: np.ascontiguousarray(np.broadcast_to(a, shape)) returns a "
-    "read-only *view* of a caller's float64 array of the full length, so the 'frozen' batch changes when "
-    "the caller later mutates that array",
-)
 def test_batch_does_not_alias_caller_arrays() -> None:
     lam = np.array([1.0, 2.0, 3.0])
     params = Parameters.batch(lam=lam)

@@ -87,8 +87,7 @@ def test_envelope_first_window_holds_the_initial_state() -> None:
 
 
 def test_envelope_windows_merge_exactly() -> None:
-    """Max of pairs of W windows = the 2W... : the envelope at W/2 windows is the
-    pairwise max of the envelope at W windows."""
+    """The envelope at W/2 windows is the pairwise max of the envelope at W windows."""
     schedule = Schedule(np.full(4, 0.05), np.full(4, 640))
     fine, coarse = Envelope(16), Envelope(8)
     run_with_recorder(schedule, [fine, coarse])
