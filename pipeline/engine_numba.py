@@ -33,7 +33,7 @@ import numpy as np
 
 from pipeline.engines import ObservationRequest
 from pipeline.integrate import Schedule
-from pipeline.model import MODELS, PAPER_INITIAL, Parameters, initial_state
+from pipeline.model import MODELS, PAPER_INITIAL, PARAMETER_NAMES, Parameters, initial_state
 from pipeline.observers import Recorder, _first_step_at
 from pipeline.tableau import RK4
 
@@ -89,7 +89,9 @@ def _accelerations_cubic(q1, q2, v1, v2, lam_c, mu, beta, c, kappa, mu_beta, c_k
     d = q1 - q2
     m12 = 1.0 - 0.5 * d * d
     f = d - d * d * d / 6.0
-    return _solve(q1, d, v1, v2, m12, d, f, q1, q2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma)
+    return _solve(
+        q1, d, v1, v2, m12, d, f, q1, q2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma
+    )  # fmt: skip
 
 
 @numba.njit
@@ -100,7 +102,9 @@ def _accelerations_exact(q1, q2, v1, v2, lam_c, mu, beta, c, kappa, mu_beta, c_k
     # Without gravity its terms are gamma * g = 0 whatever g: skip the two sines.
     g1 = math.sin(q1) if gamma != 0.0 else 0.0
     g2 = math.sin(q2) if gamma != 0.0 else 0.0
-    return _solve(q1, d, v1, v2, math.cos(d), s, s, g1, g2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma)
+    return _solve(
+        q1, d, v1, v2, math.cos(d), s, s, g1, g2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma
+    )  # fmt: skip
 
 
 @numba.njit
@@ -131,10 +135,11 @@ def _integrate(
     exact, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
     y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
 ):  # fmt: skip
+    """Integrate and observe the batch ``y0`` (4, N) block by block, writing the
+    ``*_out`` arrays; ``exact`` (a compile-time constant) picks the model."""
     numba.literally(exact)
     n = y0.shape[1]
-    a10, a20, a21 = a[1, 0], a[2, 0], a[2, 1]
-    a30, a31, a32 = a[3, 0], a[3, 1], a[3, 2]
+    a10, a20, a21, a30, a31, a32 = a[1, 0], a[2, 0], a[2, 1], a[3, 0], a[3, 1], a[3, 2]
     b0, b1, b2, b3 = b[0], b[1], b[2], b[3]
     w = np.empty((FIELDS, BLOCK))
     for start in range(0, n, BLOCK):
@@ -148,26 +153,24 @@ def _integrate(
                 lam, mu, c, kappa, beta, gamma = prm[0, g], prm[1, g], prm[2, g], prm[3, g], prm[4, g], prm[5, g]
                 steps = n_steps[g]
                 block_last = max(block_last, steps)
-                w[DT, lane] = dt[g]
-                w[N_STEPS, lane] = steps
-                w[T_END, lane] = dt[g] * steps
-                w[TAIL_FIRST, lane] = tail_first[g]
-                w[SETTLE_FIRST, lane] = settle_first[g]
+                w[DT, lane], w[N_STEPS, lane], w[T_END, lane] = dt[g], steps, dt[g] * steps
+                w[TAIL_FIRST, lane], w[SETTLE_FIRST, lane] = tail_first[g], settle_first[g]
                 w[CURRENT, lane] = _maximum(abs(q1), abs(q2))  # window 0 holds the initial amplitude
                 w[BOUNDARY, lane] = _next_boundary(0, steps, n_windows)
-            else:  # padding lane of the last block: never active, never observed
+            else:  # padding lane of the last block: never running, never stored
                 lam, mu, c, kappa, beta, gamma = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
                 w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane] = 0.0, 0.0, 0.0, 0.0
                 w[DT, lane], w[N_STEPS, lane], w[T_END, lane] = 0.0, 0.0, 0.0
                 w[TAIL_FIRST, lane], w[SETTLE_FIRST, lane] = np.inf, np.inf
                 w[CURRENT, lane], w[BOUNDARY, lane] = 0.0, np.inf
-            w[LAM_C, lane], w[MU, lane], w[BETA, lane], w[C, lane], w[KAPPA, lane] = lam * c, mu, beta, c, kappa
-            w[MU_BETA, lane], w[C_KAPPA, lane], w[GAMMA3, lane], w[GAMMA, lane] = mu * beta, c * kappa, 3.0 * gamma, gamma
-            w[ESCAPE, lane] = np.nan
-            w[AMP1, lane], w[AMP2, lane], w[COUNT, lane] = 0.0, 0.0, 0.0
-            w[FIRST_TIME, lane], w[LAST_TIME, lane] = np.nan, np.nan
+            w[LAM_C, lane], w[MU, lane], w[BETA, lane] = lam * c, mu, beta
+            w[C, lane], w[KAPPA, lane] = c, kappa
+            w[MU_BETA, lane], w[C_KAPPA, lane] = mu * beta, c * kappa
+            w[GAMMA3, lane], w[GAMMA, lane] = 3.0 * gamma, gamma
+            w[ESCAPE, lane], w[AMP1, lane], w[AMP2, lane] = np.nan, 0.0, 0.0
+            w[COUNT, lane], w[FIRST_TIME, lane], w[LAST_TIME, lane] = 0.0, np.nan, np.nan
             w[WINDOW, lane] = 0.0
-        next_event = np.inf
+        next_event = np.inf  # the next step at which some lane enters a new window
         for lane in range(width):
             next_event = min(next_event, w[BOUNDARY, lane])
 
@@ -176,24 +179,25 @@ def _integrate(
             step += 1
             t_step = float(step)
             if t_step == next_event:
-                # Some lanes enter a new envelope window: store the finished window.
+                # Lanes entering a new envelope window store the finished one (rare:
+                # n_windows times per run, so this scalar pass costs little).
                 next_event = np.inf
                 for lane in range(width):
                     if w[BOUNDARY, lane] == t_step:
                         steps = int(w[N_STEPS, lane])
                         envelope_out[int(w[WINDOW, lane]), start + lane] = w[CURRENT, lane]
                         window = min((step - 1) * n_windows // steps, n_windows - 1)
-                        w[WINDOW, lane] = window
-                        w[CURRENT, lane] = 0.0
+                        w[WINDOW, lane], w[CURRENT, lane] = window, 0.0
                         w[BOUNDARY, lane] = _next_boundary(window, steps, n_windows)
                     next_event = min(next_event, w[BOUNDARY, lane])
-            # One RK4 step in five SIMD loops over the lanes: one per stage, then the
-            # update, escape test and observers. Splitting keeps each iteration's
+            # One RK4 step as five SIMD loops over the lanes: one per stage, then the
+            # update with escape test and observers. Splitting keeps each iteration's
             # dependency chain short, so the CPU overlaps neighbouring lanes.
             # Stage i is y + sum_j (a_ij dt) k_j, summed in j order as rk_step does;
-            # the k_j of q are the stage velocities, stored with those of v in K*.
+            # the slopes of q are the stage velocities (k_0's are the state's own).
             for lane in range(BLOCK):
-                w[K0V1, lane], w[K0V2, lane] = _rate(exact, w, lane, w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane])
+                q1, q2, v1, v2 = w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane]
+                w[K0V1, lane], w[K0V2, lane] = _rate(exact, w, lane, q1, q2, v1, v2)
             for lane in range(BLOCK):
                 f10 = a10 * w[DT, lane]
                 s1 = w[Q1, lane] + f10 * w[V1, lane]
@@ -218,18 +222,20 @@ def _integrate(
                 s4 = w[V2, lane] + f30 * w[K0V2, lane] + f31 * w[K1V2, lane] + f32 * w[K2V2, lane]
                 w[K3Q1, lane], w[K3Q2, lane] = s3, s4
                 w[K3V1, lane], w[K3V2, lane] = _rate(exact, w, lane, s1, s2, s3, s4)
-            alive = 0
+            alive = 0  # lanes that will still step after this one
             for lane in range(BLOCK):
                 q1, q2, v1, v2 = w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane]
                 h = w[DT, lane]
                 # rk_step sums the increment from zero, weight by weight.
-                n1 = q1 + h * (0.0 + b0 * v1 + b1 * w[K1Q1, lane] + b2 * w[K2Q1, lane] + b3 * w[K3Q1, lane])
-                n2 = q2 + h * (0.0 + b0 * v2 + b1 * w[K1Q2, lane] + b2 * w[K2Q2, lane] + b3 * w[K3Q2, lane])
-                n3 = v1 + h * (0.0 + b0 * w[K0V1, lane] + b1 * w[K1V1, lane] + b2 * w[K2V1, lane] + b3 * w[K3V1, lane])
-                n4 = v2 + h * (0.0 + b0 * w[K0V2, lane] + b1 * w[K1V2, lane] + b2 * w[K2V2, lane] + b3 * w[K3V2, lane])
+                i1 = 0.0 + b0 * v1 + b1 * w[K1Q1, lane] + b2 * w[K2Q1, lane] + b3 * w[K3Q1, lane]
+                i2 = 0.0 + b0 * v2 + b1 * w[K1Q2, lane] + b2 * w[K2Q2, lane] + b3 * w[K3Q2, lane]
+                i3 = 0.0 + b0 * w[K0V1, lane] + b1 * w[K1V1, lane] + b2 * w[K2V1, lane] + b3 * w[K3V1, lane]
+                i4 = 0.0 + b0 * w[K0V2, lane] + b1 * w[K1V2, lane] + b2 * w[K2V2, lane] + b3 * w[K3V2, lane]
+                n1, n2, n3, n4 = q1 + h * i1, q2 + h * i2, v1 + h * i3, v2 + h * i4
 
                 # Escape: a running lane whose new state is non-finite or outside the
                 # radius keeps its last state and records the end of this step (s).
+                # Every condition is a select, not a branch, so the loop vectorises.
                 steps = w[N_STEPS, lane]
                 escape = w[ESCAPE, lane]
                 running = (escape != escape) & (t_step <= steps)
@@ -251,8 +257,8 @@ def _integrate(
                 amplitude1, amplitude2 = w[AMP1, lane], w[AMP2, lane]
                 w[AMP1, lane] = _maximum(amplitude1, a1) if in_tail else amplitude1
                 w[AMP2, lane] = _maximum(amplitude2, a2) if in_tail else amplitude2
-                # Upward zero crossing of q1, interpolated linearly within the step
-                # (computed for every lane, kept where it happened: no branch).
+                # Upward zero crossing of q1, its time interpolated linearly within the
+                # step (computed for every lane, kept where it happened).
                 crossed = (t_step >= w[SETTLE_FIRST, lane]) & (previous < 0.0) & (q1 >= 0.0)
                 fraction = previous / (previous - q1)
                 when = min(h * t_step, w[T_END, lane]) - h * (1.0 - fraction)
@@ -270,8 +276,8 @@ def _integrate(
             window = int(w[WINDOW, lane])
             envelope_out[window, g] = w[CURRENT, lane]
             q1, q2 = w[Q1, lane], w[Q2, lane]
-            # The numpy observers keep seeing this frozen state for the steps
-            # step+1 .. last_step of the batch: add it to the windows they fall in...
+            # The numpy observers keep seeing this frozen state in the steps
+            # step+1 .. last_step of the batch: add it to the windows those fall in...
             frozen = _maximum(abs(q1), abs(q2))
             later = step + 1
             while later <= last_step:
@@ -280,7 +286,7 @@ def _integrate(
                 if window == n_windows - 1:
                     break
                 later = int(_next_boundary(window, steps, n_windows))
-            # ...and to the tail maxima when any of those steps is in the tail.
+            # ...and to the tail maxima if any of those steps is in the tail.
             if max(step + 1, tail_first[g]) <= last_step:
                 w[AMP1, lane] = _maximum(w[AMP1, lane], abs(q1))
                 w[AMP2, lane] = _maximum(w[AMP2, lane], abs(q2))
@@ -327,57 +333,68 @@ def numba_engine(
     request: ObservationRequest,
     recorder: Recorder | None = None,
 ) -> dict[str, np.ndarray]:
-    """The numpy engine's observations (``pipeline.engines.numpy_engine``) from the
-    compiled kernel. Recording a trajectory is left to the numpy engine."""
+    """The observations of ``pipeline.engines.numpy_engine`` from the compiled kernel:
+    ``y`` (4, N), ``escape_time`` (N,) s, ``envelope`` (n_windows, N) rad,
+    ``amplitude_q1``/``amplitude_q2`` rad, ``period`` s and ``crossings`` (int64).
+
+    Recording a trajectory stays with the numpy engine (``recorder`` must be None).
+    """
     if recorder is not None:
         raise ValueError("the numba engine does not record trajectories; use the numpy engine")
     if model_name not in KERNELS:
         raise ValueError(f"unknown model {model_name!r}; allowed: {sorted(KERNELS)}")
-    y0 = np.ascontiguousarray(y0, dtype=np.float64)
-    n = y0.shape[1]
     n_windows = int(request.n_windows)
     if n_windows < 1:
         raise ValueError(f"n_windows must be at least 1, got {n_windows}")
-    n_steps = np.ascontiguousarray(schedule.n_steps, dtype=np.int64)
+    n_steps = np.asarray(schedule.n_steps, dtype=np.int64)
+    n = n_steps.shape[0]
     if n and n_steps.min() < 1:
         raise ValueError("every trajectory needs at least one step")
-    prm = np.ascontiguousarray(np.stack([params.lam, params.mu, params.c, params.kappa, params.beta, params.gamma]))
-    y = np.empty((4, n))
-    escape_time = np.empty(n)
-    envelope = np.zeros((n_windows, n))
-    amplitude = np.empty((2, n))
-    count = np.empty(n, dtype=np.int64)
-    first_time = np.empty(n)
-    last_time = np.empty(n)
+    columns = {
+        "y0": np.asarray(y0, dtype=np.float64),
+        "prm": np.stack([getattr(params, name) for name in PARAMETER_NAMES]).astype(np.float64),
+        "dt": np.asarray(schedule.dt, dtype=np.float64),
+        "n_steps": n_steps,
+        "tail_first": _first_step_at(schedule, 1.0 - request.tail_fraction),
+        "settle_first": _first_step_at(schedule, request.settle_fraction),
+    }
+    # A block steps until its longest run ends: order the runs by length so that
+    # each block's lanes finish together. Every run's result is independent of it.
+    order = np.argsort(n_steps, kind="stable") if np.any(np.diff(n_steps) < 0) else None
+    if order is not None:
+        columns = {name: column[..., order] for name, column in columns.items()}
+    columns = {name: np.ascontiguousarray(column) for name, column in columns.items()}
+    out = {
+        "y": np.empty((4, n)),
+        "escape_time": np.empty(n),
+        "envelope": np.zeros((n_windows, n)),
+        "amplitude": np.empty((2, n)),
+        "crossings": np.empty(n, dtype=np.int64),
+        "first_time": np.empty(n),
+        "last_time": np.empty(n),
+    }
     KERNELS[model_name](
-        y0,
-        prm,
-        np.ascontiguousarray(schedule.dt, dtype=np.float64),
-        n_steps,
-        _first_step_at(schedule, 1.0 - request.tail_fraction),
-        _first_step_at(schedule, request.settle_fraction),
-        TABLEAU_A,
-        TABLEAU_B,
-        float(request.escape_radius),
-        n_windows,
-        int(n_steps.max()) if n else 0,
-        y,
-        escape_time,
-        envelope,
-        amplitude,
-        count,
-        first_time,
-        last_time,
-    )
+        columns["y0"], columns["prm"], columns["dt"], columns["n_steps"],
+        columns["tail_first"], columns["settle_first"], TABLEAU_A, TABLEAU_B,
+        float(request.escape_radius), n_windows, int(n_steps.max()) if n else 0,
+        out["y"], out["escape_time"], out["envelope"], out["amplitude"],
+        out["crossings"], out["first_time"], out["last_time"],
+    )  # fmt: skip
+    if order is not None:
+        for name, column in out.items():
+            restored = np.empty_like(column)
+            restored[..., order] = column
+            out[name] = restored
     # As observers.ZeroCrossings.result.
+    count, first_time, last_time = out["crossings"], out["first_time"], out["last_time"]
     with np.errstate(invalid="ignore", divide="ignore"):
         period = np.where(count >= 2, (last_time - first_time) / np.maximum(count - 1, 1), np.nan)
     return {
-        "y": y,
-        "escape_time": escape_time,
-        "envelope": envelope,
-        "amplitude_q1": amplitude[0],
-        "amplitude_q2": amplitude[1],
+        "y": out["y"],
+        "escape_time": out["escape_time"],
+        "envelope": out["envelope"],
+        "amplitude_q1": out["amplitude"][0],
+        "amplitude_q2": out["amplitude"][1],
         "period": period,
         "crossings": count,
     }

@@ -64,9 +64,11 @@ class Observer(Protocol):
 
     def start(self, y0: np.ndarray, schedule: Schedule) -> None: ...
 
-    def update(self, step: int, t: np.ndarray, y: np.ndarray) -> None:
+    def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> None:
         """Called after step ``step`` (1-based) with the times ``t`` (N,) and states
-        ``y`` (4, N). Frozen or finished trajectories are passed unchanged."""
+        ``y`` (4, N), and max(|q1|, |q2|) of ``y`` when the caller has it (the
+        integrator computes it for the escape test anyway). Frozen or finished
+        trajectories are passed unchanged."""
 
     def result(self) -> dict[str, np.ndarray]: ...
 
@@ -92,7 +94,8 @@ def rk_step(
     dt: np.ndarray,
     tableau: ButcherTableau = RK4,
 ) -> np.ndarray:
-    """One explicit Runge-Kutta step of every trajectory; returns the new (4, N) state."""
+    """One explicit Runge-Kutta step of every trajectory, written plainly from the
+    model's equations; returns the new (4, N) state. The reference for ``_Stepper``."""
     model = MODELS[model_name]
     slopes = np.empty((tableau.stages, 4, y.shape[1]))
     for i, row in enumerate(tableau.a):
@@ -107,6 +110,117 @@ def rk_step(
     for b_i, k_i in zip(tableau.b, slopes, strict=True):
         increment += b_i * k_i
     return y + dt * increment
+
+
+def _compact(values: np.ndarray) -> np.ndarray | float:
+    """A per-trajectory coefficient as a Python float when the whole batch shares it
+    (scalar ufunc operands are cheaper than broadcast arrays)."""
+    return float(values[0]) if values.size and np.all(values == values[0]) else values
+
+
+class _Stepper:
+    """The lean form of ``rk_step``: every buffer allocated once per batch, every
+    ufunc writing into one with ``out=``, so the step loop allocates nothing.
+
+    It evaluates the same equations as ``pipeline.model.accelerations`` (the tests
+    hold them equal), rearranged to share terms: with w = mu beta (v1 - v2) + c kappa d,
+    r2 = s v1^2 + w and r1 = lam c f - s v2^2 - w - c q1 - mu v1. Coefficients that
+    the whole batch shares are used as scalars.
+    """
+
+    def __init__(self, model_name: str, params: Parameters, dt: np.ndarray, tableau: ButcherTableau):
+        n = len(params)
+        self.exact = model_name == "exact"
+        self.lam_c = _compact(params.lam * params.c)
+        self.mu = _compact(params.mu)
+        self.mu_beta = _compact(params.mu * params.beta)
+        self.c = _compact(params.c)
+        self.c_kappa = _compact(params.c * params.kappa)
+        self.gamma = _compact(params.gamma)
+        self.gravity = bool(np.any(params.gamma != 0))
+        step = _compact(dt)
+        # (a_ij dt) per stage and term, and (b_i dt): per-trajectory step sizes.
+        self.stage_weights = [[(j, a_ij * step) for j, a_ij in enumerate(row) if a_ij] for row in tableau.a]
+        self.final_weights = [b_i * step for b_i in tableau.b]
+        self.slopes = np.empty((tableau.stages, 4, n))
+        self.stage = np.empty((4, n))
+        self.scratch = np.empty((4, n))
+        self.work = np.empty((8, n))
+
+    def accelerations_into(self, y: np.ndarray, out: np.ndarray) -> None:
+        """(q1'', q2'') of the states ``y`` into ``out`` (2, N)."""
+        q1, q2, v1, v2 = y
+        d, m12, s, f, w, r1, r2, tmp = self.work
+        np.subtract(q1, q2, out=d)
+        if self.exact:
+            np.cos(d, out=m12)
+            np.sin(d, out=s)
+            f = s
+        else:  # m12 = 1 - d^2 / 2, s = d, f = d (1 - d^2 / 6)
+            np.multiply(d, d, out=tmp)
+            np.multiply(tmp, -0.5, out=m12)
+            m12 += 1.0
+            np.multiply(tmp, -1.0 / 6.0, out=f)
+            f += 1.0
+            f *= d
+            s = d
+        np.subtract(v1, v2, out=w)
+        w *= self.mu_beta
+        np.multiply(d, self.c_kappa, out=tmp)
+        w += tmp
+        np.multiply(v1, v1, out=r2)
+        r2 *= s
+        r2 += w
+        np.multiply(f, self.lam_c, out=r1)
+        np.multiply(v2, v2, out=tmp)
+        tmp *= s
+        r1 -= tmp
+        r1 -= w
+        np.multiply(q1, self.c, out=tmp)
+        r1 -= tmp
+        np.multiply(v1, self.mu, out=tmp)
+        r1 -= tmp
+        if self.gravity:
+            g = np.sin if self.exact else np.positive
+            g(q1, out=tmp)
+            tmp *= self.gamma
+            tmp *= 3.0
+            r1 += tmp
+            g(q2, out=tmp)
+            tmp *= self.gamma
+            r2 += tmp
+        # a1 = (r1 - m12 r2) / det, a2 = (3 r2 - m12 r1) / det, det = 3 - m12^2
+        a1, a2 = out
+        np.multiply(m12, m12, out=tmp)
+        np.subtract(3.0, tmp, out=tmp)
+        np.multiply(m12, r2, out=a1)
+        np.subtract(r1, a1, out=a1)
+        a1 /= tmp
+        np.multiply(m12, r1, out=a2)
+        r2 *= 3.0
+        np.subtract(r2, a2, out=a2)
+        a2 /= tmp
+
+    def step(self, y: np.ndarray, out: np.ndarray) -> None:
+        """One step from ``y`` into ``out`` (both (4, N))."""
+        stage, scratch, slopes = self.stage, self.scratch, self.slopes
+        for i, terms in enumerate(self.stage_weights):
+            source = y
+            if terms:
+                (j, weight), *rest = terms
+                np.multiply(slopes[j], weight, out=stage)
+                stage += y
+                for j, weight in rest:
+                    np.multiply(slopes[j], weight, out=scratch)
+                    stage += scratch
+                source = stage
+            slopes[i, :2] = source[2:]
+            self.accelerations_into(source, slopes[i, 2:])
+        np.multiply(slopes[0], self.final_weights[0], out=out)
+        out += y
+        for weight, slope in zip(self.final_weights[1:], slopes[1:], strict=True):
+            np.multiply(slope, weight, out=scratch)
+            out += scratch
 
 
 def integrate(
@@ -133,23 +247,38 @@ def integrate(
     dt = schedule.dt
     uniform = schedule.uniform
     last_step = int(schedule.n_steps.max()) if n else 0
+    stepper = _Stepper(model_name, params, dt, tableau)
+    y_new = np.empty_like(y)
+    amplitude, check = np.empty(n), np.empty(n)
+    inside, finite, running = np.empty(n, bool), np.empty(n, bool), np.ones(n, bool)
+    t = np.empty(n)
     for observer in observers:
         observer.start(y, schedule)
     with np.errstate(all="ignore"):
         for step in range(1, last_step + 1):
-            y_new = rk_step(model_name, params, y, dt, tableau)
-            inside = np.isfinite(y_new).all(axis=0) & (np.maximum(np.abs(y_new[0]), np.abs(y_new[1])) <= escape_radius)
-            running = np.isnan(escape_time)
+            stepper.step(y, y_new)
+            # Inside: max(|q1|, |q2|) <= radius (False for NaN) and finite velocities.
+            np.abs(y_new[0], out=amplitude)
+            np.abs(y_new[1], out=check)
+            np.maximum(amplitude, check, out=amplitude)
+            np.less_equal(amplitude, escape_radius, out=inside)
+            np.add(y_new[2], y_new[3], out=check)
+            np.isfinite(check, out=finite)
+            inside &= finite
+            np.multiply(dt, step, out=t)
             if not uniform:
                 running &= step <= schedule.n_steps
-            t = dt * step
-            left = running & ~inside
-            escape_time[left] = t[left]
-            keep = running & inside
-            if keep.all():
-                y = y_new
+            if inside.all() and running.all():
+                y, y_new = y_new, y
             else:
+                left = running & ~inside
+                escape_time[left] = t[left]
+                keep = running & inside
                 y[:, keep] = y_new[:, keep]
+                running &= ~left
+                np.maximum(np.abs(y[0]), np.abs(y[1]), out=amplitude)  # of the frozen states too
+            if not uniform:
+                np.minimum(t, schedule.t_end, out=t)
             for observer in observers:
-                observer.update(step, np.minimum(t, schedule.t_end), y)
+                observer.update(step, t, y, amplitude)
     return Outcome(y=y, escape_time=escape_time, schedule=schedule)

@@ -42,8 +42,9 @@ class Envelope:
         self._columns = np.arange(n)
         self._uniform = schedule.uniform
 
-    def update(self, step: int, t: np.ndarray, y: np.ndarray) -> None:
-        amplitude = _amplitude(y)
+    def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> None:
+        if amplitude is None:
+            amplitude = _amplitude(y)
         if self._uniform:
             window = min((step - 1) * self.n_windows // int(self.schedule.n_steps[0]), self.n_windows - 1)
             np.maximum(self.envelope[window], amplitude, out=self.envelope[window])
@@ -67,14 +68,17 @@ class TailMaximum:
         n = y0.shape[1]
         self.first = _first_step_at(schedule, 1.0 - self.fraction)
         self.first_all = int(self.first.min())
+        self._uniform = bool(np.all(self.first == self.first_all))
         self.amplitude = np.zeros((2, n))
+        self._magnitude = np.empty((2, n))
 
-    def update(self, step: int, t: np.ndarray, y: np.ndarray) -> None:
+    def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> None:
         if step < self.first_all:
             return
-        magnitude = np.abs(y[:2])
-        in_tail = step >= self.first
-        np.maximum(self.amplitude, np.where(in_tail, magnitude, 0.0), out=self.amplitude)
+        np.abs(y[:2], out=self._magnitude)
+        if not self._uniform:
+            self._magnitude *= step >= self.first  # zero before each run's own tail
+        np.maximum(self.amplitude, self._magnitude, out=self.amplitude)
 
     def result(self) -> dict[str, np.ndarray]:
         return {"amplitude_q1": self.amplitude[0], "amplitude_q2": self.amplitude[1]}
@@ -91,16 +95,21 @@ class ZeroCrossings:
         n = y0.shape[1]
         self.first = _first_step_at(schedule, self.fraction)
         self.first_all = int(self.first.min())
+        self._uniform = bool(np.all(self.first == self.first_all))
+        self._below, self._above = np.empty(n, bool), np.empty(n, bool)
         self.dt = schedule.dt
         self.previous = y0[0].copy()
         self.count = np.zeros(n, dtype=np.int64)
         self.first_time = np.full(n, np.nan)
         self.last_time = np.full(n, np.nan)
 
-    def update(self, step: int, t: np.ndarray, y: np.ndarray) -> None:
+    def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> None:
         q1 = y[0]
         if step >= self.first_all:
-            crossed = (self.previous < 0.0) & (q1 >= 0.0) & (step >= self.first)
+            crossed = np.less(self.previous, 0.0, out=self._below)
+            crossed &= np.greater_equal(q1, 0.0, out=self._above)
+            if not self._uniform:
+                crossed &= step >= self.first
             if crossed.any():
                 fraction = self.previous[crossed] / (self.previous[crossed] - q1[crossed])
                 when = t[crossed] - self.dt[crossed] * (1.0 - fraction)
@@ -131,7 +140,7 @@ class Recorder:
         self.times = [np.zeros(y0.shape[1])]
         self.states = [y0.copy()]
 
-    def update(self, step: int, t: np.ndarray, y: np.ndarray) -> None:
+    def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> None:
         if step % self.stride == 0:
             self.times.append(t.copy())
             self.states.append(y.copy())

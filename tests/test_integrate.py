@@ -55,7 +55,7 @@ class EnergyDrift:
         self.drift = np.zeros(y0.shape[1])
         self.final = self.initial.copy()
 
-    def update(self, step: int, t: np.ndarray, y: np.ndarray) -> None:
+    def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> None:
         self.final = self.energy(self.params, y)
         np.maximum(self.drift, np.abs(self.final - self.initial), out=self.drift)
 

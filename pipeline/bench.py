@@ -1,0 +1,204 @@
+"""Benchmarks (``python -m pipeline bench``): throughput measured, never assumed.
+
+Every figure is taken in one process and one run, so that the ratios to the plain
+numpy baseline hold on a shared, noisy machine even when the absolute numbers move.
+Per-core figures are taken with the process pinned to one core.
+
+1. kernel: trajectory-steps per second of each engine on the standard workload
+   (4096 trajectories, cubic model, lam = linspace(0.5, 5, 4096), mu = 0.5, c = 1,
+   q0 = (0.01, 0.01), dt = 0.01, 20000 steps), beside a plain numpy RK4 written the
+   obvious way (a fresh array for every operation) and beside scipy's solve_ivp
+   (RK45 and DOP853) looping over a subset of the trajectories;
+2. scaling: the default study at n_jobs 1 and 2;
+3. memory: peak resident memory of a 10^6-point sweep (short runs: the memory of a
+   sweep does not grow with the number of steps);
+4. the default study end to end, grid points classified per second.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from datetime import date
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.engines import ObservationRequest, get_engine, resolve_engine
+from pipeline.integrate import Schedule
+from pipeline.model import MODELS, Parameters, derivative, initial_state
+
+#: The standard workload of the kernel benchmark, and its --quick variant.
+WORKLOAD = {"trajectories": 4096, "steps": 20000, "dt": 0.01, "mu": 0.5, "lam": (0.5, 5.0)}
+QUICK = {"trajectories": 1024, "steps": 500}
+#: solve_ivp runs this many trajectories of the workload (it loops in Python).
+SOLVE_IVP_SUBSET = {"full": 16, "quick": 2}
+#: Grid points and steps of the memory benchmark's sweep.
+MEMORY_SWEEP = {"full": (1000, 1000), "quick": (100, 100)}
+MEMORY_T_END = {"full": 10.0, "quick": 2.0}
+DEFAULT_STUDY = Path("configs/lambda_mu.yaml")
+
+
+@contextmanager
+def pinned_to_one_core():
+    """Run the block on a single core (per-core figures); restores the affinity."""
+    if not hasattr(os, "sched_setaffinity"):
+        yield
+        return
+    previous = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(previous)})
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, previous)
+
+
+def _workload(quick: bool) -> tuple[Parameters, np.ndarray, int]:
+    n = QUICK["trajectories"] if quick else WORKLOAD["trajectories"]
+    steps = QUICK["steps"] if quick else WORKLOAD["steps"]
+    params = Parameters.batch(lam=np.linspace(*WORKLOAD["lam"], n), mu=WORKLOAD["mu"], c=1.0)
+    return params, initial_state(n, 0.01, 0.01), steps
+
+
+def plain_numpy_rk4(params: Parameters, y: np.ndarray, dt: float, steps: int) -> np.ndarray:
+    """The baseline: RK4 the obvious way, a fresh array for every operation."""
+    model = MODELS["cubic"]
+    for _ in range(steps):
+        k1 = derivative(model, params, y)
+        k2 = derivative(model, params, y + 0.5 * dt * k1)
+        k3 = derivative(model, params, y + 0.5 * dt * k2)
+        k4 = derivative(model, params, y + dt * k3)
+        y = y + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return y
+
+
+def _timed(run: Callable[[], object]) -> float:
+    start = time.perf_counter()
+    run()
+    return time.perf_counter() - start
+
+
+def kernel_throughput(quick: bool = False) -> dict[str, float]:
+    """Trajectory-steps per second per core of each engine, the baseline and solve_ivp."""
+    from scipy.integrate import solve_ivp
+
+    params, y0, steps = _workload(quick)
+    n = len(params)
+    dt = WORKLOAD["dt"]
+    schedule = Schedule.from_step(steps * dt, dt).for_batch(n)
+    request = ObservationRequest(256, 0.1, 0.5, 2.5)
+    figures: dict[str, float] = {}
+    with pinned_to_one_core():
+        figures["baseline_numpy_plain"] = n * steps / _timed(lambda: plain_numpy_rk4(params, y0, dt, steps))
+        figures["engine_numpy"] = n * steps / _timed(lambda: get_engine("numpy")("cubic", params, y0, schedule, request))
+        if resolve_engine("auto") == "numba":
+            from pipeline.engine_numba import warm_up
+
+            warm_up()
+            figures["engine_numba"] = n * steps / _timed(
+                lambda: get_engine("numba")("cubic", params, y0, schedule, request)
+            )
+        subset = SOLVE_IVP_SUBSET["quick" if quick else "full"]
+        for method in ("RK45", "DOP853"):
+            def loop(method=method):
+                for i in range(subset):
+                    one = params.take([i])
+                    solve_ivp(lambda _t, y, one=one: derivative(MODELS["cubic"], one, y.reshape(4, 1)).ravel(),
+                              (0.0, steps * dt), y0[:, i], method=method)
+            figures[f"solve_ivp_{method}"] = subset * steps / _timed(loop)
+    return figures
+
+
+def _sweep_seconds(config_path: Path, n_jobs: int, out_dir: Path, quick: bool) -> tuple[float, int]:
+    from pipeline.config import load_config
+    from pipeline.sweep import run_sweep
+
+    overrides: dict[str, object] = {"run.n_jobs": n_jobs, "output": str(out_dir / f"bench-{n_jobs}.parquet")}
+    if quick:
+        overrides.update({"grid.lam": {"start": 0.5, "stop": 5.0, "num": 8}, "solver.t_end": 100})
+    config = load_config(config_path, overrides)
+    start = time.perf_counter()
+    outcome = run_sweep(config, progress=False, force=True)
+    return time.perf_counter() - start, len(outcome.frame)
+
+
+def scaling(quick: bool = False) -> dict[str, float]:
+    """The default study end to end at n_jobs 1 and 2: points per second and speed-up."""
+    with tempfile.TemporaryDirectory() as tmp:
+        one, points = _sweep_seconds(DEFAULT_STUDY, 1, Path(tmp), quick)
+        two, _ = _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick)
+    return {
+        "study_points": points,
+        "study_points_per_second_n_jobs_1": points / one,
+        "study_points_per_second_n_jobs_2": points / two,
+        "study_seconds_n_jobs_1": one,
+        "study_speedup_2_workers": one / two,
+    }
+
+
+def peak_memory(quick: bool = False) -> dict[str, float]:
+    """Peak resident memory (MiB) of a sweep of 10^6 points, in a fresh process."""
+    lam_num, mu_num = MEMORY_SWEEP["quick" if quick else "full"]
+    t_end = MEMORY_T_END["quick" if quick else "full"]
+    with tempfile.TemporaryDirectory() as tmp:
+        script = textwrap.dedent(f"""
+            import resource
+            from pipeline.config import config_from_dict
+            from pipeline.sweep import run_sweep
+            config = config_from_dict({{
+                "grid": {{"lam": {{"start": 0.5, "stop": 5.0, "num": {lam_num}}},
+                          "mu": {{"start": 0.0, "stop": 2.5, "num": {mu_num}}}}},
+                "solver": {{"t_end": {t_end}, "t_max": {t_end}, "dt": 0.1}},
+                "run": {{"chunk_size": 4096, "n_jobs": 1, "backend": "sequential"}},
+                "output": r"{tmp}/memory.parquet"}})
+            run_sweep(config, progress=False)
+            print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+        """)
+        start = time.perf_counter()
+        result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+        seconds = time.perf_counter() - start
+    return {"memory_sweep_points": lam_num * mu_num, "memory_peak_mib": int(result.stdout.split()[-1]) / 1024,
+            "memory_sweep_seconds": seconds}
+
+
+def run_benchmarks(quick: bool = False) -> dict:
+    """Every figure with its unit, plus the ratios to the baseline and the machine."""
+    kernel = kernel_throughput(quick)
+    baseline = kernel["baseline_numpy_plain"]
+    figures = {f"{name}_traj_steps_per_s": value for name, value in kernel.items()}
+    ratios = {f"{name}_vs_baseline": value / baseline for name, value in kernel.items() if name != "baseline_numpy_plain"}
+    report = {
+        "date": date.today().isoformat(),
+        "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(), "processor": platform.processor(),
+                    "python": platform.python_version(), "numpy": np.__version__},
+        "workload": {**WORKLOAD, **(QUICK if quick else {})},
+        "quick": quick,
+        "figures": figures,
+        "ratios": ratios,
+        "units": {"*_traj_steps_per_s": "trajectory-steps per second per core",
+                  "study_points_per_second_*": "grid points classified per second",
+                  "memory_peak_mib": "MiB (peak resident set of the sweep process)"},
+    }
+    report["figures"].update(scaling(quick))
+    report["figures"].update(peak_memory(quick))
+    report["peak_rss_self_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return report
+
+
+def format_report(report: dict) -> str:
+    """A table for the terminal and the README."""
+    lines = [f"benchmarks {report['date']} on {report['machine']['cpu_count']} cores "
+             f"({report['machine']['platform']}){' [quick]' if report['quick'] else ''}"]
+    for name, value in report["figures"].items():
+        lines.append(f"  {name:45} {value:14.6g}")
+    for name, value in report["ratios"].items():
+        lines.append(f"  {name:45} {value:14.2f} x")
+    return "\n".join(lines)

@@ -1,0 +1,127 @@
+"""The numba engine against the numpy reference engine: the same observations (to
+rounding) for both models, stable, limit-cycle, escaping and undamped runs with
+per-trajectory steps, block remainders, the observers' corner cases, and the same
+labels through ``run_batch``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+from pipeline.classify import Thresholds  # noqa: E402
+from pipeline.engine_numba import BLOCK, numba_engine, warm_up  # noqa: E402
+from pipeline.engines import ObservationRequest, get_engine, numpy_engine  # noqa: E402
+from pipeline.integrate import Schedule  # noqa: E402
+from pipeline.model import Parameters, initial_state  # noqa: E402
+from pipeline.observers import Recorder  # noqa: E402
+from pipeline.simulate import FEATURE_COLUMNS, SolverSettings, run_batch  # noqa: E402
+
+MODELS = ("cubic", "exact")
+REQUEST = ObservationRequest(n_windows=256, tail_fraction=0.1, settle_fraction=0.5, escape_radius=2.5)
+#: stable (the paper's case), limit cycle (the paper's), escaping, undamped
+CASES = {"lam": [1.0, 4.0, 15.0, 1.0], "mu": [0.1, 2.0, 0.1, 0.0]}
+
+
+def assert_same_observations(ours: dict, reference: dict, rtol: float = 1e-9) -> None:
+    assert ours.keys() == reference.keys()
+    for name, expected in reference.items():
+        got = ours[name]
+        assert got.shape == expected.shape and got.dtype == expected.dtype, name
+        if name == "crossings":
+            np.testing.assert_array_equal(got, expected, err_msg=name)
+            continue
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(expected), err_msg=f"{name}: NaN positions")
+        tolerance = 1e-12 if name == "escape_time" else rtol
+        np.testing.assert_allclose(got, expected, rtol=tolerance, atol=0.0, err_msg=name)
+
+
+def both_engines(model: str, params: Parameters, y0: np.ndarray, schedule: Schedule, request=REQUEST):
+    return (
+        numba_engine(model, params, y0, schedule, request),
+        numpy_engine(model, params, y0, schedule, request),
+    )
+
+
+def test_warm_up_compiles_both_models():
+    warm_up()
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_paper_cases_with_per_trajectory_steps_agree_with_numpy(model):
+    params = Parameters.batch(**CASES)
+    schedule = Schedule.from_step(200.0, np.array([0.02, 0.03, 0.013, 0.025]))
+    assert len(set(schedule.n_steps)) == 4
+    ours, reference = both_engines(model, params, initial_state(4, 0.01, 0.01), schedule)
+    assert_same_observations(ours, reference)
+    # the cases are what they claim: only lam = 15 escapes; the limit cycle oscillates
+    assert list(np.isfinite(ours["escape_time"])) == [False, False, True, False]
+    assert np.isfinite(ours["period"][[0, 1, 3]]).all() and ours["crossings"][1] >= 2
+
+
+@pytest.mark.parametrize("n", [1, 7, 1000])
+def test_batch_sizes_off_the_block_size(n):
+    assert n % BLOCK != 0
+    rng = np.random.default_rng(n)
+    params = Parameters.batch(lam=rng.uniform(0.5, 8.0, n), mu=rng.uniform(0.0, 1.0, n))
+    schedule = Schedule.from_step(30.0, rng.uniform(0.01, 0.05, n))
+    ours, reference = both_engines("cubic", params, initial_state(n, 0.01, 0.01), schedule)
+    assert_same_observations(ours, reference)
+
+
+def test_observers_corner_cases_agree_with_numpy():
+    """More windows than steps, escapes in every part of the run (frozen states fill
+    the later windows and the tail), a whole run in the tail, a run that never
+    settles, gravity, and a non-finite start."""
+    n = 12
+    rng = np.random.default_rng(5)
+    params = Parameters.batch(lam=rng.uniform(0.5, 20.0, n), mu=rng.uniform(0.0, 0.5, n), gamma=0.3)
+    y0 = initial_state(n, rng.uniform(-0.3, 0.3, n), rng.uniform(-0.3, 0.3, n), 0.2, -0.1)
+    y0[1, 3] = np.nan
+    schedule = Schedule(dt=rng.uniform(0.05, 0.2, n), n_steps=rng.integers(3, 200, n))
+    for model in MODELS:
+        for request in (
+            ObservationRequest(n_windows=16, tail_fraction=1.0, settle_fraction=0.0, escape_radius=0.5),
+            ObservationRequest(n_windows=7, tail_fraction=0.0, settle_fraction=0.9, escape_radius=1.0),
+        ):
+            ours, reference = both_engines(model, params, y0, schedule, request)
+            assert_same_observations(ours, reference)
+            assert np.isfinite(ours["escape_time"]).sum() >= 3
+
+
+def test_results_do_not_depend_on_the_batch_they_are_in():
+    params = Parameters.batch(lam=np.linspace(0.5, 6.0, 40), mu=0.2)
+    schedule = Schedule.from_step(20.0, np.linspace(0.01, 0.05, 40))
+    y0 = initial_state(40, 0.01, 0.01)
+    whole = numba_engine("cubic", params, y0, schedule, REQUEST)
+    reverse = np.arange(40)[::-1]
+    flipped = numba_engine("cubic", params.take(reverse), y0[:, reverse], schedule.take(reverse), REQUEST)
+    for name, values in whole.items():
+        np.testing.assert_array_equal(flipped[name][..., reverse], values, err_msg=name)
+
+
+def test_recording_is_refused():
+    params = Parameters.batch(n=1)
+    with pytest.raises(ValueError, match="record"):
+        numba_engine("cubic", params, initial_state(1, 0.01, 0.01), Schedule.from_step(1.0, 0.1), REQUEST, Recorder())
+
+
+def test_engine_lookup_finds_it():
+    assert get_engine("numba") is numba_engine
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_run_batch_labels_agree_with_the_numpy_engine(model):
+    params = Parameters.batch(lam=CASES["lam"] + [2.5], mu=CASES["mu"] + [0.05])
+    y0 = initial_state(len(params), 0.01, 0.01)
+    numba_solver = SolverSettings(model=model, t_end=400.0, t_max=1600.0, engine="numba")
+    ours = run_batch(params, y0, numba_solver, Thresholds())
+    reference = run_batch(params, y0, SolverSettings(**{**numba_solver.__dict__, "engine": "numpy"}), Thresholds())
+    assert list(ours["label"]) == list(reference["label"])
+    assert list(ours["label"]) == ["stable", "limit_cycle", "flutter", "neutral", "limit_cycle"]
+    for name in FEATURE_COLUMNS:
+        # growth rates near zero (limit cycles, ~1e-8 1/s) also get an absolute 1e-15 1/s
+        atol = 1e-15 if name == "growth_rate" else 0.0
+        np.testing.assert_allclose(ours[name], reference[name], rtol=1e-9, atol=atol, err_msg=name)
+    np.testing.assert_array_equal(ours["t_end_used"], reference["t_end_used"])
