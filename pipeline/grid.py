@@ -13,11 +13,17 @@ from pipeline.config import SweepConfig
 from pipeline.model import INITIAL_NAMES, PARAMETER_NAMES, Parameters
 
 
-def grid_values(config: SweepConfig, start: int = 0, stop: int | None = None) -> dict[str, np.ndarray]:
+def grid_values(
+    config: SweepConfig, start: int = 0, stop: int | None = None, points: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
     """Every parameter and initial value (AXIS_NAMES -> array) of the grid points
-    ``start <= point < stop``, plus ``point``, their indices."""
-    stop = config.n_points if stop is None else stop
-    point = np.arange(start, stop, dtype=np.int64)
+    ``start <= point < stop`` (or of the flat indices ``points``), plus ``point``,
+    their indices."""
+    if points is None:
+        stop = config.n_points if stop is None else stop
+        point = np.arange(start, stop, dtype=np.int64)
+    else:
+        point = np.asarray(points, dtype=np.int64)
     index = np.unravel_index(point, config.shape)
     values: dict[str, np.ndarray] = {"point": point}
     for axis, axis_index in zip(config.axes, index, strict=True):

@@ -68,16 +68,16 @@ class SweepOutcome:
         }
 
 
-def chunk_columns(config: SweepConfig, start: int, stop: int) -> dict[str, np.ndarray]:
-    """Run the grid points [start, stop) and return every results column."""
-    values = grid_values(config, start, stop)
+def chunk_columns(config: SweepConfig, points: np.ndarray) -> dict[str, np.ndarray]:
+    """Run the grid points with flat indices ``points`` and return every results column."""
+    values = grid_values(config, points=points)
     params, y0 = batch_inputs(values)
     solver = replace(config.solver, engine=resolve_engine(config.solver.engine))
     columns = run_batch(params, y0, solver, config.classifier)
     columns.update(values)
-    columns["model"] = np.full(stop - start, config.solver.model, dtype=object)
+    columns["model"] = np.full(points.size, config.solver.model, dtype=object)
     columns["linear_label"] = linear_label(params)
-    columns["inferred"] = np.zeros(stop - start, dtype=bool)
+    columns["inferred"] = np.zeros(points.size, dtype=bool)
     return columns
 
 
@@ -109,8 +109,18 @@ def cache_directory(config: SweepConfig) -> Path:
     return config.output.parent / CACHE_FOLDER / f"{config.output.stem}-{key}"
 
 
-def _chunk_path(directory: Path, start: int, stop: int) -> Path:
-    return directory / f"chunk-{start:010d}-{stop:010d}.parquet"
+@dataclass(frozen=True)
+class Chunk:
+    """A named batch of grid points; the name is its cache file's stem."""
+
+    name: str
+    points: np.ndarray
+
+
+def grid_chunks(n_points: int, chunk_size: int, prefix: str = "chunk") -> list[Chunk]:
+    """The grid (or a list of its points) cut into chunks of at most ``chunk_size``."""
+    return [Chunk(f"{prefix}-{a:010d}-{b:010d}", np.arange(a, b, dtype=np.int64))
+            for a, b in chunk_ranges(n_points, chunk_size)]
 
 
 def _save_chunk(path: Path, columns: dict[str, np.ndarray]) -> None:
@@ -122,9 +132,9 @@ def _save_chunk(path: Path, columns: dict[str, np.ndarray]) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def _compute(config: SweepConfig, start: int, stop: int) -> tuple[int, int, dict[str, np.ndarray]]:
-    # Top-level so that loky and dask can pickle it; the config travels, not arrays.
-    return start, stop, chunk_columns(config, start, stop)
+def _compute(config: SweepConfig, chunk: Chunk) -> tuple[Chunk, dict[str, np.ndarray]]:
+    # Top-level so that loky and dask can pickle it; the config and indices travel.
+    return chunk, chunk_columns(config, chunk.points)
 
 
 @contextmanager
@@ -157,55 +167,78 @@ def _backend(config: SweepConfig) -> Iterator[dict]:
         yield {"n_jobs": 1}
 
 
+class ChunkRunner:
+    """Computes chunks that are not cached yet, through the configured backend, and
+    reads them back. Finished chunks are stored the moment they arrive."""
+
+    def __init__(self, config: SweepConfig, directory: Path, bar, on_chunk: Callable[[Chunk], None] | None):
+        self.config, self.directory, self.bar, self.on_chunk = config, directory, bar, on_chunk
+        self.computed = self.cached = 0
+
+    def path(self, chunk: Chunk) -> Path:
+        return self.directory / f"{chunk.name}.parquet"
+
+    def run(self, chunks: list[Chunk]) -> pd.DataFrame:
+        """The rows of ``chunks``, in their order (computing the missing ones)."""
+        pending = [chunk for chunk in chunks if not self.path(chunk).exists()]
+        self.cached += len(chunks) - len(pending)
+        self.bar.update(sum(chunk.points.size for chunk in chunks) - sum(chunk.points.size for chunk in pending))
+        if pending:
+            self._compute(pending)
+        if not chunks:
+            return pd.DataFrame(columns=list(COLUMNS))
+        return pd.concat([pd.read_parquet(self.path(chunk)) for chunk in chunks], ignore_index=True)
+
+    def _compute(self, pending: list[Chunk]) -> None:
+        config = self.config
+        if config.run.backend == "sequential" or (len(pending) == 1 and config.run.backend != "dask"):
+            self._store(_compute(config, chunk) for chunk in pending)
+            return
+        with _backend(config) as settings:
+            parallel = joblib.Parallel(return_as="generator_unordered", **settings)
+            self._store(parallel(joblib.delayed(_compute)(config, chunk) for chunk in pending))
+
+    def _store(self, results) -> None:
+        for chunk, columns in results:
+            _save_chunk(self.path(chunk), columns)
+            self.computed += 1
+            self.bar.update(chunk.points.size)
+            self.bar.set_postfix_str(f"chunks {self.computed + self.cached}")
+            if self.on_chunk is not None:
+                self.on_chunk(chunk)
+
+
 def run_sweep(
     config: SweepConfig,
     *,
     force: bool = False,
     progress: bool | None = None,
-    on_chunk: Callable[[int, int], None] | None = None,
+    on_chunk: Callable[[Chunk], None] | None = None,
 ) -> SweepOutcome:
     """Run (or resume) the sweep of ``config`` and write its Parquet file atomically.
 
     ``force`` drops the cached chunks first. ``progress``: a tqdm bar on stderr
-    (default: only when stderr is a terminal). ``on_chunk(start, stop)`` is called
-    after every chunk is stored (tests use it to interrupt a sweep).
+    (default: only when stderr is a terminal). ``on_chunk(chunk)`` is called after
+    every chunk is stored (tests use it to interrupt a sweep). With ``refine.levels``
+    > 0 the grid is refined adaptively (``pipeline.refine``).
     """
     from tqdm import tqdm
+
+    from pipeline.refine import refined_frame
 
     began = time.perf_counter()
     directory = cache_directory(config)
     if force and directory.exists():
-        for stale in directory.glob("chunk-*.parquet"):
+        for stale in directory.glob("*.parquet"):
             stale.unlink()
     directory.mkdir(parents=True, exist_ok=True)
-    ranges = chunk_ranges(config.n_points, config.run.chunk_size)
-    pending = [(a, b) for a, b in ranges if not _chunk_path(directory, a, b).exists()]
-    cached = len(ranges) - len(pending)
     show = sys.stderr.isatty() if progress is None else progress
     with tqdm(total=config.n_points, unit="run", disable=not show, file=sys.stderr, smoothing=0.1) as bar:
-        bar.update(config.n_points - sum(b - a for a, b in pending))
-        if pending:
-            if config.run.backend == "sequential" or len(pending) == 1 and config.run.backend != "dask":
-                results = (_compute(config, a, b) for a, b in pending)
-                context = None
-            else:
-                context = _backend(config)
-                settings = context.__enter__()
-                parallel = joblib.Parallel(return_as="generator_unordered", **settings)
-                results = parallel(joblib.delayed(_compute)(config, a, b) for a, b in pending)
-            try:
-                for done, (start, stop, columns) in enumerate(results, start=1):
-                    _save_chunk(_chunk_path(directory, start, stop), columns)
-                    bar.update(stop - start)
-                    bar.set_postfix_str(f"chunks {cached + done}/{len(ranges)}")
-                    if on_chunk is not None:
-                        on_chunk(start, stop)
-            finally:
-                if context is not None:
-                    context.__exit__(*sys.exc_info())
-    frame = pd.concat(
-        [pd.read_parquet(_chunk_path(directory, a, b)) for a, b in ranges], ignore_index=True
-    )
+        runner = ChunkRunner(config, directory, bar, on_chunk)
+        if config.refine.levels > 0:
+            frame = refined_frame(config, runner)
+        else:
+            frame = runner.run(grid_chunks(config.n_points, config.run.chunk_size))
     frame = frame[list(COLUMNS)]
     path = write_results(frame, config.output, config.to_dict())
-    return SweepOutcome(frame, path, time.perf_counter() - began, len(pending), cached)
+    return SweepOutcome(frame, path, time.perf_counter() - began, runner.computed, runner.cached)

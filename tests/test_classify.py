@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from pipeline.classify import LABEL_MEANINGS, LABELS, Label, Thresholds, classify
 from pipeline.features import fit_envelope
 from pipeline.integrate import Schedule

@@ -53,8 +53,8 @@ def test_interrupted_sweep_resumes_without_recomputing(smoke_dict):
     config = _config(smoke_dict)
     finished = []
 
-    def stop_after_two(start, stop):
-        finished.append((start, stop))
+    def stop_after_two(chunk):
+        finished.append(chunk.name)
         if len(finished) == 2:
             raise Interrupt
 
@@ -75,3 +75,26 @@ def test_cache_key_follows_the_numbers_not_the_run_settings(smoke_dict):
     assert cache_directory(base) == cache_directory(_config(smoke_dict, n_jobs=2))
     changed = config_from_dict({**smoke_dict, "solver": {**smoke_dict["solver"], "t_end": 300}})
     assert cache_directory(base) != cache_directory(changed)
+
+
+def test_refined_sweep_fills_every_cell_and_agrees_with_the_full_grid(tmp_path):
+    """A lam-mu grid across the flutter boundary: refinement runs fewer points and
+    labels almost every cell as the full grid does; ran rows are identical."""
+    data = {
+        "grid": {"lam": {"start": 0.5, "stop": 4.5, "num": 17}, "mu": {"start": 0.1, "stop": 2.1, "num": 9}},
+        "solver": {"t_end": 200, "t_max": 800, "engine": "numpy"},
+        "run": {"chunk_size": 64, "backend": "sequential"},
+        "output": str(tmp_path / "full.parquet"),
+    }
+    full = run_sweep(config_from_dict(data), progress=False).frame
+    refined_config = config_from_dict({**data, "refine": {"levels": 2}, "output": str(tmp_path / "ref.parquet")})
+    refined = run_sweep(refined_config, progress=False).frame
+    assert list(refined["point"]) == list(range(len(full)))
+    ran = ~refined["inferred"]
+    assert ran.sum() < len(full)
+    assert (refined["label"] == full["label"]).mean() >= 0.95
+    pd.testing.assert_frame_equal(refined[ran].reset_index(drop=True), full[ran].reset_index(drop=True))
+    # inferred rows keep their own coordinates and exact linear columns
+    assert (refined["linear_abscissa"] == full["linear_abscissa"]).all()
+    again = run_sweep(refined_config, progress=False)
+    assert again.computed_chunks == 0
