@@ -4,7 +4,7 @@
 # the package code; its Parquet table is the stage output and its label counts a metric.
 stages:
   sweep:
-    foreach: [lambda_mu, lambda_c, lambda_q0, beta_lambda, smoke]
+    foreach: [lambda_mu, lambda_c, lambda_q0, beta_lambda, bifurcation, smoke]
     do:
       cmd: python -m pipeline sweep configs/${item}.yaml --quiet --metrics results/metrics/${item}.json
       deps:
@@ -21,16 +21,15 @@ stages:
         - results/metrics/${item}.json:
             cache: false
   plot:
-    foreach: [lambda_mu, lambda_c, lambda_q0, beta_lambda, smoke]
+    foreach: [lambda_mu, lambda_c, lambda_q0, beta_lambda, bifurcation, smoke]
     do:
-      cmd: python -m pipeline plot results/${item}.parquet
+      cmd: python -m pipeline plot results/${item}.parquet --figures-dir results/figures/${item}
       deps:
         - results/${item}.parquet
         - pipeline/plots.py
         - pipeline/charts.py
       outs:
-        - results/figures/${item}-stability.png
-        - results/figures/${item}-amplitude.png
+        - results/figures/${item}
   verify:
     cmd: python -m pipeline verify herrmann-jong --out results/herrmann_jong.json
     deps:

@@ -133,7 +133,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 def cmd_plot(args: argparse.Namespace) -> int:
     from pipeline.charts import write_charts
 
-    for path in write_charts(Path(args.results), out=Path(args.out) if args.out else None, fmt=args.format):
+    results = Path(args.results)
+    if not results.exists():
+        raise UsageError(f"pipeline plot: error: {results}: no such results file")
+    folder = Path(args.figures_dir) if args.figures_dir else None
+    for path in write_charts(results, out=Path(args.out) if args.out else None, fmt=args.format, folder=folder):
         print(f"wrote {path}")
     return EXIT_OK
 
@@ -221,6 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("results", help="results Parquet file")
     p.add_argument("--out", default=None, help="path of the stability map (others beside it)")
     p.add_argument("--format", choices=("png", "svg", "pdf"), default=None)
+    p.add_argument("--figures-dir", default=None, help="folder for the charts (default: figures/ beside the file)")
     p.set_defaults(handler=cmd_plot)
 
     p = sub.add_parser("verify", help="reproduce a classical result")

@@ -43,18 +43,18 @@ BLOCK = 256
 # Rows of the block work array (one float64 row of BLOCK lanes per quantity):
 # the state, per-lane constants, and the accumulators of escape and observers.
 Q1, Q2, V1, V2 = 0, 1, 2, 3
-LAM_C, MU, BETA, C, KAPPA, MU_BETA, C_KAPPA, GAMMA3, GAMMA = 4, 5, 6, 7, 8, 9, 10, 11, 12
-DT, N_STEPS, T_END, TAIL_FIRST, SETTLE_FIRST = 13, 14, 15, 16, 17
-ESCAPE, AMP1, AMP2, COUNT, FIRST_TIME, LAST_TIME = 18, 19, 20, 21, 22, 23
+LAM_C, MU, C, MU_BETA, C_KAPPA, GAMMA = 4, 5, 6, 7, 8, 9
+DT, N_STEPS, T_END, TAIL_FIRST, SETTLE_FIRST = 10, 11, 12, 13, 14
+ESCAPE, AMP1, AMP2, COUNT, FIRST_TIME, LAST_TIME = 15, 16, 17, 18, 19, 20
 # Envelope: running maximum of the current window, its index, and the step at which
 # the lane enters its next window (inf when in the last one).
-CURRENT, WINDOW, BOUNDARY = 24, 25, 26
+CURRENT, WINDOW, BOUNDARY = 21, 22, 23
 # RK4 stage slopes k_i (dq1, dq2, dv1, dv2); k_0 of q is the state's own velocity.
-K0V1, K0V2 = 27, 28
-K1Q1, K1Q2, K1V1, K1V2 = 29, 30, 31, 32
-K2Q1, K2Q2, K2V1, K2V2 = 33, 34, 35, 36
-K3Q1, K3Q2, K3V1, K3V2 = 37, 38, 39, 40
-FIELDS = 41
+K0V1, K0V2 = 24, 25
+K1Q1, K1Q2, K1V1, K1V2 = 26, 27, 28, 29
+K2Q1, K2Q2, K2V1, K2V2 = 30, 31, 32, 33
+K3Q1, K3Q2, K3V1, K3V2 = 34, 35, 36, 37
+FIELDS = 38
 
 if RK4.stages != 4 or any(b == 0.0 for b in RK4.b):
     raise ImportError("engine_numba's fused kernel is written for a 4-stage tableau with non-zero weights")
@@ -72,54 +72,48 @@ def _maximum(a, b):
 
 
 @numba.njit
-def _solve(q1, d, v1, v2, m12, s, f, g1, g2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma):
-    """model.accelerations for one trajectory, given the model terms m12 (coupling),
-    s (gyroscopic), f (follower) and g1, g2 (gravity), in numpy's operation order
-    (lam_c = lam * c etc. are the products numpy forms first, left to right)."""
-    relative_rate = v1 - v2
-    r1 = lam_c * f - s * v2 * v2 - mu * (v1 + beta * relative_rate) - c * (q1 + kappa * d) + gamma3 * g1
-    r2 = s * v1 * v1 + mu_beta * relative_rate + c_kappa * d + gamma * g2
+def _solve(q1, d, v1, v2, m12, s, f, g1, g2, lam_c, mu, c, mu_beta, c_kappa, gamma):
+    """The accelerations (q1'', q2'') in rad/s^2 given the model terms m12 (coupling),
+    s (gyroscopic), f (follower) and g1, g2 (gravity), with the numpy engine's
+    operation order (``integrate._Stepper``: shared term w, products lam_c = lam c,
+    mu_beta = mu beta, c_kappa = c kappa formed once per run)."""
+    w = (v1 - v2) * mu_beta + d * c_kappa
+    r1 = f * lam_c - v2 * v2 * s - w - q1 * c - v1 * mu + g1 * gamma * 3.0
+    r2 = v1 * v1 * s + w + g2 * gamma
     det = 3.0 - m12 * m12
-    return (r1 - m12 * r2) / det, (3.0 * r2 - m12 * r1) / det
+    return (r1 - m12 * r2) / det, (r2 * 3.0 - m12 * r1) / det
 
 
 @numba.njit
-def _accelerations_cubic(q1, q2, v1, v2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma):
+def _accelerations_cubic(q1, q2, v1, v2, lam_c, mu, c, mu_beta, c_kappa, gamma):
     """(q1'', q2'') of the cubic model, rad/s^2 (MODELS["cubic"])."""
     d = q1 - q2
-    m12 = 1.0 - 0.5 * d * d
-    f = d - d * d * d / 6.0
-    return _solve(
-        q1, d, v1, v2, m12, d, f, q1, q2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma
-    )  # fmt: skip
+    d2 = d * d
+    m12 = d2 * -0.5 + 1.0  # 1 - d^2 / 2
+    f = (d2 * (-1.0 / 6.0) + 1.0) * d  # d - d^3 / 6
+    return _solve(q1, d, v1, v2, m12, d, f, q1, q2, lam_c, mu, c, mu_beta, c_kappa, gamma)
 
 
 @numba.njit
-def _accelerations_exact(q1, q2, v1, v2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma):
+def _accelerations_exact(q1, q2, v1, v2, lam_c, mu, c, mu_beta, c_kappa, gamma):
     """(q1'', q2'') of the exact model, rad/s^2 (MODELS["exact"])."""
     d = q1 - q2
     s = math.sin(d)
-    # Without gravity its terms are gamma * g = 0 whatever g: skip the two sines.
+    # Without gravity its terms are gamma g = 0 whatever g: skip the two sines.
     g1 = math.sin(q1) if gamma != 0.0 else 0.0
     g2 = math.sin(q2) if gamma != 0.0 else 0.0
-    return _solve(
-        q1, d, v1, v2, math.cos(d), s, s, g1, g2, lam_c, mu, beta, c, kappa, mu_beta, c_kappa, gamma3, gamma
-    )  # fmt: skip
+    return _solve(q1, d, v1, v2, math.cos(d), s, s, g1, g2, lam_c, mu, c, mu_beta, c_kappa, gamma)
 
 
 @numba.njit
 def _rate(exact, w, lane, q1, q2, v1, v2):
     """The accelerations of lane ``lane`` of block ``w`` at the state (q1, q2, v1, v2)."""
     numba.literally(exact)  # compile-time model choice: the other branch is pruned
+    lam_c, mu, c = w[LAM_C, lane], w[MU, lane], w[C, lane]
+    mu_beta, c_kappa, gamma = w[MU_BETA, lane], w[C_KAPPA, lane], w[GAMMA, lane]
     if exact:
-        return _accelerations_exact(
-            q1, q2, v1, v2, w[LAM_C, lane], w[MU, lane], w[BETA, lane], w[C, lane], w[KAPPA, lane],
-            w[MU_BETA, lane], w[C_KAPPA, lane], w[GAMMA3, lane], w[GAMMA, lane],
-        )  # fmt: skip
-    return _accelerations_cubic(
-        q1, q2, v1, v2, w[LAM_C, lane], w[MU, lane], w[BETA, lane], w[C, lane], w[KAPPA, lane],
-        w[MU_BETA, lane], w[C_KAPPA, lane], w[GAMMA3, lane], w[GAMMA, lane],
-    )  # fmt: skip
+        return _accelerations_exact(q1, q2, v1, v2, lam_c, mu, c, mu_beta, c_kappa, gamma)
+    return _accelerations_cubic(q1, q2, v1, v2, lam_c, mu, c, mu_beta, c_kappa, gamma)
 
 
 @numba.njit
@@ -150,7 +144,8 @@ def _integrate(
             if lane < width:
                 q1, q2 = y0[0, g], y0[1, g]
                 w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane] = q1, q2, y0[2, g], y0[3, g]
-                lam, mu, c, kappa, beta, gamma = prm[0, g], prm[1, g], prm[2, g], prm[3, g], prm[4, g], prm[5, g]
+                lam, mu, c = prm[0, g], prm[1, g], prm[2, g]
+                kappa, beta, gamma = prm[3, g], prm[4, g], prm[5, g]
                 steps = n_steps[g]
                 block_last = max(block_last, steps)
                 w[DT, lane], w[N_STEPS, lane], w[T_END, lane] = dt[g], steps, dt[g] * steps
@@ -163,10 +158,8 @@ def _integrate(
                 w[DT, lane], w[N_STEPS, lane], w[T_END, lane] = 0.0, 0.0, 0.0
                 w[TAIL_FIRST, lane], w[SETTLE_FIRST, lane] = np.inf, np.inf
                 w[CURRENT, lane], w[BOUNDARY, lane] = 0.0, np.inf
-            w[LAM_C, lane], w[MU, lane], w[BETA, lane] = lam * c, mu, beta
-            w[C, lane], w[KAPPA, lane] = c, kappa
-            w[MU_BETA, lane], w[C_KAPPA, lane] = mu * beta, c * kappa
-            w[GAMMA3, lane], w[GAMMA, lane] = 3.0 * gamma, gamma
+            w[LAM_C, lane], w[MU, lane], w[C, lane] = lam * c, mu, c
+            w[MU_BETA, lane], w[C_KAPPA, lane], w[GAMMA, lane] = mu * beta, c * kappa, gamma
             w[ESCAPE, lane], w[AMP1, lane], w[AMP2, lane] = np.nan, 0.0, 0.0
             w[COUNT, lane], w[FIRST_TIME, lane], w[LAST_TIME, lane] = 0.0, np.nan, np.nan
             w[WINDOW, lane] = 0.0
@@ -226,12 +219,12 @@ def _integrate(
             for lane in range(BLOCK):
                 q1, q2, v1, v2 = w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane]
                 h = w[DT, lane]
-                # rk_step sums the increment from zero, weight by weight.
-                i1 = 0.0 + b0 * v1 + b1 * w[K1Q1, lane] + b2 * w[K2Q1, lane] + b3 * w[K3Q1, lane]
-                i2 = 0.0 + b0 * v2 + b1 * w[K1Q2, lane] + b2 * w[K2Q2, lane] + b3 * w[K3Q2, lane]
-                i3 = 0.0 + b0 * w[K0V1, lane] + b1 * w[K1V1, lane] + b2 * w[K2V1, lane] + b3 * w[K3V1, lane]
-                i4 = 0.0 + b0 * w[K0V2, lane] + b1 * w[K1V2, lane] + b2 * w[K2V2, lane] + b3 * w[K3V2, lane]
-                n1, n2, n3, n4 = q1 + h * i1, q2 + h * i2, v1 + h * i3, v2 + h * i4
+                # y + sum_i (b_i dt) k_i, in i order as the numpy engine sums it.
+                f0, f1, f2, f3 = b0 * h, b1 * h, b2 * h, b3 * h
+                n1 = v1 * f0 + q1 + w[K1Q1, lane] * f1 + w[K2Q1, lane] * f2 + w[K3Q1, lane] * f3
+                n2 = v2 * f0 + q2 + w[K1Q2, lane] * f1 + w[K2Q2, lane] * f2 + w[K3Q2, lane] * f3
+                n3 = w[K0V1, lane] * f0 + v1 + w[K1V1, lane] * f1 + w[K2V1, lane] * f2 + w[K3V1, lane] * f3
+                n4 = w[K0V2, lane] * f0 + v2 + w[K1V2, lane] * f1 + w[K2V2, lane] * f2 + w[K3V2, lane] * f3
 
                 # Escape: a running lane whose new state is non-finite or outside the
                 # radius keeps its last state and records the end of this step (s).
@@ -239,9 +232,10 @@ def _integrate(
                 steps = w[N_STEPS, lane]
                 escape = w[ESCAPE, lane]
                 running = (escape != escape) & (t_step <= steps)
-                a1, a2 = abs(n1), abs(n2)
-                finite = (a1 < np.inf) & (a2 < np.inf) & (abs(n3) < np.inf) & (abs(n4) < np.inf)
-                keep = running & finite & (max(a1, a2) <= radius)
+                # (max(|q1|, |q2|) <= radius is False for NaN; v1 + v2 is non-finite if
+                # either velocity is.)
+                inside = _maximum(abs(n1), abs(n2)) <= radius
+                keep = running & inside & (abs(n3 + n4) < np.inf)
                 escape = h * t_step if (running and not keep) else escape
                 alive += 1 if keep & (t_step < steps) else 0
                 previous = q1

@@ -708,12 +708,13 @@ def _colours(labels: pd.Series) -> list[str]:
 
 
 def bifurcation_chart(
-    frame: pd.DataFrame, axis: str = "lam", hopf: bool = True, log_y: bool | None = None
+    frame: pd.DataFrame, axis: str = "lam", hopf: bool = True, log_y: bool = False
 ) -> Figure:
     """amplitude_q1 and amplitude_q2 against one swept axis (rows at the first value of
     any other swept axis), points coloured by label, with the linear flutter load and,
     if ``hopf`` and pipeline.hopf is available and mu > 0, the Hopf amplitude curves.
-    ``log_y`` None: a log amplitude axis when the positive amplitudes span > 3 decades."""
+    ``log_y``: a log amplitude axis (decayed runs then show how far they decayed);
+    linear by default, the bifurcation diagram's usual form where the sqrt branch shows."""
     sub, fixed, notes = _line_view(frame, axis)
     fig, ax = _new_axes()
     xs = sub[axis].to_numpy(float)
@@ -733,13 +734,9 @@ def bifurcation_chart(
             gid=f"measured_{column[-2:]}",
             zorder=5,
         )
-        spans.append(amp[ok & (amp > 0)])
     _flutter_marks(ax, axis, fixed, xs)
     if hopf and axis == "lam":
         _hopf_curves(ax, sub, fixed)
-    positive = np.concatenate(spans)
-    if log_y is None:
-        log_y = bool(positive.size and positive.max() / positive.min() > 1e3)
     if log_y:
         ax.set_yscale("log")
     if _spacing_log(np.unique(xs)):
@@ -942,3 +939,38 @@ def save_figure(fig: Figure, path: str | os.PathLike, fmt: str | None = None) ->
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+def add_hopf_cycle(fig: Figure, frame: pd.DataFrame, initial: str = "q1_0") -> bool:
+    """On a lam-q(0) stability map, draw the Hopf prediction of the limit-cycle
+    amplitude of the same coordinate (q1 for a q1_0 axis, q2 for q2_0): initial
+    states above the curve start outside the small cycle. Returns whether it drew."""
+    ax = fig.axes[0]
+    fixed = _fixed(frame, ["lam", initial])
+    if initial not in ("q1_0", "q2_0") or not fixed.get("mu", 0.0) > 0:
+        return False
+    try:
+        from pipeline.hopf import hopf_point
+
+        models = _models(frame)
+        point = hopf_point(fixed["mu"], fixed["c"], fixed["kappa"], fixed["beta"], fixed["gamma"],
+                           models[0] if models else "cubic")
+    except (ImportError, ValueError):
+        return False
+    lam_max = float(frame["lam"].max())
+    if not lam_max > point.lam_cr:
+        return False
+    fine = np.linspace(point.lam_cr, lam_max, FINE["line_points"])[1:]
+    amplitude = point.predicted_amplitude(fine)[0 if initial == "q1_0" else 1]
+    if not np.all(np.isfinite(amplitude)):
+        return False
+    ax.plot(fine, amplitude, color="white", lw=2.0, ls="-.", gid="hopf_prediction",
+            label=f"Hopf cycle amplitude ({SYMBOLS.get(initial[:2], initial[:2])}), {point.type}")
+    handles, labels = ax.get_legend_handles_labels()
+    legend = ax.get_legend()
+    if legend is not None:
+        extra = [h for h, lab in zip(handles, labels, strict=True) if lab.startswith("Hopf")]
+        legend_handles = list(legend.legend_handles) + extra
+        legend_texts = [t.get_text() for t in legend.get_texts()] + [h.get_label() for h in extra]
+        ax.legend(legend_handles, legend_texts, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+    return True
