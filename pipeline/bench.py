@@ -98,21 +98,29 @@ def kernel_throughput(quick: bool = False) -> dict[str, float]:
     figures: dict[str, float] = {}
     with pinned_to_one_core():
         figures["baseline_numpy_plain"] = n * steps / _timed(lambda: plain_numpy_rk4(params, y0, dt, steps))
-        figures["engine_numpy"] = n * steps / _timed(lambda: get_engine("numpy")("cubic", params, y0, schedule, request))
+        figures["engine_numpy"] = (
+            n * steps / _timed(lambda: get_engine("numpy")("cubic", params, y0, schedule, request))
+        )
         if resolve_engine("auto") == "numba":
             from pipeline.engine_numba import warm_up
 
             warm_up()
-            figures["engine_numba"] = n * steps / _timed(
-                lambda: get_engine("numba")("cubic", params, y0, schedule, request)
+            figures["engine_numba"] = (
+                n * steps / _timed(lambda: get_engine("numba")("cubic", params, y0, schedule, request))
             )
         subset = SOLVE_IVP_SUBSET["quick" if quick else "full"]
         for method in ("RK45", "DOP853"):
+
             def loop(method=method):
                 for i in range(subset):
                     one = params.take([i])
-                    solve_ivp(lambda _t, y, one=one: derivative(MODELS["cubic"], one, y.reshape(4, 1)).ravel(),
-                              (0.0, steps * dt), y0[:, i], method=method)
+                    solve_ivp(
+                        lambda _t, y, one=one: derivative(MODELS["cubic"], one, y.reshape(4, 1)).ravel(),
+                        (0.0, steps * dt),
+                        y0[:, i],
+                        method=method,
+                    )
+
             figures[f"solve_ivp_{method}"] = subset * steps / _timed(loop)
     return figures
 
@@ -165,8 +173,11 @@ def peak_memory(quick: bool = False) -> dict[str, float]:
         start = time.perf_counter()
         result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
         seconds = time.perf_counter() - start
-    return {"memory_sweep_points": lam_num * mu_num, "memory_peak_mib": int(result.stdout.split()[-1]) / 1024,
-            "memory_sweep_seconds": seconds}
+    return {
+        "memory_sweep_points": lam_num * mu_num,
+        "memory_peak_mib": int(result.stdout.split()[-1]) / 1024,
+        "memory_sweep_seconds": seconds,
+    }
 
 
 def run_benchmarks(quick: bool = False) -> dict:
@@ -174,18 +185,27 @@ def run_benchmarks(quick: bool = False) -> dict:
     kernel = kernel_throughput(quick)
     baseline = kernel["baseline_numpy_plain"]
     figures = {f"{name}_traj_steps_per_s": value for name, value in kernel.items()}
-    ratios = {f"{name}_vs_baseline": value / baseline for name, value in kernel.items() if name != "baseline_numpy_plain"}
+    ratios = {
+        f"{name}_vs_baseline": value / baseline for name, value in kernel.items() if name != "baseline_numpy_plain"
+    }
     report = {
         "date": date.today().isoformat(),
-        "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(), "processor": platform.processor(),
-                    "python": platform.python_version(), "numpy": np.__version__},
+        "machine": {
+            "cpu_count": os.cpu_count(),
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+        },
         "workload": {**WORKLOAD, **(QUICK if quick else {})},
         "quick": quick,
         "figures": figures,
         "ratios": ratios,
-        "units": {"*_traj_steps_per_s": "trajectory-steps per second per core",
-                  "study_points_per_second_*": "grid points classified per second",
-                  "memory_peak_mib": "MiB (peak resident set of the sweep process)"},
+        "units": {
+            "*_traj_steps_per_s": "trajectory-steps per second per core",
+            "study_points_per_second_*": "grid points classified per second",
+            "memory_peak_mib": "MiB (peak resident set of the sweep process)",
+        },
     }
     report["figures"].update(scaling(quick))
     report["figures"].update(peak_memory(quick))
@@ -195,8 +215,10 @@ def run_benchmarks(quick: bool = False) -> dict:
 
 def format_report(report: dict) -> str:
     """A table for the terminal and the README."""
-    lines = [f"benchmarks {report['date']} on {report['machine']['cpu_count']} cores "
-             f"({report['machine']['platform']}){' [quick]' if report['quick'] else ''}"]
+    lines = [
+        f"benchmarks {report['date']} on {report['machine']['cpu_count']} cores "
+        f"({report['machine']['platform']}){' [quick]' if report['quick'] else ''}"
+    ]
     for name, value in report["figures"].items():
         lines.append(f"  {name:45} {value:14.6g}")
     for name, value in report["ratios"].items():

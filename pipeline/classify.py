@@ -59,7 +59,12 @@ class Thresholds:
     resolve_factor     a trend is resolved when the fitted envelope changes by this
                        factor over the settled part; a limit cycle must also have
                        moved the envelope by it from the initial amplitude (evidence
-                       that it attracts)
+                       that it attracts), unless it holds still to cycle_drift
+    cycle_drift        a damped run started near its cycle (so it moved little) is a
+                       limit cycle when its fitted envelope changes by at most this
+                       relative amount over the settled part: a decaying or growing
+                       linear mode that flat lies within ~cycle_drift / settled time of
+                       the boundary
     decay_ratio        an envelope below this fraction of the initial amplitude has
                        decayed: stable, whatever the fit says
     amplification_limit an undamped run whose envelope grew beyond this multiple of
@@ -74,6 +79,7 @@ class Thresholds:
     settle_fraction: float = 0.5
     stationarity_tol: float = 0.05
     resolve_factor: float = 2.0
+    cycle_drift: float = 0.01
     decay_ratio: float = 1e-6
     amplification_limit: float = 100.0
     min_windows: int = 4
@@ -107,8 +113,9 @@ def classify(features: dict[str, np.ndarray], mu: np.ndarray, c: np.ndarray, thr
     3. settled envelope below decay_ratio x initial amplitude          -> stable
     4. resolved decay                                                  -> stable
     5. undamped, flat (|growth_rate| / sqrt(c) <= growth_tol)          -> neutral
-    6. damped, flat, stationary (spread <= stationarity_tol) and moved from its
-       initial amplitude by resolve_factor or more (it was attracted)   -> limit_cycle
+    6. damped, flat, stationary (spread <= stationarity_tol), and moved from its
+       initial amplitude by resolve_factor or more (it was attracted) or
+       holding its envelope to cycle_drift over the settled part       -> limit_cycle
     7. anything else (still growing, or flat but not shown to attract) -> undetermined
     """
     n = mu.shape[0]
@@ -134,7 +141,7 @@ def classify(features: dict[str, np.ndarray], mu: np.ndarray, c: np.ndarray, thr
         (settled <= thresholds.decay_ratio * initial, Label.STABLE),
         (fitted & (trend <= -resolved), Label.STABLE),
         (~damped & flat, Label.NEUTRAL),
-        (damped & flat & stationary & moved, Label.LIMIT_CYCLE),
+        (damped & flat & stationary & (moved | (np.abs(trend) <= thresholds.cycle_drift)), Label.LIMIT_CYCLE),
     ]
     undecided = np.ones(n, dtype=bool)
     for condition, label in rules:

@@ -40,8 +40,12 @@ def _add_model_flags(parser: argparse.ArgumentParser) -> None:
     from pipeline.model import PAPER_PARAMETERS
 
     for name in ("lam", "mu", "c", "kappa", "beta", "gamma"):
-        parser.add_argument(f"--{name}", type=float, default=PAPER_PARAMETERS[name],
-                            help=f"{name} (default {PAPER_PARAMETERS[name]})")
+        parser.add_argument(
+            f"--{name}",
+            type=float,
+            default=PAPER_PARAMETERS[name],
+            help=f"{name} (default {PAPER_PARAMETERS[name]})",
+        )
     parser.add_argument("--model", choices=("cubic", "exact"), default="cubic")
 
 
@@ -51,17 +55,33 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     summary, written = simulate_point(
         {name: getattr(args, name) for name in ("lam", "mu", "c", "kappa", "beta", "gamma")},
         {"q1_0": args.q0[0], "q2_0": args.q0[1], "v1_0": args.v0[0], "v2_0": args.v0[1]},
-        solver={"model": args.model, "t_end": args.t_end, "t_max": args.t_max, "dt": args.dt,
-                "escape_radius": args.escape_radius, "engine": "numpy"},
+        solver={
+            "model": args.model,
+            "t_end": args.t_end,
+            "t_max": args.t_max,
+            "dt": args.dt,
+            "escape_radius": args.escape_radius,
+            "engine": "numpy",
+        },
         out_dir=Path(args.out),
     )
     if args.json:
         _print_json(summary)
     else:
-        print(f"{summary['model']} model, lam = {summary['lam']:g}, mu = {summary['mu']:g}, c = {summary['c']:g}: "
-              f"{summary['label']}")
-        for key in ("amplitude_q1", "amplitude_q2", "growth_rate", "period", "escape_time", "linear_abscissa",
-                    "t_end_used", "dt"):
+        print(
+            f"{summary['model']} model, lam = {summary['lam']:g}, mu = {summary['mu']:g}, c = {summary['c']:g}: "
+            f"{summary['label']}"
+        )
+        for key in (
+            "amplitude_q1",
+            "amplitude_q2",
+            "growth_rate",
+            "period",
+            "escape_time",
+            "linear_abscissa",
+            "t_end_used",
+            "dt",
+        ):
             print(f"  {key:16} {summary[key]}")
         for path in written:
             print(f"  wrote {path}")
@@ -75,12 +95,18 @@ def cmd_boundary(args: argparse.Namespace) -> int:
     from pipeline.linear import flutter_load, vanishing_damping_load
 
     try:
-        arrays = np.broadcast_arrays(*(np.asarray(getattr(args, k), float) for k in ("mu", "c", "kappa", "beta", "gamma")))
+        arrays = np.broadcast_arrays(
+            *(np.asarray(getattr(args, k), float) for k in ("mu", "c", "kappa", "beta", "gamma"))
+        )
     except ValueError as err:
         raise UsageError("pipeline boundary: error: list arguments must have equal lengths or length 1") from err
     mu, c, kappa, beta, gamma = arrays
-    for name, values, low, strict in (("mu", mu, 0.0, False), ("c", c, 0.0, True), ("kappa", kappa, 0.0, True),
-                                      ("beta", beta, 0.0, False)):
+    for name, values, low, strict in (
+        ("mu", mu, 0.0, False),
+        ("c", c, 0.0, True),
+        ("kappa", kappa, 0.0, True),
+        ("beta", beta, 0.0, False),
+    ):
         bad = ~np.isfinite(values) | ((values <= low) if strict else (values < low))
         if bad.any():
             rule = f"> {low:g}" if strict else f">= {low:g}"
@@ -102,9 +128,16 @@ def cmd_boundary(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- sweep
 SWEEP_OVERRIDES = {
-    "out": "output", "n_jobs": "run.n_jobs", "chunk_size": "run.chunk_size", "backend": "run.backend",
-    "scheduler": "run.scheduler", "t_end": "solver.t_end", "t_max": "solver.t_max", "dt": "solver.dt",
-    "engine": "solver.engine", "model": "solver.model",
+    "out": "output",
+    "n_jobs": "run.n_jobs",
+    "chunk_size": "run.chunk_size",
+    "backend": "run.backend",
+    "scheduler": "run.scheduler",
+    "t_end": "solver.t_end",
+    "t_max": "solver.t_max",
+    "dt": "solver.dt",
+    "engine": "solver.engine",
+    "model": "solver.model",
 }
 
 
@@ -116,9 +149,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides)
     outcome = run_sweep(config, force=args.force, progress=False if args.quiet else None)
     counts = ", ".join(f"{label} {count}" for label, count in outcome.label_counts().items() if count)
-    print(f"wrote {outcome.path}: {len(outcome.frame)} runs in {outcome.seconds:.1f} s "
-          f"({outcome.runs_per_second:.1f} runs/s; {outcome.computed_chunks} chunks computed, "
-          f"{outcome.cached_chunks} cached)")
+    print(
+        f"wrote {outcome.path}: {len(outcome.frame)} runs in {outcome.seconds:.1f} s "
+        f"({outcome.runs_per_second:.1f} runs/s; {outcome.computed_chunks} chunks computed, "
+        f"{outcome.cached_chunks} cached)"
+    )
     print(f"labels: {counts}")
     if args.metrics:
         from pipeline.store import write_atomic_bytes

@@ -285,9 +285,7 @@ def load_config(path: str | os.PathLike, overrides: Mapping[str, object] | None 
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         reason = getattr(exc, "strerror", None) or str(exc)
-        raise ConfigError(
-            label, "<file>", f"cannot read it: {reason}", "a readable UTF-8 YAML file"
-        ) from None
+        raise ConfigError(label, "<file>", f"cannot read it: {reason}", "a readable UTF-8 YAML file") from None
     try:
         data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a SafeLoader subclass)
     except yaml.YAMLError as exc:
@@ -309,17 +307,13 @@ def config_from_dict(
 # --- building -------------------------------------------------------------------------
 
 
-def _build(
-    data: object, label: str, path: Path | None, overrides: Mapping[str, object] | None
-) -> SweepConfig:
+def _build(data: object, label: str, path: Path | None, overrides: Mapping[str, object] | None) -> SweepConfig:
     applied: dict[str, object] = {}
     try:
         if data is None:
             data = {}
         if not isinstance(data, Mapping):
-            raise _Problem(
-                "<top level>", f"must be a mapping, got {_show(data)}", "a mapping with a 'grid' key"
-            )
+            raise _Problem("<top level>", f"must be a mapping, got {_show(data)}", "a mapping with a 'grid' key")
         raw, applied = _merge_overrides(data, overrides)
         config = _parse(raw, label, path)
     except _Problem as p:
@@ -333,9 +327,7 @@ def _build(
     return replace(config, _raw=saved)
 
 
-def _merge_overrides(
-    data: Mapping, overrides: Mapping[str, object] | None
-) -> tuple[dict[str, Any], dict[str, object]]:
+def _merge_overrides(data: Mapping, overrides: Mapping[str, object] | None) -> tuple[dict[str, Any], dict[str, object]]:
     """Copy ``data`` with each dotted override set in it; returns (merged, applied)."""
     merged = dict(data)
     applied: dict[str, object] = {}
@@ -348,9 +340,7 @@ def _merge_overrides(
             continue
         parts = dotted.split(".") if isinstance(dotted, str) else [""]
         if not all(parts):
-            raise _Problem(
-                "<overrides>", f"bad override key {dotted!r}", "dotted keys such as 'solver.t_end'"
-            )
+            raise _Problem("<overrides>", f"bad override key {dotted!r}", "dotted keys such as 'solver.t_end'")
         node = merged
         for depth, part in enumerate(parts[:-1]):
             child = node.get(part)
@@ -369,9 +359,7 @@ def _parse(raw: Mapping[str, Any], label: str, path: Path | None) -> SweepConfig
     _known_keys("", raw, TOP_KEYS)
     grid = _section(raw, "grid", AXIS_NAMES, "axis names")
     if not grid:
-        raise _Problem(
-            "grid", "no grid axes given", f"a mapping of axis names ({', '.join(AXIS_NAMES)}) to specs"
-        )
+        raise _Problem("grid", "no grid axes given", f"a mapping of axis names ({', '.join(AXIS_NAMES)}) to specs")
     fixed = {**PAPER_PARAMETERS, **PAPER_INITIAL}
     for section, names in (("parameters", PARAMETER_NAMES), ("initial", INITIAL_NAMES)):
         for name, value in _section(raw, section, names, "names").items():
@@ -395,9 +383,7 @@ def _parse(raw: Mapping[str, Any], label: str, path: Path | None) -> SweepConfig
         study = stem or (from_label if _STUDY_PATTERN.fullmatch(from_label) else _DEFAULT_STUDY)
     if not isinstance(study, str) or not _STUDY_PATTERN.fullmatch(study):
         origin = "" if raw.get("study") is not None else " (from the file name; give study: explicitly)"
-        raise _Problem(
-            "study", f"bad study name {_show(study)}{origin}", "letters, digits and _ . - (at least one)"
-        )
+        raise _Problem("study", f"bad study name {_show(study)}{origin}", "letters, digits and _ . - (at least one)")
     description = raw.get("description", "")
     if not isinstance(description, str):
         raise _Problem("description", f"must be a string, got {_show(description)}", "any text")
@@ -532,9 +518,7 @@ def _run(given: Mapping[str, Any]) -> RunConfig:
     scheduler_allowed = "a dask scheduler address such as 'tcp://127.0.0.1:8786', only with backend dask"
     if scheduler is not None:
         if not isinstance(scheduler, str) or not scheduler.strip():
-            raise _Problem(
-                "run.scheduler", f"must be an address string, got {_show(scheduler)}", scheduler_allowed
-            )
+            raise _Problem("run.scheduler", f"must be an address string, got {_show(scheduler)}", scheduler_allowed)
         if backend != "dask":
             raise _Problem("run.scheduler", f"given with backend {backend!r}", scheduler_allowed)
     n_jobs = _integer("run.n_jobs", r["n_jobs"], 1, "an integer >= 1, or -1 for all cores", also=(-1,))
@@ -557,9 +541,7 @@ def _refine(given: Mapping[str, Any], axes: tuple[Axis, ...]) -> RefineConfig:
             )
         for axis in axes:
             if axis.num < 2:
-                raise _Problem(
-                    "refine.levels", f"refinement needs 2+ points per axis, grid.{axis.name} has 1", allowed
-                )
+                raise _Problem("refine.levels", f"refinement needs 2+ points per axis, grid.{axis.name} has 1", allowed)
     return RefineConfig(levels=levels)
 
 
@@ -619,17 +601,13 @@ def _choice(key: str, value: object, options: tuple[str, ...]) -> str:
     raise _Problem(key, f"unknown value {_show(value)}{_did_you_mean(value, options)}", ", ".join(options))
 
 
-def _section(
-    raw: Mapping[str, Any], name: str, allowed: tuple[str, ...], what: str = "keys"
-) -> dict[str, Any]:
+def _section(raw: Mapping[str, Any], name: str, allowed: tuple[str, ...], what: str = "keys") -> dict[str, Any]:
     """The mapping under top-level ``name`` ({} when absent or empty), keys checked."""
     value = raw.get(name)
     if value is None:
         return {}
     if not isinstance(value, Mapping):
-        raise _Problem(
-            name, f"must be a mapping, got {_show(value)}", f"a mapping with {what} {', '.join(allowed)}"
-        )
+        raise _Problem(name, f"must be a mapping, got {_show(value)}", f"a mapping with {what} {', '.join(allowed)}")
     _known_keys(name, value, allowed)
     return dict(value)
 

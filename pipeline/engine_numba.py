@@ -56,13 +56,16 @@ K2Q1, K2Q2, K2V1, K2V2 = 30, 31, 32, 33
 K3Q1, K3Q2, K3V1, K3V2 = 34, 35, 36, 37
 FIELDS = 38
 
-if RK4.stages != 4 or any(b == 0.0 for b in RK4.b):
-    raise ImportError("engine_numba's fused kernel is written for a 4-stage tableau with non-zero weights")
+if RK4.stages != 4:
+    raise ImportError("engine_numba's fused kernel is written for a 4-stage tableau")
 #: The tableau as arrays: TABLEAU_A[i, j] = a_ij below the diagonal (zeros elsewhere).
 TABLEAU_A = np.zeros((RK4.stages, RK4.stages))
 for _i, _row in enumerate(RK4.a):
     TABLEAU_A[_i, : len(_row)] = _row
 TABLEAU_B = np.array(RK4.b, dtype=np.float64)
+#: Which a_ij are non-zero, as bits in the order (1,0), (2,0), (2,1), (3,0), (3,1), (3,2):
+#: passed as a compile-time constant so that zero terms are skipped, as rk_step does.
+STAGE_TERMS = sum(1 << k for k, (i, j) in enumerate((i, j) for i in range(4) for j in range(i)) if RK4.a[i][j])
 
 
 @numba.njit
@@ -126,14 +129,18 @@ def _next_boundary(window, n, n_windows):
 
 @numba.njit
 def _integrate(
-    exact, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+    exact, terms, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
     y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
 ):  # fmt: skip
     """Integrate and observe the batch ``y0`` (4, N) block by block, writing the
     ``*_out`` arrays; ``exact`` (a compile-time constant) picks the model."""
     numba.literally(exact)
+    numba.literally(terms)
     n = y0.shape[1]
     a10, a20, a21, a30, a31, a32 = a[1, 0], a[2, 0], a[2, 1], a[3, 0], a[3, 1], a[3, 2]
+    # Compile-time constants (terms is a literal): the skipped branches vanish.
+    t10, t20, t21 = (terms & 1) != 0, (terms & 2) != 0, (terms & 4) != 0
+    t30, t31, t32 = (terms & 8) != 0, (terms & 16) != 0, (terms & 32) != 0
     b0, b1, b2, b3 = b[0], b[1], b[2], b[3]
     w = np.empty((FIELDS, BLOCK))
     for start in range(0, n, BLOCK):
@@ -192,27 +199,42 @@ def _integrate(
                 q1, q2, v1, v2 = w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane]
                 w[K0V1, lane], w[K0V2, lane] = _rate(exact, w, lane, q1, q2, v1, v2)
             for lane in range(BLOCK):
-                f10 = a10 * w[DT, lane]
-                s1 = w[Q1, lane] + f10 * w[V1, lane]
-                s2 = w[Q2, lane] + f10 * w[V2, lane]
-                s3 = w[V1, lane] + f10 * w[K0V1, lane]
-                s4 = w[V2, lane] + f10 * w[K0V2, lane]
+                h = w[DT, lane]
+                s1, s2, s3, s4 = w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane]
+                if t10:
+                    f = a10 * h
+                    s1, s2 = s1 + f * w[V1, lane], s2 + f * w[V2, lane]
+                    s3, s4 = s3 + f * w[K0V1, lane], s4 + f * w[K0V2, lane]
                 w[K1Q1, lane], w[K1Q2, lane] = s3, s4
                 w[K1V1, lane], w[K1V2, lane] = _rate(exact, w, lane, s1, s2, s3, s4)
             for lane in range(BLOCK):
-                f20, f21 = a20 * w[DT, lane], a21 * w[DT, lane]
-                s1 = w[Q1, lane] + f20 * w[V1, lane] + f21 * w[K1Q1, lane]
-                s2 = w[Q2, lane] + f20 * w[V2, lane] + f21 * w[K1Q2, lane]
-                s3 = w[V1, lane] + f20 * w[K0V1, lane] + f21 * w[K1V1, lane]
-                s4 = w[V2, lane] + f20 * w[K0V2, lane] + f21 * w[K1V2, lane]
+                h = w[DT, lane]
+                s1, s2, s3, s4 = w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane]
+                if t20:
+                    f = a20 * h
+                    s1, s2 = s1 + f * w[V1, lane], s2 + f * w[V2, lane]
+                    s3, s4 = s3 + f * w[K0V1, lane], s4 + f * w[K0V2, lane]
+                if t21:
+                    f = a21 * h
+                    s1, s2 = s1 + f * w[K1Q1, lane], s2 + f * w[K1Q2, lane]
+                    s3, s4 = s3 + f * w[K1V1, lane], s4 + f * w[K1V2, lane]
                 w[K2Q1, lane], w[K2Q2, lane] = s3, s4
                 w[K2V1, lane], w[K2V2, lane] = _rate(exact, w, lane, s1, s2, s3, s4)
             for lane in range(BLOCK):
-                f30, f31, f32 = a30 * w[DT, lane], a31 * w[DT, lane], a32 * w[DT, lane]
-                s1 = w[Q1, lane] + f30 * w[V1, lane] + f31 * w[K1Q1, lane] + f32 * w[K2Q1, lane]
-                s2 = w[Q2, lane] + f30 * w[V2, lane] + f31 * w[K1Q2, lane] + f32 * w[K2Q2, lane]
-                s3 = w[V1, lane] + f30 * w[K0V1, lane] + f31 * w[K1V1, lane] + f32 * w[K2V1, lane]
-                s4 = w[V2, lane] + f30 * w[K0V2, lane] + f31 * w[K1V2, lane] + f32 * w[K2V2, lane]
+                h = w[DT, lane]
+                s1, s2, s3, s4 = w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane]
+                if t30:
+                    f = a30 * h
+                    s1, s2 = s1 + f * w[V1, lane], s2 + f * w[V2, lane]
+                    s3, s4 = s3 + f * w[K0V1, lane], s4 + f * w[K0V2, lane]
+                if t31:
+                    f = a31 * h
+                    s1, s2 = s1 + f * w[K1Q1, lane], s2 + f * w[K1Q2, lane]
+                    s3, s4 = s3 + f * w[K1V1, lane], s4 + f * w[K1V2, lane]
+                if t32:
+                    f = a32 * h
+                    s1, s2 = s1 + f * w[K2Q1, lane], s2 + f * w[K2Q2, lane]
+                    s3, s4 = s3 + f * w[K2V1, lane], s4 + f * w[K2V2, lane]
                 w[K3Q1, lane], w[K3Q2, lane] = s3, s4
                 w[K3V1, lane], w[K3V2, lane] = _rate(exact, w, lane, s1, s2, s3, s4)
             alive = 0  # lanes that will still step after this one
@@ -293,24 +315,26 @@ def _integrate(
 
 @numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
 def _kernel_cubic(
-    y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+    terms, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
     y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
 ):  # fmt: skip
     """The fused loop for the cubic model (see ``_integrate``)."""
+    numba.literally(terms)
     _integrate(
-        False, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+        False, terms, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
         y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
     )  # fmt: skip
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
 def _kernel_exact(
-    y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+    terms, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
     y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
 ):  # fmt: skip
     """The fused loop for the exact (trigonometric) model (see ``_integrate``)."""
+    numba.literally(terms)
     _integrate(
-        True, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+        True, terms, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
         y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
     )  # fmt: skip
 
@@ -368,7 +392,7 @@ def numba_engine(
         "last_time": np.empty(n),
     }
     KERNELS[model_name](
-        columns["y0"], columns["prm"], columns["dt"], columns["n_steps"],
+        STAGE_TERMS, columns["y0"], columns["prm"], columns["dt"], columns["n_steps"],
         columns["tail_first"], columns["settle_first"], TABLEAU_A, TABLEAU_B,
         float(request.escape_radius), n_windows, int(n_steps.max()) if n else 0,
         out["y"], out["escape_time"], out["envelope"], out["amplitude"],

@@ -215,21 +215,22 @@ def _analytic_forms(model: str, params: Parameters) -> tuple[np.ndarray, Form, F
 
     def dr(x: np.ndarray) -> np.ndarray:
         q1, q2, v1, v2, d = parts(x)
-        return np.array([
-            lam * c * f1 * d
-            - mu * ((1.0 + beta) * v1 - beta * v2)
-            - c * (q1 + kappa * d)
-            + 3.0 * gamma * g1 * q1,
-            mu * beta * (v1 - v2) + c * kappa * d + gamma * g1 * q2,
-        ])
+        return np.array(
+            [
+                lam * c * f1 * d - mu * ((1.0 + beta) * v1 - beta * v2) - c * (q1 + kappa * d) + 3.0 * gamma * g1 * q1,
+                mu * beta * (v1 - v2) + c * kappa * d + gamma * g1 * q2,
+            ]
+        )
 
     def d2r(x: np.ndarray, y: np.ndarray) -> np.ndarray:
         xq1, xq2, xv1, xv2, xd = parts(x)
         yq1, yq2, yv1, yv2, yd = parts(y)
-        return np.array([
-            lam * c * f2 * xd * yd - 2.0 * s0 * xv2 * yv2 + 3.0 * gamma * g2 * xq1 * yq1,
-            2.0 * s0 * xv1 * yv1 + gamma * g2 * xq2 * yq2,
-        ])
+        return np.array(
+            [
+                lam * c * f2 * xd * yd - 2.0 * s0 * xv2 * yv2 + 3.0 * gamma * g2 * xq1 * yq1,
+                2.0 * s0 * xv1 * yv1 + gamma * g2 * xq2 * yq2,
+            ]
+        )
 
     def d3r(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
         xq1, xq2, xv1, xv2, xd = parts(x)
@@ -237,10 +238,12 @@ def _analytic_forms(model: str, params: Parameters) -> tuple[np.ndarray, Form, F
         zq1, zq2, zv1, zv2, zd = parts(z)
         sym2 = xd * yv2 * zv2 + yd * xv2 * zv2 + zd * xv2 * yv2
         sym1 = xd * yv1 * zv1 + yd * xv1 * zv1 + zd * xv1 * yv1
-        return np.array([
-            lam * c * f3 * xd * yd * zd - 2.0 * s1 * sym2 + 3.0 * gamma * g3 * xq1 * yq1 * zq1,
-            2.0 * s1 * sym1 + gamma * g3 * xq2 * yq2 * zq2,
-        ])
+        return np.array(
+            [
+                lam * c * f3 * xd * yd * zd - 2.0 * s1 * sym2 + 3.0 * gamma * g3 * xq1 * yq1 * zq1,
+                2.0 * s1 * sym1 + gamma * g3 * xq2 * yq2 * zq2,
+            ]
+        )
 
     def dee(x: np.ndarray) -> complex:
         return x[0] - x[1]
@@ -374,9 +377,7 @@ def critical_eigenvectors(a: np.ndarray) -> tuple[complex, np.ndarray, np.ndarra
     return complex(s), q, p
 
 
-def first_lyapunov_coefficient(
-    a: np.ndarray, bilinear: Form, trilinear: Form
-) -> tuple[float, float, np.ndarray]:
+def first_lyapunov_coefficient(a: np.ndarray, bilinear: Form, trilinear: Form) -> tuple[float, float, np.ndarray]:
     """(l1, omega in rad/s, q) by Kuznetsov's eq. 3.20 at the Hopf point of A; q is
     the critical eigenvector with <q, q> = 1."""
     s, q, p = critical_eigenvectors(a)
@@ -395,8 +396,7 @@ def _critical_real_part(params: dict, lam: float, omega: float) -> float:
     return float(s[np.argmin(np.abs(s - 1j * omega))].real)
 
 
-def transversality(lam_cr: float, omega: float, mu: float, c: float, kappa: float, beta: float,
-                   gamma: float) -> float:
+def transversality(lam_cr: float, omega: float, mu: float, c: float, kappa: float, beta: float, gamma: float) -> float:
     """d(Re s)/d lam (1/s) of the critical eigenvalue at lam_cr: central differences
     of step SLOPE_STEP and SLOPE_STEP / 2, Richardson-extrapolated (error O(h^4))."""
     params = {"mu": mu, "c": c, "kappa": kappa, "beta": beta, "gamma": gamma}
@@ -443,9 +443,7 @@ def hopf_point(
     s = critical_eigenvectors(jacobian(_parameters(lam_cr, mu, c, kappa, beta, gamma))[0])[0]
     scale = math.sqrt(c)
     if abs(s.imag) <= REAL_EIGENVALUE * scale or abs(s.real) > AXIS_TOLERANCE * scale:
-        raise ValueError(
-            f"stability is not lost through a complex pair at lam_cr={lam_cr} (s = {s}): no Hopf point"
-        )
+        raise ValueError(f"stability is not lost through a complex pair at lam_cr={lam_cr} (s = {s}): no Hopf point")
     l1, omega, q = first_lyapunov_coefficient(a, bilinear, trilinear)
     slope = transversality(lam_cr, omega, mu, c, kappa, beta, gamma)
     if abs(l1) <= DEGENERATE_L1:
@@ -458,7 +456,17 @@ def hopf_point(
     else:
         coeff1 = coeff2 = math.nan
     return HopfPoint(
-        mu=float(mu), c=float(c), kappa=float(kappa), beta=float(beta), gamma=float(gamma), model=model,
-        lam_cr=lam_cr, omega=omega, l1=l1, type=kind, growth_rate_slope=slope,
-        amplitude_q1_coeff=coeff1, amplitude_q2_coeff=coeff2,
+        mu=float(mu),
+        c=float(c),
+        kappa=float(kappa),
+        beta=float(beta),
+        gamma=float(gamma),
+        model=model,
+        lam_cr=lam_cr,
+        omega=omega,
+        l1=l1,
+        type=kind,
+        growth_rate_slope=slope,
+        amplitude_q1_coeff=coeff1,
+        amplitude_q2_coeff=coeff2,
     )

@@ -35,7 +35,14 @@ NEUTRAL_ABSCISSA = 1e-9
 
 def _matrices(params: Parameters) -> tuple[np.ndarray, np.ndarray]:
     """Stiffness-plus-load S (N, 2, 2) and damping C = mu D (N, 2, 2), per m L^2."""
-    lam, mu, c, kappa, beta, gamma = (params.lam, params.mu, params.c, params.kappa, params.beta, params.gamma)
+    lam, mu, c, kappa, beta, gamma = (
+        params.lam,
+        params.mu,
+        params.c,
+        params.kappa,
+        params.beta,
+        params.gamma,
+    )
     n = len(params)
     stiffness = np.empty((n, 2, 2))
     stiffness[:, 0, 0] = c * (1.0 + kappa - lam) - 3.0 * gamma
@@ -123,8 +130,9 @@ def flutter_load(
     base = Parameters.batch(lam=0.0, mu=mu, c=c, kappa=kappa, beta=beta, gamma=gamma)
     n = len(base)
     scan = np.linspace(0.0, lam_max, int(SEARCH["scan_points"]))
-    tiled = Parameters.batch(**{k: np.repeat(v, scan.size) for k, v in base.as_dict().items() if k != "lam"},
-                             lam=np.tile(scan, n))
+    tiled = Parameters.batch(
+        **{k: np.repeat(v, scan.size) for k, v in base.as_dict().items() if k != "lam"}, lam=np.tile(scan, n)
+    )
     margins = stability_margin(tiled).reshape(n, scan.size)
     unstable = margins <= 0
     first = np.argmax(unstable, axis=1)

@@ -144,7 +144,14 @@ def accelerations(model: ModelTerms, params: Parameters, y: np.ndarray) -> tuple
     d = q1 - q2
     m12 = model.coupling(d)
     s = model.gyroscopic(d)
-    lam, mu, c, kappa, beta, gamma = (params.lam, params.mu, params.c, params.kappa, params.beta, params.gamma)
+    lam, mu, c, kappa, beta, gamma = (
+        params.lam,
+        params.mu,
+        params.c,
+        params.kappa,
+        params.beta,
+        params.gamma,
+    )
     relative_rate = v1 - v2
     # Generalised forces per unit m L^2 moved to the right-hand side.
     r1 = (

@@ -538,9 +538,7 @@ def stability_map(frame: pd.DataFrame, x: str | None = None, y: str | None = Non
     _paper_markers(ax, plane)
     _frame_axes(ax, plane)
     _legend(ax, patches)
-    ax.set_title(
-        _title("Stability map", plane.frame, [plane.x, plane.y], plane.fixed, plane.notes), fontsize="medium"
-    )
+    ax.set_title(_title("Stability map", plane.frame, [plane.x, plane.y], plane.fixed, plane.notes), fontsize="medium")
     return fig
 
 
@@ -606,9 +604,7 @@ def _line_view(frame: pd.DataFrame, axis: str) -> tuple[pd.DataFrame, dict[str, 
         raise ValueError(f"axis must be one of {', '.join(AXIS_NAMES)}, got {axis!r}")
     swept = swept_axes(frame)
     if axis not in swept:
-        raise ValueError(
-            f"axis {axis!r} is not swept in this table; swept axes: {', '.join(swept) or 'none'}"
-        )
+        raise ValueError(f"axis {axis!r} is not swept in this table; swept axes: {', '.join(swept) or 'none'}")
     sub, notes = _select(frame, [axis])
     sub = sub.sort_values(axis, kind="stable")
     return sub, _fixed(sub, [axis]), notes
@@ -644,9 +640,7 @@ def _flutter_marks(ax, axis: str, fixed: dict[str, float], values: np.ndarray) -
     ):
         t = excess[i] / (excess[i] - excess[i + 1])
         at = points[i] + t * (points[i + 1] - points[i])
-        ax.axvline(
-            at, color="black", linewidth=1.5, linestyle="--", gid="flutter_load", label=label, zorder=4
-        )
+        ax.axvline(at, color="black", linewidth=1.5, linestyle="--", gid="flutter_load", label=label, zorder=4)
         label = "_nolegend_"
 
 
@@ -707,9 +701,7 @@ def _colours(labels: pd.Series) -> list[str]:
     return [LABEL_COLOURS.get(str(v), "#000000") for v in labels]
 
 
-def bifurcation_chart(
-    frame: pd.DataFrame, axis: str = "lam", hopf: bool = True, log_y: bool = False
-) -> Figure:
+def bifurcation_chart(frame: pd.DataFrame, axis: str = "lam", hopf: bool = True, log_y: bool = False) -> Figure:
     """amplitude_q1 and amplitude_q2 against one swept axis (rows at the first value of
     any other swept axis), points coloured by label, with the linear flutter load and,
     if ``hopf`` and pipeline.hopf is available and mu > 0, the Hopf amplitude curves.
@@ -719,7 +711,6 @@ def bifurcation_chart(
     fig, ax = _new_axes()
     xs = sub[axis].to_numpy(float)
     colours = np.array(_colours(sub["label"]), dtype=object)
-    spans = []
     for column, marker in (("amplitude_q1", "o"), ("amplitude_q2", "s")):
         amp = sub[column].to_numpy(float)
         ok = np.isfinite(amp)
@@ -824,9 +815,7 @@ def damping_distribution_chart(
     beta = np.asarray(beta, dtype=float)
     lam_0 = np.asarray(lam_0, dtype=float)
     if beta.ndim != 1 or beta.shape != lam_0.shape or beta.size < 2:
-        raise ValueError(
-            f"beta and lam_0 must be 1-d arrays of one length >= 2, got {beta.shape} and {lam_0.shape}"
-        )
+        raise ValueError(f"beta and lam_0 must be 1-d arrays of one length >= 2, got {beta.shape} and {lam_0.shape}")
     if np.any(beta <= 0):
         raise ValueError("beta must be positive for a log axis")
     order = np.argsort(beta)
@@ -881,9 +870,7 @@ def damping_distribution_chart(
     ax.set_xlabel(AXIS_LABELS["beta"])
     ax.set_ylabel(AXIS_LABELS["lam_0"])
     _legend(ax, [])
-    ax.set_title(
-        "Damping distribution: vanishing-damping flutter load λ₀(β) vs the undamped load", fontsize="medium"
-    )
+    ax.set_title("Damping distribution: vanishing-damping flutter load λ₀(β) vs the undamped load", fontsize="medium")
     return fig
 
 
@@ -928,9 +915,7 @@ def save_figure(fig: Figure, path: str | os.PathLike, fmt: str | None = None) ->
     if not suffix:
         path = path.with_name(f"{path.name}.{chosen}")
     elif fmt and suffix != chosen:
-        raise ValueError(
-            f"fmt {chosen!r} contradicts the suffix of {path}; allowed: {', '.join(SAVE_FORMATS)}"
-        )
+        raise ValueError(f"fmt {chosen!r} contradicts the suffix of {path}; allowed: {', '.join(SAVE_FORMATS)}")
     tmp = atomic_path(path)  # creates the parent directories
     try:
         fig.savefig(tmp, format=chosen, dpi=SAVE_DPI)
@@ -953,8 +938,14 @@ def add_hopf_cycle(fig: Figure, frame: pd.DataFrame, initial: str = "q1_0") -> b
         from pipeline.hopf import hopf_point
 
         models = _models(frame)
-        point = hopf_point(fixed["mu"], fixed["c"], fixed["kappa"], fixed["beta"], fixed["gamma"],
-                           models[0] if models else "cubic")
+        point = hopf_point(
+            fixed["mu"],
+            fixed["c"],
+            fixed["kappa"],
+            fixed["beta"],
+            fixed["gamma"],
+            models[0] if models else "cubic",
+        )
     except (ImportError, ValueError):
         return False
     lam_max = float(frame["lam"].max())
@@ -964,8 +955,15 @@ def add_hopf_cycle(fig: Figure, frame: pd.DataFrame, initial: str = "q1_0") -> b
     amplitude = point.predicted_amplitude(fine)[0 if initial == "q1_0" else 1]
     if not np.all(np.isfinite(amplitude)):
         return False
-    ax.plot(fine, amplitude, color="white", lw=2.0, ls="-.", gid="hopf_prediction",
-            label=f"Hopf cycle amplitude ({SYMBOLS.get(initial[:2], initial[:2])}), {point.type}")
+    ax.plot(
+        fine,
+        amplitude,
+        color="white",
+        lw=2.0,
+        ls="-.",
+        gid="hopf_prediction",
+        label=f"Hopf cycle amplitude ({SYMBOLS.get(initial[:2], initial[:2])}), {point.type}",
+    )
     handles, labels = ax.get_legend_handles_labels()
     legend = ax.get_legend()
     if legend is not None:

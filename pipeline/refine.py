@@ -40,7 +40,7 @@ def refined_frame(config: SweepConfig, runner) -> pd.DataFrame:
     shape = config.shape
     if len(shape) != 2:
         raise ValueError("adaptive refinement needs exactly two grid axes")
-    spacing = 2 ** config.refine.levels
+    spacing = 2**config.refine.levels
     size = config.run.chunk_size
     codes = np.full(shape, -1, dtype=np.int64)  # label code per grid point, -1 unknown
     source = np.full(shape, -1, dtype=np.int64)  # flat index of the row each point copies
@@ -66,8 +66,10 @@ def refined_frame(config: SweepConfig, runner) -> pd.DataFrame:
         finer = spacing // 2
         needed: list[np.ndarray] = []
         corners = codes[np.ix_(i_lat, j_lat)]
-        agree = (corners[:-1, :-1] == corners[1:, :-1]) & (corners[:-1, :-1] == corners[:-1, 1:]) & (
-            corners[:-1, :-1] == corners[1:, 1:]
+        agree = (
+            (corners[:-1, :-1] == corners[1:, :-1])
+            & (corners[:-1, :-1] == corners[:-1, 1:])
+            & (corners[:-1, :-1] == corners[1:, 1:])
         )
         for a, b in zip(*np.nonzero(agree), strict=True):
             i0, i1, j0, j1 = i_lat[a], i_lat[a + 1], j_lat[b], j_lat[b + 1]

@@ -67,8 +67,10 @@ def simulate_point(
     out_dir.mkdir(parents=True, exist_ok=True)
     parquet_path = out_dir / f"{stem}.parquet"
     write_atomic_bytes(parquet_path, frame.to_parquet(index=False))
-    title = (f"{config.solver.model} model: λ = {summary['lam']:g}, μ = {summary['mu']:g}, c = {summary['c']:g}, "
-             f"q(0) = ({summary['q1_0']:g}, {summary['q2_0']:g}) rad → {summary['label']}")
+    title = (
+        f"{config.solver.model} model: λ = {summary['lam']:g}, μ = {summary['mu']:g}, c = {summary['c']:g}, "
+        f"q(0) = ({summary['q1_0']:g}, {summary['q2_0']:g}) rad → {summary['label']}"
+    )
     figure_path = out_dir / f"{stem}.png"
     from io import BytesIO
 

@@ -30,10 +30,14 @@ MODEL_NAMES: tuple[str, ...] = ("cubic", "exact")
 #: Every column, its dtype and unit, in table order (the README renders this).
 COLUMNS: dict[str, tuple[str, str, str]] = {
     "point": ("int64", "", "index of the grid point in grid order"),
-    **{name: ("float64", unit, "model parameter") for name, unit in zip(
-        PARAMETER_NAMES, ("", "1/s", "1/s^2", "", "", "1/s^2"), strict=True)},
-    **{name: ("float64", unit, "initial value") for name, unit in zip(
-        INITIAL_NAMES, ("rad", "rad", "rad/s", "rad/s"), strict=True)},
+    **{
+        name: ("float64", unit, "model parameter")
+        for name, unit in zip(PARAMETER_NAMES, ("", "1/s", "1/s^2", "", "", "1/s^2"), strict=True)
+    },
+    **{
+        name: ("float64", unit, "initial value")
+        for name, unit in zip(INITIAL_NAMES, ("rad", "rad", "rad/s", "rad/s"), strict=True)
+    },
     "model": ("category", "", "cubic (paper's eq. 13) or exact"),
     "label": ("category", "", "simulated outcome: " + ", ".join(LABELS)),
     "amplitude_q1": ("float64", "rad", "max |q1| over the last 10 % of the run"),
@@ -54,7 +58,11 @@ COLUMNS: dict[str, tuple[str, str, str]] = {
     "inferred": ("bool", "", "True where adaptive refinement filled the cell from agreeing corners"),
 }
 
-CATEGORIES: dict[str, tuple[str, ...]] = {"label": LABELS, "linear_label": LINEAR_LABELS, "model": MODEL_NAMES}
+CATEGORIES: dict[str, tuple[str, ...]] = {
+    "label": LABELS,
+    "linear_label": LINEAR_LABELS,
+    "model": MODEL_NAMES,
+}
 
 
 def to_frame(columns: dict[str, np.ndarray]) -> pd.DataFrame:

@@ -83,8 +83,20 @@ def chunk_columns(config: SweepConfig, points: np.ndarray) -> dict[str, np.ndarr
 
 #: The modules whose code determines a chunk's numbers (charts, CLI and the like don't).
 NUMERIC_MODULES: tuple[str, ...] = (
-    "model", "tableau", "integrate", "observers", "engines", "engine_numba", "features",
-    "classify", "timestep", "linear", "simulate", "grid", "sweep", "store",
+    "model",
+    "tableau",
+    "integrate",
+    "observers",
+    "engines",
+    "engine_numba",
+    "features",
+    "classify",
+    "timestep",
+    "linear",
+    "simulate",
+    "grid",
+    "sweep",
+    "store",
 )
 
 
@@ -119,8 +131,10 @@ class Chunk:
 
 def grid_chunks(n_points: int, chunk_size: int, prefix: str = "chunk") -> list[Chunk]:
     """The grid (or a list of its points) cut into chunks of at most ``chunk_size``."""
-    return [Chunk(f"{prefix}-{a:010d}-{b:010d}", np.arange(a, b, dtype=np.int64))
-            for a, b in chunk_ranges(n_points, chunk_size)]
+    return [
+        Chunk(f"{prefix}-{a:010d}-{b:010d}", np.arange(a, b, dtype=np.int64))
+        for a, b in chunk_ranges(n_points, chunk_size)
+    ]
 
 
 def _save_chunk(path: Path, columns: dict[str, np.ndarray]) -> None:

@@ -13,11 +13,19 @@ DOP853_TOLERANCE = {"rtol": 1e-11, "atol": 1e-13}
 
 def dop853(model: str, params: Parameters, y0, t_end: float, t_eval=None):
     """The reference solution of one trajectory by scipy's DOP853 at tight tolerance."""
+
     def rhs(_t, y):
         return derivative(MODELS[model], params, y.reshape(4, 1)).ravel()
 
-    return solve_ivp(rhs, (0.0, t_end), np.asarray(y0, float), method="DOP853", t_eval=t_eval,
-                     dense_output=t_eval is None, **DOP853_TOLERANCE)
+    return solve_ivp(
+        rhs,
+        (0.0, t_end),
+        np.asarray(y0, float),
+        method="DOP853",
+        t_eval=t_eval,
+        dense_output=t_eval is None,
+        **DOP853_TOLERANCE,
+    )
 
 
 @pytest.fixture

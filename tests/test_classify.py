@@ -20,7 +20,10 @@ from pipeline.timestep import longest_period
 SOLVER = SolverSettings(model="cubic", t_end=400.0, t_max=1600.0, dt=None, escape_radius=2.5, engine="numpy")
 
 
-def reference_label(model, lam, mu, t_end, dt, thresholds=Thresholds(), radius=2.5):
+DEFAULT_THRESHOLDS = Thresholds()
+
+
+def reference_label(model, lam, mu, t_end, dt, thresholds=DEFAULT_THRESHOLDS, radius=2.5):
     """Features and label of a DOP853 run sampled every dt up to t_end."""
     params = Parameters.batch(lam=lam, mu=mu)
     schedule = Schedule.from_step(t_end, dt).for_batch(1)
@@ -35,10 +38,22 @@ def reference_label(model, lam, mu, t_end, dt, thresholds=Thresholds(), radius=2
 
     from pipeline.model import MODELS, derivative
 
-    sol = solve_ivp(lambda _t, y: derivative(MODELS[model], params, y.reshape(4, 1)).ravel(), (0, t_end),
-                    [0.01, 0.01, 0, 0], method="DOP853", rtol=1e-11, atol=1e-30, events=leaves, dense_output=True)
+    sol = solve_ivp(
+        lambda _t, y: derivative(MODELS[model], params, y.reshape(4, 1)).ravel(),
+        (0, t_end),
+        [0.01, 0.01, 0, 0],
+        method="DOP853",
+        rtol=1e-11,
+        atol=1e-30,
+        events=leaves,
+        dense_output=True,
+    )
     escape = sol.t_events[0][0] if sol.t_events[0].size else np.nan
-    observers = [Envelope(min(ENVELOPE_WINDOWS, n)), TailMaximum(AMPLITUDE_TAIL), ZeroCrossings(thresholds.settle_fraction)]
+    observers = [
+        Envelope(min(ENVELOPE_WINDOWS, n)),
+        TailMaximum(AMPLITUDE_TAIL),
+        ZeroCrossings(thresholds.settle_fraction),
+    ]
     y0 = initial_state(1, 0.01, 0.01)
     for observer in observers:
         observer.start(y0, schedule)
@@ -52,8 +67,15 @@ def reference_label(model, lam, mu, t_end, dt, thresholds=Thresholds(), radius=2
     window = schedule.t_end / observers[0].n_windows
     filled = np.array([observers[0].n_windows if np.isnan(escape) else int(np.ceil(escape / window[0]))])
     period = np.maximum(longest_period(params), np.nan_to_num(features["period"]))
-    features.update(fit_envelope(observers[0].result()["envelope"], window, period,
-                                 thresholds.settle_fraction, np.clip(filled, 1, None)))
+    features.update(
+        fit_envelope(
+            observers[0].result()["envelope"],
+            window,
+            period,
+            thresholds.settle_fraction,
+            np.clip(filled, 1, None),
+        )
+    )
     return features, classify(features, params.mu, params.c, thresholds)[0]
 
 
@@ -107,7 +129,8 @@ def _features(**overrides):
         ({"settled_amplitude": 1e-12}, 0.1, Label.STABLE),
         ({"growth_rate": -0.01, "settled_amplitude": 0.001}, 0.1, Label.STABLE),
         ({}, 0.1, Label.LIMIT_CYCLE),
-        ({"settled_amplitude": 0.012}, 0.1, Label.UNDETERMINED),  # flat but never shown to attract
+        ({"settled_amplitude": 0.012, "growth_rate": 4e-4}, 0.1, Label.UNDETERMINED),  # flat, drifting, not moved
+        ({"settled_amplitude": 0.9, "initial_amplitude": 1.0}, 0.1, Label.LIMIT_CYCLE),  # started near its cycle
         ({"envelope_spread": 0.3}, 0.1, Label.UNDETERMINED),  # not stationary
         ({"growth_rate": 0.0015}, 0.1, Label.UNDETERMINED),  # still growing, not resolved
         ({"settled_amplitude": 0.012}, 0.0, Label.NEUTRAL),
@@ -123,7 +146,10 @@ def test_rules(overrides, mu, expected):
 def test_thresholds_are_dimensionless_in_c():
     """Scaling time by sqrt(c) scales growth rates by sqrt(c): labels must not move."""
     feats = _features(growth_rate=0.0008, settled_amplitude=0.012)
-    scaled = feats | {"growth_rate": feats["growth_rate"] * 2.0, "settled_duration": feats["settled_duration"] / 2}
+    scaled = feats | {
+        "growth_rate": feats["growth_rate"] * 2.0,
+        "settled_duration": feats["settled_duration"] / 2,
+    }
     a = classify(feats, np.array([0.0]), np.array([1.0]), Thresholds())
     b = classify(scaled, np.array([0.0]), np.array([4.0]), Thresholds())
     assert a[0] is b[0]
@@ -135,8 +161,15 @@ def test_every_label_has_a_meaning():
     assert all(label.meaning.endswith(".") or label.meaning.endswith(")") for label in Label)
 
 
-@pytest.mark.parametrize("bad", [{"growth_tol": 0.0}, {"settle_fraction": 1.0}, {"resolve_factor": 1.0},
-                                 {"stationarity_tol": float("nan")}])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"growth_tol": 0.0},
+        {"settle_fraction": 1.0},
+        {"resolve_factor": 1.0},
+        {"stationarity_tol": float("nan")},
+    ],
+)
 def test_bad_thresholds_are_refused(bad):
     with pytest.raises(ValueError):
         Thresholds(**bad)

@@ -16,7 +16,15 @@ def test_simulate_json_summary_and_files(tmp_path, capsys):
     code = main(["simulate", "--lam", "4", "--mu", "2", "--t-end", "200", "--json", "--out", str(tmp_path)])
     assert code == 0
     summary = json.loads(capsys.readouterr().out)
-    for key in ("label", "amplitude_q1", "amplitude_q2", "growth_rate", "period", "escape_time", "linear_abscissa"):
+    for key in (
+        "label",
+        "amplitude_q1",
+        "amplitude_q2",
+        "growth_rate",
+        "period",
+        "escape_time",
+        "linear_abscissa",
+    ):
         assert key in summary
     assert summary["label"] == "limit_cycle" and summary["escape_time"] is None
     files = sorted(p.suffix for p in tmp_path.iterdir())
@@ -92,7 +100,15 @@ def test_negative_damping_on_the_command_line(capsys, tmp_path):
 def test_hopf_json(capsys):
     assert main(["hopf", "--mu", "0.5", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    for key in ("lam_cr", "omega", "l1", "type", "amplitude_q1_coeff", "amplitude_q2_coeff", "growth_rate_slope"):
+    for key in (
+        "lam_cr",
+        "omega",
+        "l1",
+        "type",
+        "amplitude_q1_coeff",
+        "amplitude_q2_coeff",
+        "growth_rate_slope",
+    ):
         assert key in out
     assert out["lam_cr"] == pytest.approx(41 / 28 + 0.125, rel=1e-9)
     assert out["omega"] == pytest.approx(np.sqrt(2 / 7), rel=1e-8)

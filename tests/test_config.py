@@ -241,9 +241,7 @@ def test_missing_file_and_yaml_syntax(tmp_path: Path) -> None:
 def test_duplicate_yaml_keys_are_refused(tmp_path: Path) -> None:
     path = tmp_path / "dup.yaml"
     path.write_text("grid:\n  lam: {values: [1]}\n  lam: {values: [2]}\n")
-    with pytest.raises(
-        ConfigError, match=r"dup\.yaml: line 3, column 3: invalid YAML: found duplicate key 'lam'"
-    ):
+    with pytest.raises(ConfigError, match=r"dup\.yaml: line 3, column 3: invalid YAML: found duplicate key 'lam'"):
         load_config(path)
 
 
@@ -352,9 +350,7 @@ SCALARS = (
 )
 TREES = st.recursive(
     SCALARS,
-    lambda inner: (
-        st.lists(inner, max_size=4) | st.dictionaries(KEYS | st.text(max_size=6), inner, max_size=4)
-    ),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(KEYS | st.text(max_size=6), inner, max_size=4),
     max_leaves=20,
 )
 

@@ -52,18 +52,14 @@ def timing_tolerance(sigma: float, omega: float, settled_duration: float) -> flo
 def test_single_mode_growth_rate_is_recovered_to_1e3(sigma: float, omega: float, phase: float) -> None:
     """sigma to 1e-3 relative (1e-6 absolute as sigma -> 0) from a 4000 s run (a 2000 s
     settled half spans >= 950 periods of the omega in [2, 3] rad/s)."""
-    envelope, length = window_max_envelope(
-        lambda t: np.exp(sigma * t) * np.cos(omega * t + phase), t_end=4000.0
-    )
+    envelope, length = window_max_envelope(lambda t: np.exp(sigma * t) * np.cos(omega * t + phase), t_end=4000.0)
     result = fit_one(envelope, length, 2 * np.pi / omega)
     assert result["growth_rate"] == pytest.approx(sigma, rel=1e-3, abs=1e-6)
 
 
 @settings(max_examples=30, deadline=None)
 @given(sigma=st.floats(-0.05, 0.05), omega=st.floats(0.3, 3.0), phase=st.floats(0.0, 2 * np.pi))
-def test_single_mode_growth_rate_is_recovered_within_the_timing_bound(
-    sigma: float, omega: float, phase: float
-) -> None:
+def test_single_mode_growth_rate_is_recovered_within_the_timing_bound(sigma: float, omega: float, phase: float) -> None:
     """Slow oscillations (down to 0.3 rad/s) over 2000 s: sigma to 1e-3 relative plus
     the group-maximum timing bound, which is what limits a window-max fit."""
     envelope, length = window_max_envelope(lambda t: np.exp(sigma * t) * np.cos(omega * t + phase))

@@ -11,8 +11,13 @@ from pipeline.grid import batch_inputs, chunk_ranges, grid_values
 
 
 def test_grid_is_the_cartesian_product_in_c_order():
-    config = config_from_dict({"grid": {"lam": {"values": [1, 2, 3]}, "mu": {"values": [0.1, 0.2]}},
-                               "parameters": {"c": 2.0}, "initial": {"q1_0": 0.05}})
+    config = config_from_dict(
+        {
+            "grid": {"lam": {"values": [1, 2, 3]}, "mu": {"values": [0.1, 0.2]}},
+            "parameters": {"c": 2.0},
+            "initial": {"q1_0": 0.05},
+        }
+    )
     values = grid_values(config)
     assert list(values["lam"]) == [1, 1, 2, 2, 3, 3]
     assert list(values["mu"]) == [0.1, 0.2] * 3

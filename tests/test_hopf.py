@@ -231,8 +231,15 @@ def test_to_dict_and_predicted_amplitude():
     assert q1[0] == q1[1] == q2[0] == q2[1] == 0.0
     assert q1[3] == pytest.approx(2.0 * q1[2])
     assert q2[2] == pytest.approx(point.amplitude_q2_coeff * 0.1)
-    subcritical = HopfPoint(**{**data, "l1": 0.1, "type": "subcritical",
-                               "amplitude_q1_coeff": math.nan, "amplitude_q2_coeff": math.nan})
+    subcritical = HopfPoint(
+        **{
+            **data,
+            "l1": 0.1,
+            "type": "subcritical",
+            "amplitude_q1_coeff": math.nan,
+            "amplitude_q2_coeff": math.nan,
+        }
+    )
     q1, q2 = subcritical.predicted_amplitude(lam)
     assert np.isnan(q1).all() and np.isnan(q2).all()
     assert subcritical.to_dict()["amplitude_q1_coeff"] is None

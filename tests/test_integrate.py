@@ -78,10 +78,7 @@ def test_fourth_order_convergence_against_dop853(model: str, lam: float, mu: flo
     reference = dop853(model, params, y0, t_end)
     steps = np.array([0.1, 0.05, 0.025])
     errors = np.array(
-        [
-            np.abs(integrate(model, params, y0, Schedule.from_step(t_end, dt)).y[:, 0] - reference).max()
-            for dt in steps
-        ]
+        [np.abs(integrate(model, params, y0, Schedule.from_step(t_end, dt)).y[:, 0] - reference).max() for dt in steps]
     )
     ratios = errors[:-1] / errors[1:]
     assert np.all((ratios > 13) & (ratios < 19)), ratios
@@ -129,9 +126,7 @@ def linear_modes(c: float = 1.0, kappa: float = 1.0, lam: float = 0.0) -> tuple[
     """Angular frequencies (2,) and mode shapes (2, 2, columns) of M0 q'' + S q = 0,
     S = c (K - lam B), built from model.md (gamma = 0)."""
     m0 = np.array([[3.0, 1.0], [1.0, 1.0]])
-    stiffness = c * (
-        np.array([[1 + kappa, -kappa], [-kappa, kappa]]) - lam * np.array([[1.0, -1.0], [0.0, 0.0]])
-    )
+    stiffness = c * (np.array([[1 + kappa, -kappa], [-kappa, kappa]]) - lam * np.array([[1.0, -1.0], [0.0, 0.0]]))
     squares, shapes = np.linalg.eig(np.linalg.solve(m0, stiffness))
     assert np.all(np.isreal(squares)) and np.all(squares.real > 0)
     return np.sqrt(squares.real), shapes.real
@@ -188,9 +183,7 @@ def test_vectorised_batch_equals_each_trajectory_alone(model: str) -> None:
         np.testing.assert_array_equal(batch.y[:, i], alone.y[:, 0])
         for whole, single in zip(batch_observers, alone_observers, strict=True):
             for key, value in whole.result().items():
-                np.testing.assert_array_equal(
-                    np.asarray(value)[..., i], np.asarray(single.result()[key])[..., 0]
-                )
+                np.testing.assert_array_equal(np.asarray(value)[..., i], np.asarray(single.result()[key])[..., 0])
 
 
 # --- escape ---------------------------------------------------------------------------------------
@@ -217,9 +210,7 @@ def test_escaping_trajectory_is_frozen_and_isolated(radius: float, t_end: float)
     # The frozen state is the state after the last step inside ...
     steps_inside = round(escape_time / dt) - 1
     assert escape_time == pytest.approx((steps_inside + 1) * dt, rel=1e-12)
-    before = integrate(
-        "cubic", params.take([1]), y0[:, [1]], Schedule(np.array([dt]), np.array([steps_inside]))
-    )
+    before = integrate("cubic", params.take([1]), y0[:, [1]], Schedule(np.array([dt]), np.array([steps_inside])))
     np.testing.assert_array_equal(before.y[:, 0], frozen)
     # ... and one more step from it leaves (or is not finite).
     with np.errstate(all="ignore"):

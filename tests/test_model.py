@@ -241,9 +241,7 @@ def test_batched_accelerations_equal_one_state_at_a_time(model: str) -> None:
     got = np.array(accelerations(MODELS[model], Parameters.batch(**p), y))
     for i in range(n):
         pi = {k: v[i] for k, v in p.items()}
-        np.testing.assert_allclose(
-            got[:, i], reference_accelerations(model, pi, y[:, i]), rtol=1e-11, atol=1e-11
-        )
+        np.testing.assert_allclose(got[:, i], reference_accelerations(model, pi, y[:, i]), rtol=1e-11, atol=1e-11)
 
 
 def test_derivative_stacks_velocities_and_accelerations() -> None:

@@ -33,9 +33,7 @@ def reference_envelope(states: np.ndarray, n_steps: int, n_windows: int) -> np.n
     return np.array([amplitude[window == k].max() for k in range(n_windows)])
 
 
-def run_with_recorder(
-    schedule: Schedule, observers: list, model: str = "cubic"
-) -> tuple[np.ndarray, np.ndarray]:
+def run_with_recorder(schedule: Schedule, observers: list, model: str = "cubic") -> tuple[np.ndarray, np.ndarray]:
     """A small batch of ordinary trajectories (growing, decaying, beating) with a
     stride-1 Recorder; returns recorded times (M, N) and states (M, 4, N)."""
     n = schedule.dt.size
@@ -59,9 +57,7 @@ def test_envelope_window_maxima_equal_recorded_maxima_uniform_schedule() -> None
     assert result["envelope"].shape == (n_windows, 4)
     np.testing.assert_allclose(result["window_length"], 0.05 * n_steps / n_windows, rtol=1e-15)
     for i in range(4):
-        np.testing.assert_array_equal(
-            result["envelope"][:, i], reference_envelope(states[:, :, i], n_steps, n_windows)
-        )
+        np.testing.assert_array_equal(result["envelope"][:, i], reference_envelope(states[:, :, i], n_steps, n_windows))
 
 
 def test_envelope_window_maxima_equal_recorded_maxima_per_trajectory_schedules() -> None:
@@ -116,9 +112,7 @@ def test_envelope_window_maxima_when_windows_do_not_divide_the_steps() -> None:
 
 
 @pytest.mark.parametrize(("fraction", "numerator", "denominator"), [(0.1, 9, 10), (0.25, 3, 4)])
-def test_tail_maximum_equals_recorded_maximum_over_the_tail(
-    fraction: float, numerator: int, denominator: int
-) -> None:
+def test_tail_maximum_equals_recorded_maximum_over_the_tail(fraction: float, numerator: int, denominator: int) -> None:
     """Samples j with j / n >= 1 - fraction (exact integer test), per trajectory schedule."""
     n_steps = np.array([400, 240, 800, 160])
     schedule = Schedule(np.array([0.05, 0.1, 0.02, 0.125]), n_steps)

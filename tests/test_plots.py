@@ -48,9 +48,7 @@ def results(**axes: np.ndarray) -> object:
     near = np.abs(lam - critical) < 0.05
     label = np.where(near, "undetermined", label)
     cycle = label == "limit_cycle"
-    amp = np.where(
-        cycle, 0.1 * np.sqrt(np.clip(lam - critical, 0, None)), np.where(label == "stable", 1e-9, 5.0)
-    )
+    amp = np.where(cycle, 0.1 * np.sqrt(np.clip(lam - critical, 0, None)), np.where(label == "stable", 1e-9, 5.0))
     columns.update(
         point=np.arange(n),
         model=np.full(n, "cubic"),

@@ -50,8 +50,12 @@ def test_undecided_runs_are_extended_up_to_t_max():
 
 def test_runs_still_undecided_at_t_max_are_undetermined():
     lam = flutter_load(0.1)[0] + 0.005  # practically on the boundary
-    out = run_batch(Parameters.batch(lam=lam, mu=0.1), initial_state(1, 0.01, 0.01),
-                    SolverSettings(**{**SOLVER.__dict__, "t_max": 800.0}), Thresholds())
+    out = run_batch(
+        Parameters.batch(lam=lam, mu=0.1),
+        initial_state(1, 0.01, 0.01),
+        SolverSettings(**{**SOLVER.__dict__, "t_max": 800.0}),
+        Thresholds(),
+    )
     assert out["label"][0] == "undetermined"
     assert out["t_end_used"][0] == pytest.approx(800.0)
 

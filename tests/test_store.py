@@ -46,7 +46,13 @@ def test_plain_pandas_gives_the_tidy_frame(tmp_path):
     plain = pd.read_parquet(path)
     assert list(plain.columns) == list(COLUMNS)
     assert isinstance(plain["label"].dtype, pd.CategoricalDtype)
-    assert list(plain["label"].cat.categories) == ["stable", "limit_cycle", "flutter", "neutral", "undetermined"]
+    assert list(plain["label"].cat.categories) == [
+        "stable",
+        "limit_cycle",
+        "flutter",
+        "neutral",
+        "undetermined",
+    ]
 
 
 def test_write_is_atomic_and_leaves_no_temporary(tmp_path):
@@ -55,7 +61,7 @@ def test_write_is_atomic_and_leaves_no_temporary(tmp_path):
     write_results(frame, path, {})
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.parquet"]
     # a failed write leaves the previous file intact and nothing beside it
-    with pytest.raises(Exception):
+    with pytest.raises((TypeError, ValueError, ArithmeticError)):
         write_results(frame.assign(label=object()), path, {})
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.parquet"]
     pd.testing.assert_frame_equal(read_results(path)[0], frame)

@@ -33,9 +33,13 @@ def test_sweep_writes_labelled_rows_with_metadata(smoke_dict):
 
 def test_same_numbers_whatever_n_jobs_and_chunk_size(smoke_dict):
     reference = run_sweep(_config(smoke_dict, chunk_size=6), progress=False).frame
-    for run in ({"chunk_size": 1, "backend": "loky", "n_jobs": 2}, {"chunk_size": 4, "backend": "sequential"}):
-        config = _config({**smoke_dict, "output": smoke_dict["output"].replace("tiny", f"tiny{run['chunk_size']}")},
-                         **run)
+    for run in (
+        {"chunk_size": 1, "backend": "loky", "n_jobs": 2},
+        {"chunk_size": 4, "backend": "sequential"},
+    ):
+        config = _config(
+            {**smoke_dict, "output": smoke_dict["output"].replace("tiny", f"tiny{run['chunk_size']}")}, **run
+        )
         pd.testing.assert_frame_equal(run_sweep(config, progress=False).frame, reference)
 
 
@@ -44,8 +48,7 @@ def test_same_numbers_whatever_n_jobs_and_chunk_size(smoke_dict):
 def test_same_numbers_on_a_dask_cluster(smoke_dict, tmp_path):
     pytest.importorskip("distributed")
     reference = run_sweep(_config(smoke_dict, chunk_size=6), progress=False).frame
-    config = _config({**smoke_dict, "output": str(tmp_path / "dask.parquet")}, backend="dask", n_jobs=2,
-                     chunk_size=2)
+    config = _config({**smoke_dict, "output": str(tmp_path / "dask.parquet")}, backend="dask", n_jobs=2, chunk_size=2)
     pd.testing.assert_frame_equal(run_sweep(config, progress=False).frame, reference)
 
 

@@ -34,14 +34,28 @@ def test_undamped_onset_fits_the_square_root_branch():
     lam = np.linspace(2.0, 2.2, 21)
     growth = np.sqrt(np.clip(0.25 * (lam - 2.0858), 0, None))
     amplitude = np.where(lam > 2.13, 0.5, 1e-6)  # the far runs went nonlinear
-    frame = pd.DataFrame({"lam": lam, "growth_rate": growth, "settled_duration": 150.0,
-                          "settled_amplitude": amplitude, "escape_time": np.nan})
+    frame = pd.DataFrame(
+        {
+            "lam": lam,
+            "growth_rate": growth,
+            "settled_duration": 150.0,
+            "settled_amplitude": amplitude,
+            "escape_time": np.nan,
+        }
+    )
     assert undamped_onset(frame) == pytest.approx(2.0858, rel=1e-10)
 
 
 def test_undamped_onset_needs_growing_runs():
-    frame = pd.DataFrame({"lam": [2.0, 2.01], "growth_rate": [0.0, 0.0], "settled_duration": 150.0,
-                          "settled_amplitude": 1e-9, "escape_time": np.nan})
+    frame = pd.DataFrame(
+        {
+            "lam": [2.0, 2.01],
+            "growth_rate": [0.0, 0.0],
+            "settled_duration": 150.0,
+            "settled_amplitude": 1e-9,
+            "escape_time": np.nan,
+        }
+    )
     with pytest.raises(RuntimeError, match="growing"):
         undamped_onset(frame)
 
