@@ -64,10 +64,11 @@ def figures_for(frame: pd.DataFrame) -> dict[str, Figure]:
     """Every chart of the table, by name."""
     swept = swept_axes(frame)
     figures: dict[str, Figure] = {}
-    if len(swept) == 3 and frame[swept[2]].nunique() <= MAX_FACETS:
-        for value in sorted(frame[swept[2]].unique()):
-            for name, fig in charts_for(frame[frame[swept[2]] == value]).items():
-                figures[f"{name}-{_value_tag(swept[2], value)}"] = fig
+    facet = min(swept, key=lambda axis: frame[axis].nunique()) if len(swept) == 3 else None
+    if facet is not None and frame[facet].nunique() <= MAX_FACETS:
+        for value in sorted(frame[facet].unique()):
+            for name, fig in charts_for(frame[frame[facet] == value]).items():
+                figures[f"{name}-{_value_tag(facet, value)}"] = fig
     else:
         figures.update(charts_for(frame))
     initial_axes = [axis for axis in swept if axis in ("q1_0", "q2_0")]

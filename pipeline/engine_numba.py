@@ -1,27 +1,31 @@
 """The compiled engine: RK4 and the observers fused into one numba loop.
 
 ``numba_engine`` has the interface of ``pipeline.engines.numpy_engine`` and returns
-the same raw observations (final state, escape time in s, envelope in rad, tail
-amplitudes in rad, zero-crossing period in s and count). It reproduces the numpy
-engine's semantics step by step: per-trajectory ``dt`` and ``n_steps``, RK4 with the
-coefficients of ``pipeline.tableau.RK4``, the same operation order as
-``pipeline.model.accelerations`` (no fastmath, no fused multiply-adds, the same
-divisions), escape freezing, and observers that keep seeing a frozen state until
-the longest run of the batch ends. So the two engines agree to rounding, and where
-a run is not chaotic, to about 1e-12 relative.
+the same raw observations: final state (4, N), escape time (s, NaN if none),
+envelope (n_windows, N, rad), tail amplitudes of q1 and q2 (rad), zero-crossing
+period (s) and count. It reproduces the numpy engine step by step: per-trajectory
+``dt`` and ``n_steps``; RK4 with the coefficients of ``pipeline.tableau.RK4``
+(passed in as arrays, zero a_ij skipped); the numpy engine's operation order
+(``integrate._Stepper``, which evaluates ``model.accelerations`` with shared terms),
+with no fastmath, no fused multiply-adds and the same divisions; the same escape
+test and freezing; observers that keep seeing a frozen state until the longest run
+of the batch ends. The two engines therefore agree to the last bit as long as they
+share that operation order, and to rounding (~1e-13 relative on runs that are not
+chaotic) if it drifts.
 
 Why it is fast: the numpy engine makes ~150 passes over the whole batch per step.
-Here trajectories are processed in blocks of ``BLOCK`` lanes; a block's state,
-parameters and accumulators live in one small (fields, BLOCK) array that stays in
-L1/L2 cache, and the innermost loop runs over the lanes of the block with no
-branches that depend on the lane except as selects, so LLVM vectorises it across
-trajectories (SIMD). A block stops stepping once all its lanes have escaped or
-finished; the observations their frozen states would still have produced are filled
-in afterwards, in closed form.
+Here trajectories are processed in blocks of ``BLOCK`` lanes. A block's state,
+parameters, RK4 stage slopes and accumulators live in one small (fields, BLOCK)
+array that stays in L1 cache, and each step is five loops over the lanes (four
+stages, then update, escape test and observers) whose bodies have no lane-dependent
+branches, only selects, so LLVM vectorises them across trajectories (SIMD). A block
+stops stepping once all its lanes have escaped or finished; what the numpy
+observers would still record from their frozen states is filled in afterwards.
 
 The kernel is single-threaded and releases the GIL (``nogil``); parallelism comes
-from running batches in separate workers. ``cache=True`` stores the machine code
-beside this file, so a second process does not recompile.
+from running batches in separate workers. ``cache=True`` stores the machine code in
+``__pycache__`` beside this file, so later processes load it instead of compiling
+(~10 s for both models).
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from pipeline.observers import Recorder, _first_step_at
 from pipeline.tableau import RK4
 
 #: Trajectories per block (SIMD lanes of the inner loop share one cache-resident block).
-BLOCK = 256
+BLOCK = 128
 
 # Rows of the block work array (one float64 row of BLOCK lanes per quantity):
 # the state, per-lane constants, and the accumulators of escape and observers.

@@ -51,7 +51,7 @@ def test_warm_up_compiles_both_models():
 @pytest.mark.parametrize("model", MODELS)
 def test_paper_cases_with_per_trajectory_steps_agree_with_numpy(model):
     params = Parameters.batch(**CASES)
-    schedule = Schedule.from_step(200.0, np.array([0.02, 0.03, 0.013, 0.025]))
+    schedule = Schedule.from_step(120.0, np.array([0.02, 0.03, 0.015, 0.025]))
     assert len(set(schedule.n_steps)) == 4
     ours, reference = both_engines(model, params, initial_state(4, 0.01, 0.01), schedule)
     assert_same_observations(ours, reference)

@@ -299,3 +299,25 @@ def test_no_initial_state_dependence_below_the_boundary():
     assert list(out["label"]) == ["stable", "stable"]
     ratio = out["amplitude_q1"] / amplitudes
     assert ratio[1] < ratio[0] < 1.0
+
+
+def test_sweep_labels_follow_the_supercritical_type():
+    """l1 < 0 at mu = 0.5: no limit cycle below lam_cr whatever the initial angle
+    (a subcritical Hopf point would show large cycles there for large q1(0)), and a
+    limit cycle above it."""
+    from pipeline.config import config_from_dict
+    from pipeline.grid import batch_inputs, grid_values
+    from pipeline.simulate import run_batch
+
+    point = hopf_point(0.5)
+    assert point.type == "supercritical" and point.l1 < 0
+    config = config_from_dict({
+        "grid": {"lam": {"values": [point.lam_cr - 0.3, point.lam_cr - 0.1, point.lam_cr + 0.3]},
+                 "q1_0": {"values": [0.01, 0.3, 1.0]}},
+        "parameters": {"mu": 0.5}, "initial": {"q2_0": 0.0},
+        "solver": {"t_end": 400, "engine": "numpy"},
+    })
+    params, y0 = batch_inputs(grid_values(config))
+    labels = run_batch(params, y0, config.solver, config.classifier)["label"].reshape(3, 3)
+    assert (labels[:2] == "stable").all()
+    assert (labels[2] == "limit_cycle").all()
