@@ -124,11 +124,19 @@ def _rate(exact, w, lane, q1, q2, v1, v2):
 
 
 @numba.njit
+def _window(step, n, n_windows):
+    """The envelope window of step ``step`` (1-based) of an n-step run, exactly as
+    ``observers.Envelope.update`` files it (keep the two in step)."""
+    return min((step * n_windows - 1) // n, n_windows - 1)
+
+
+@numba.njit
 def _next_boundary(window, n, n_windows):
-    """First step (1-based) whose window min((step-1) W // n, W-1) exceeds ``window``."""
+    """The first step whose ``_window`` exceeds ``window`` (inf from the last window):
+    the smallest step with step W - 1 >= (window + 1) n."""
     if window >= n_windows - 1:
         return np.inf
-    return float(((window + 1) * n + n_windows - 1) // n_windows + 1)
+    return float(((window + 1) * n + n_windows) // n_windows)
 
 
 @numba.njit
@@ -190,7 +198,7 @@ def _integrate(
                     if w[BOUNDARY, lane] == t_step:
                         steps = int(w[N_STEPS, lane])
                         envelope_out[int(w[WINDOW, lane]), start + lane] = w[CURRENT, lane]
-                        window = min((step - 1) * n_windows // steps, n_windows - 1)
+                        window = _window(step, steps, n_windows)
                         w[WINDOW, lane], w[CURRENT, lane] = window, 0.0
                         w[BOUNDARY, lane] = _next_boundary(window, steps, n_windows)
                     next_event = min(next_event, w[BOUNDARY, lane])
@@ -301,7 +309,7 @@ def _integrate(
             frozen = _maximum(abs(q1), abs(q2))
             later = step + 1
             while later <= last_step:
-                window = min((later - 1) * n_windows // steps, n_windows - 1)
+                window = _window(later, steps, n_windows)
                 envelope_out[window, g] = _maximum(envelope_out[window, g], frozen)
                 if window == n_windows - 1:
                     break

@@ -27,7 +27,9 @@ class Envelope:
     """Running maximum of max(|q1|, |q2|) in ``n_windows`` equal windows of each run.
 
     ``result()["envelope"]`` has shape (n_windows, N), rad; window 0 includes the
-    initial state. Windows merge exactly (max of maxima), so features can coarsen
+    initial state. The state at the end of step k (time k dt) belongs to window
+    floor((k W - 1) / n_steps): window w holds the times in (w T/W, (w + 1) T/W]
+    (engine_numba mirrors this formula). Windows merge exactly (max of maxima), so features can coarsen
     them to any multiple of the window length afterwards.
     """
 
@@ -46,10 +48,10 @@ class Envelope:
         if amplitude is None:
             amplitude = _amplitude(y)
         if self._uniform:
-            window = min((step - 1) * self.n_windows // int(self.schedule.n_steps[0]), self.n_windows - 1)
+            window = min((step * self.n_windows - 1) // int(self.schedule.n_steps[0]), self.n_windows - 1)
             np.maximum(self.envelope[window], amplitude, out=self.envelope[window])
         else:
-            window = np.minimum((step - 1) * self.n_windows // self.schedule.n_steps, self.n_windows - 1)
+            window = np.minimum((step * self.n_windows - 1) // self.schedule.n_steps, self.n_windows - 1)
             flat = self.envelope.reshape(-1)
             index = window * self.envelope.shape[1] + self._columns
             flat[index] = np.maximum(flat[index], amplitude)

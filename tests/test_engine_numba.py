@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("numba")
 
 from pipeline.classify import Thresholds  # noqa: E402
-from pipeline.engine_numba import BLOCK, numba_engine, warm_up  # noqa: E402
+from pipeline.engine_numba import BLOCK, _next_boundary, _window, numba_engine, warm_up  # noqa: E402
 from pipeline.engines import ObservationRequest, get_engine, numpy_engine  # noqa: E402
 from pipeline.integrate import Schedule  # noqa: E402
 from pipeline.model import Parameters, initial_state  # noqa: E402
@@ -88,6 +88,19 @@ def test_observers_corner_cases_agree_with_numpy():
             ours, reference = both_engines(model, params, y0, schedule, request)
             assert_same_observations(ours, reference)
             assert np.isfinite(ours["escape_time"]).sum() >= 3
+
+
+def test_window_boundaries_follow_the_window_formula():
+    """The kernel finds each lane's next envelope window from _next_boundary instead
+    of dividing every step; it must agree with _window (the Envelope formula)."""
+    window, boundary = _window.py_func, _next_boundary.py_func
+    for n in range(1, 30):
+        for n_windows in range(1, 40):
+            windows = [window(step, n, n_windows) for step in range(1, n + 3)]
+            for w in set(windows) - {n_windows - 1}:
+                first_later = 1 + next(k for k, v in enumerate(windows) if v > w)
+                assert boundary(w, n, n_windows) == first_later, (n, n_windows, w)
+            assert boundary(n_windows - 1, n, n_windows) == np.inf
 
 
 def test_results_do_not_depend_on_the_batch_they_are_in():

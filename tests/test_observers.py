@@ -91,12 +91,6 @@ def test_envelope_windows_merge_exactly() -> None:
     np.testing.assert_array_equal(merged, coarse.result()["envelope"])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="pipeline/observers.py Envelope.update: window = (step - 1) * W // n_steps files the state at the "
-    "END of a step under the window holding the step's START, so when W does not divide n_steps a sample "
-    "at time t in (k T/W, k T/W + dt) lands in window k-1 instead of k; (step * W - 1) // n_steps is right",
-)
 def test_envelope_window_maxima_when_windows_do_not_divide_the_steps() -> None:
     n_steps, n_windows = 103, 10
     schedule = Schedule(np.full(4, 0.1), np.full(4, n_steps))

@@ -238,7 +238,8 @@ def test_bifurcation_chart_flutter_load_and_hopf_degrades(monkeypatch):
     assert not by_gid(fig, "hopf_prediction")
     assert by_gid(fig, "measured_q1") and by_gid(fig, "measured_q2")
     assert fig.axes[0].get_xlabel() == plots.AXIS_LABELS["lam"]
-    assert fig.axes[0].get_yscale() == "log"  # 1e-9 (stable) to 5 (flutter): decades
+    assert fig.axes[0].get_yscale() == "linear"  # the usual bifurcation diagram: the sqrt branch shows
+    assert plots.bifurcation_chart(lam_line(0.5), log_y=True).axes[0].get_yscale() == "log"
 
 
 def test_bifurcation_chart_hopf_curves(monkeypatch):
