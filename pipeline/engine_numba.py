@@ -18,9 +18,11 @@ Here trajectories are processed in blocks of ``BLOCK`` lanes. A block's state,
 parameters, RK4 stage slopes and accumulators live in one small (fields, BLOCK)
 array that stays in L1 cache, and each step is five loops over the lanes (four
 stages, then update, escape test and observers) whose bodies have no lane-dependent
-branches, only selects, so LLVM vectorises them across trajectories (SIMD). A block
-stops stepping once all its lanes have escaped or finished; what the numpy
-observers would still record from their frozen states is filled in afterwards.
+branches, only selects, so LLVM vectorises them across trajectories (SIMD). Lanes
+that escaped or finished leave the active lanes (compaction: once fewer than half of
+them would still step, the done ones are moved behind the rest), and a block stops
+once none is left; what the numpy observers would still record from the frozen
+states is filled in afterwards.
 
 The kernel is single-threaded and releases the GIL (``nogil``); parallelism comes
 from running batches in separate workers. ``cache=True`` stores the machine code in
@@ -58,7 +60,14 @@ K0V1, K0V2 = 24, 25
 K1Q1, K1Q2, K1V1, K1V2 = 26, 27, 28, 29
 K2Q1, K2Q2, K2V1, K2V2 = 30, 31, 32, 33
 K3Q1, K3Q2, K3V1, K3V2 = 34, 35, 36, 37
-FIELDS = 38
+# Compaction: the lane's trajectory within the block, and the step after which it
+# stopped being stepped (escaped or finished lanes leave the active lanes).
+ORIGIN, STOPPED = 38, 39
+FIELDS = 40
+#: Active lanes are repacked (the finished ones moved behind them) once fewer than
+#: this fraction of them would still step, unless only a few lanes are left.
+REPACK_FRACTION = 0.5
+REPACK_MIN_LANES = 16
 
 if RK4.stages != 4:
     raise ImportError("engine_numba's fused kernel is written for a 4-stage tableau")
@@ -140,6 +149,27 @@ def _next_boundary(window, n, n_windows):
 
 
 @numba.njit
+def _repack(w, active, t_step):
+    """Move the lanes among the first ``active`` that will not step again (escaped,
+    or finished at step ``t_step``) behind those that will (which keep their order);
+    each done lane remembers ``t_step`` as its stopping step and ``ORIGIN`` where its
+    results go. Returns the new number of active lanes."""
+    keep = 0
+    for lane in range(active):
+        done = (w[ESCAPE, lane] == w[ESCAPE, lane]) | (t_step >= w[N_STEPS, lane])
+        if not done:
+            if lane != keep:
+                for field in range(FIELDS):
+                    w[field, keep], w[field, lane] = w[field, lane], w[field, keep]
+            keep += 1
+        else:
+            w[STOPPED, lane] = t_step
+    # A done lane's STOPPED travels with it through the swaps: lanes keep..active-1
+    # are all done lanes that know their stopping step.
+    return keep
+
+
+@numba.njit
 def _integrate(
     exact, terms, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
     y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
@@ -182,8 +212,10 @@ def _integrate(
             w[ESCAPE, lane], w[AMP1, lane], w[AMP2, lane] = np.nan, 0.0, 0.0
             w[COUNT, lane], w[FIRST_TIME, lane], w[LAST_TIME, lane] = 0.0, np.nan, np.nan
             w[WINDOW, lane] = 0.0
+            w[ORIGIN, lane], w[STOPPED, lane] = lane, 0.0
+        active = width  # lanes 0 .. active-1 are stepped; the others are done
         next_event = np.inf  # the next step at which some lane enters a new window
-        for lane in range(width):
+        for lane in range(active):
             next_event = min(next_event, w[BOUNDARY, lane])
 
         step = 0
@@ -194,10 +226,10 @@ def _integrate(
                 # Lanes entering a new envelope window store the finished one (rare:
                 # n_windows times per run, so this scalar pass costs little).
                 next_event = np.inf
-                for lane in range(width):
+                for lane in range(active):
                     if w[BOUNDARY, lane] == t_step:
                         steps = int(w[N_STEPS, lane])
-                        envelope_out[int(w[WINDOW, lane]), start + lane] = w[CURRENT, lane]
+                        envelope_out[int(w[WINDOW, lane]), start + int(w[ORIGIN, lane])] = w[CURRENT, lane]
                         window = _window(step, steps, n_windows)
                         w[WINDOW, lane], w[CURRENT, lane] = window, 0.0
                         w[BOUNDARY, lane] = _next_boundary(window, steps, n_windows)
@@ -207,10 +239,10 @@ def _integrate(
             # dependency chain short, so the CPU overlaps neighbouring lanes.
             # Stage i is y + sum_j (a_ij dt) k_j, summed in j order as rk_step does;
             # the slopes of q are the stage velocities (k_0's are the state's own).
-            for lane in range(BLOCK):
+            for lane in range(active):
                 q1, q2, v1, v2 = w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane]
                 w[K0V1, lane], w[K0V2, lane] = _rate(exact, w, lane, q1, q2, v1, v2)
-            for lane in range(BLOCK):
+            for lane in range(active):
                 h = w[DT, lane]
                 s1, s2, s3, s4 = w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane]
                 if t10:
@@ -219,7 +251,7 @@ def _integrate(
                     s3, s4 = s3 + f * w[K0V1, lane], s4 + f * w[K0V2, lane]
                 w[K1Q1, lane], w[K1Q2, lane] = s3, s4
                 w[K1V1, lane], w[K1V2, lane] = _rate(exact, w, lane, s1, s2, s3, s4)
-            for lane in range(BLOCK):
+            for lane in range(active):
                 h = w[DT, lane]
                 s1, s2, s3, s4 = w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane]
                 if t20:
@@ -232,7 +264,7 @@ def _integrate(
                     s3, s4 = s3 + f * w[K1V1, lane], s4 + f * w[K1V2, lane]
                 w[K2Q1, lane], w[K2Q2, lane] = s3, s4
                 w[K2V1, lane], w[K2V2, lane] = _rate(exact, w, lane, s1, s2, s3, s4)
-            for lane in range(BLOCK):
+            for lane in range(active):
                 h = w[DT, lane]
                 s1, s2, s3, s4 = w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane]
                 if t30:
@@ -250,7 +282,7 @@ def _integrate(
                 w[K3Q1, lane], w[K3Q2, lane] = s3, s4
                 w[K3V1, lane], w[K3V2, lane] = _rate(exact, w, lane, s1, s2, s3, s4)
             alive = 0  # lanes that will still step after this one
-            for lane in range(BLOCK):
+            for lane in range(active):
                 q1, q2, v1, v2 = w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane]
                 h = w[DT, lane]
                 # y + sum_i (b_i dt) k_i, in i order as the numpy engine sums it.
@@ -297,9 +329,19 @@ def _integrate(
                 w[COUNT, lane] = count + 1.0 if crossed else count
             if alive == 0:
                 break
+            if alive < REPACK_FRACTION * active and active > REPACK_MIN_LANES:
+                # Compaction: lanes that escaped or finished leave the active lanes
+                # (moved behind them, order kept), so later steps cost only the rest.
+                active = _repack(w, active, t_step)
+                next_event = np.inf
+                for lane in range(active):
+                    next_event = min(next_event, w[BOUNDARY, lane])
+        for lane in range(active):
+            w[STOPPED, lane] = step
 
         for lane in range(width):
-            g = start + lane
+            g = start + int(w[ORIGIN, lane])
+            stopped = int(w[STOPPED, lane])
             steps = int(w[N_STEPS, lane])
             window = int(w[WINDOW, lane])
             envelope_out[window, g] = w[CURRENT, lane]
@@ -307,7 +349,7 @@ def _integrate(
             # The numpy observers keep seeing this frozen state in the steps
             # step+1 .. last_step of the batch: add it to the windows those fall in...
             frozen = _maximum(abs(q1), abs(q2))
-            later = step + 1
+            later = stopped + 1
             while later <= last_step:
                 window = _window(later, steps, n_windows)
                 envelope_out[window, g] = _maximum(envelope_out[window, g], frozen)
@@ -315,7 +357,7 @@ def _integrate(
                     break
                 later = int(_next_boundary(window, steps, n_windows))
             # ...and to the tail maxima if any of those steps is in the tail.
-            if max(step + 1, tail_first[g]) <= last_step:
+            if max(stopped + 1, tail_first[g]) <= last_step:
                 w[AMP1, lane] = _maximum(w[AMP1, lane], abs(q1))
                 w[AMP2, lane] = _maximum(w[AMP2, lane], abs(q2))
             y_out[0, g], y_out[1, g], y_out[2, g], y_out[3, g] = q1, q2, w[V1, lane], w[V2, lane]

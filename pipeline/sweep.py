@@ -205,6 +205,12 @@ class ChunkRunner:
 
     def _compute(self, pending: list[Chunk]) -> None:
         config = self.config
+        if resolve_engine(config.solver.engine) == "numba":
+            # Compile (or load) the kernels here once, so workers load the cache
+            # instead of all compiling at the same time.
+            from pipeline.engine_numba import warm_up
+
+            warm_up()
         if config.run.backend == "sequential" or (len(pending) == 1 and config.run.backend != "dask"):
             self._store(_compute(config, chunk) for chunk in pending)
             return

@@ -138,3 +138,15 @@ def test_run_batch_labels_agree_with_the_numpy_engine(model):
         atol = 1e-15 if name == "growth_rate" else 0.0
         np.testing.assert_allclose(ours[name], reference[name], rtol=1e-9, atol=atol, err_msg=name)
     np.testing.assert_array_equal(ours["t_end_used"], reference["t_end_used"])
+
+
+def test_compaction_when_most_lanes_escape_early():
+    """Most lanes of a block escape within seconds and leave the active lanes; the
+    few long runs and every observation still equal the numpy engine's."""
+    n = 300
+    lam = np.where(np.arange(n) % 5 == 0, 1.0, 15.0)  # 1 in 5 stays inside
+    params = Parameters.batch(lam=lam, mu=0.1)
+    schedule = Schedule.from_step(60.0, 0.02)
+    ours, reference = both_engines("cubic", params, initial_state(n, 0.01, 0.01), schedule)
+    assert np.isfinite(ours["escape_time"]).sum() == n - n // 5
+    assert_same_observations(ours, reference)
