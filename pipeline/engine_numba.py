@@ -415,6 +415,7 @@ def numba_engine(
         raise ValueError("the numba engine does not record trajectories; use the numpy engine")
     if model_name not in KERNELS:
         raise ValueError(f"unknown model {model_name!r}; allowed: {sorted(KERNELS)}")
+    schedule = schedule.for_batch(y0.shape[1])
     n_windows = int(request.n_windows)
     if n_windows < 1:
         raise ValueError(f"n_windows must be at least 1, got {n_windows}")
