@@ -12,7 +12,8 @@ Per-core figures are taken with the process pinned to one core.
 2. scaling: the default study at n_jobs 1 and 2;
 3. memory: peak resident memory of a 10^6-point sweep (short runs: the memory of a
    sweep does not grow with the number of steps);
-4. the default study end to end, grid points classified per second.
+4. the default study end to end, grid points classified per second, and at
+   256 x 256 full and adaptively refined (label agreement, share of runs).
 """
 
 from __future__ import annotations
@@ -180,6 +181,41 @@ def peak_memory(quick: bool = False) -> dict[str, float]:
     }
 
 
+#: Grid of the refinement benchmark: the default study at this resolution.
+REFINE_GRID = {"full": (256, 256, 4), "quick": (33, 17, 2)}
+
+
+def refinement(quick: bool = False) -> dict[str, float]:
+    """The default study at 256 x 256, full and refined: agreement of the labels,
+    share of the grid that was run, and points per second of each."""
+    from pipeline.config import load_config
+    from pipeline.sweep import run_sweep
+
+    lam_num, mu_num, levels = REFINE_GRID["quick" if quick else "full"]
+    figures: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        frames = {}
+        for name, refine in (("full", 0), ("refined", levels)):
+            overrides = {
+                "grid.lam": {"start": 0.5, "stop": 5.0, "num": lam_num},
+                "grid.mu": {"start": 0.0, "stop": 2.5, "num": mu_num},
+                "refine.levels": refine,
+                "output": f"{tmp}/{name}.parquet",
+            }
+            if quick:
+                overrides["solver.t_end"] = 100
+            config = load_config(DEFAULT_STUDY, overrides)
+            start = time.perf_counter()
+            frames[name] = run_sweep(config, progress=False, force=True).frame
+            figures[f"refine_{name}_points_per_second"] = len(frames[name]) / (time.perf_counter() - start)
+    full, refined = frames["full"], frames["refined"]
+    figures["refine_grid_points"] = len(full)
+    figures["refine_levels"] = levels
+    figures["refine_label_agreement"] = float((full["label"].to_numpy() == refined["label"].to_numpy()).mean())
+    figures["refine_fraction_run"] = float((~refined["inferred"]).mean())
+    return figures
+
+
 def run_benchmarks(quick: bool = False) -> dict:
     """Every figure with its unit, plus the ratios to the baseline and the machine."""
     kernel = kernel_throughput(quick)
@@ -209,6 +245,7 @@ def run_benchmarks(quick: bool = False) -> dict:
     }
     report["figures"].update(scaling(quick))
     report["figures"].update(peak_memory(quick))
+    report["figures"].update(refinement(quick))
     report["peak_rss_self_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return report
 
