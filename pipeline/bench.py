@@ -9,7 +9,7 @@ Per-core figures are taken with the process pinned to one core.
    q0 = (0.01, 0.01), dt = 0.01, 20000 steps), beside a plain numpy RK4 written the
    obvious way (a fresh array for every operation) and beside scipy's solve_ivp
    (RK45 and DOP853) looping over a subset of the trajectories;
-2. scaling: the default study at n_jobs 1 and 2;
+2. scaling: the default study (at 256 x 256) at n_jobs 1 and 2;
 3. memory: peak resident memory of a 10^6-point sweep (short runs: the memory of a
    sweep does not grow with the number of steps);
 4. the default study end to end, grid points classified per second, and at
@@ -46,6 +46,8 @@ SOLVE_IVP_SUBSET = {"full": 16, "quick": 2}
 MEMORY_SWEEP = {"full": (1000, 1000), "quick": (100, 100)}
 MEMORY_T_END = {"full": 10.0, "quick": 2.0}
 DEFAULT_STUDY = Path("configs/lambda_mu.yaml")
+#: (lam points, mu points, refinement levels) of the scaling and refinement runs.
+REFINE_GRID = {"full": (256, 256, 4), "quick": (33, 17, 2)}
 
 
 @contextmanager
@@ -130,9 +132,17 @@ def _sweep_seconds(config_path: Path, n_jobs: int, out_dir: Path, quick: bool) -
     from pipeline.config import load_config
     from pipeline.sweep import run_sweep
 
-    overrides: dict[str, object] = {"run.n_jobs": n_jobs, "output": str(out_dir / f"bench-{n_jobs}.parquet")}
+    lam_num, mu_num, _ = REFINE_GRID["quick" if quick else "full"]
+    # The default study at 256 x 256: at its own 91 x 51 a numba sweep takes about a
+    # second, too short to measure workers rather than their start-up.
+    overrides: dict[str, object] = {
+        "run.n_jobs": n_jobs,
+        "output": str(out_dir / f"bench-{n_jobs}.parquet"),
+        "grid.lam": {"start": 0.5, "stop": 5.0, "num": lam_num},
+        "grid.mu": {"start": 0.0, "stop": 2.5, "num": mu_num},
+    }
     if quick:
-        overrides.update({"grid.lam": {"start": 0.5, "stop": 5.0, "num": 8}, "solver.t_end": 100})
+        overrides["solver.t_end"] = 100
     config = load_config(config_path, overrides)
     start = time.perf_counter()
     outcome = run_sweep(config, progress=False, force=True)
@@ -140,7 +150,8 @@ def _sweep_seconds(config_path: Path, n_jobs: int, out_dir: Path, quick: bool) -
 
 
 def scaling(quick: bool = False) -> dict[str, float]:
-    """The default study end to end at n_jobs 1 and 2: points per second and speed-up."""
+    """The default study (at REFINE_GRID resolution) end to end at n_jobs 1 and 2:
+    points per second and speed-up."""
     with tempfile.TemporaryDirectory() as tmp:
         one, points = _sweep_seconds(DEFAULT_STUDY, 1, Path(tmp), quick)
         two, _ = _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick)
@@ -179,10 +190,6 @@ def peak_memory(quick: bool = False) -> dict[str, float]:
         "memory_peak_mib": int(result.stdout.split()[-1]) / 1024,
         "memory_sweep_seconds": seconds,
     }
-
-
-#: Grid of the refinement benchmark: the default study at this resolution.
-REFINE_GRID = {"full": (256, 256, 4), "quick": (33, 17, 2)}
 
 
 def refinement(quick: bool = False) -> dict[str, float]:

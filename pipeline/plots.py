@@ -644,27 +644,30 @@ def _flutter_marks(ax, axis: str, fixed: dict[str, float], values: np.ndarray) -
         label = "_nolegend_"
 
 
+def _hopf_point_for(frame: pd.DataFrame, fixed: dict[str, float]):
+    """The Hopf point of the table's fixed parameters, or None when pipeline.hopf is
+    unavailable or declines (ValueError: no damping, no flutter load)."""
+    if not fixed.get("mu", 0.0) > 0:
+        return None
+    try:
+        from pipeline.hopf import hopf_point
+
+        models = _models(frame)
+        return hopf_point(
+            fixed["mu"], fixed["c"], fixed["kappa"], fixed["beta"], fixed["gamma"], models[0] if models else "cubic"
+        )
+    except (ImportError, ValueError):
+        return None
+
+
 def _hopf_curves(ax, sub: pd.DataFrame, fixed: dict[str, float]) -> None:
     """Hopf normal-form prediction amp ~ sqrt(lam - lam_cr) from lam_cr to the largest
     plotted lam, skipped silently if pipeline.hopf is unavailable or declines
     (ValueError), and where it predicts no stable cycle (NaN amplitudes)."""
-    if not fixed["mu"] > 0:
+    point = _hopf_point_for(sub, fixed)
+    if point is None:
         return
-    try:
-        from pipeline.hopf import hopf_point
-
-        models = _models(sub)
-        point = hopf_point(
-            fixed["mu"],
-            fixed["c"],
-            fixed["kappa"],
-            fixed["beta"],
-            fixed["gamma"],
-            models[0] if models else "cubic",
-        )
-        lam_cr = float(point.lam_cr)
-    except (ImportError, ValueError):
-        return
+    lam_cr = float(point.lam_cr)
     if not np.isfinite(lam_cr):
         return
     lam_max = float(sub["lam"].max())
@@ -932,21 +935,8 @@ def add_hopf_cycle(fig: Figure, frame: pd.DataFrame, initial: str = "q1_0") -> b
     states above the curve start outside the small cycle. Returns whether it drew."""
     ax = fig.axes[0]
     fixed = _fixed(frame, ["lam", initial])
-    if initial not in ("q1_0", "q2_0") or not fixed.get("mu", 0.0) > 0:
-        return False
-    try:
-        from pipeline.hopf import hopf_point
-
-        models = _models(frame)
-        point = hopf_point(
-            fixed["mu"],
-            fixed["c"],
-            fixed["kappa"],
-            fixed["beta"],
-            fixed["gamma"],
-            models[0] if models else "cubic",
-        )
-    except (ImportError, ValueError):
+    point = _hopf_point_for(frame, fixed) if initial in ("q1_0", "q2_0") else None
+    if point is None:
         return False
     lam_max = float(frame["lam"].max())
     if not lam_max > point.lam_cr:

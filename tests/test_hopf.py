@@ -311,12 +311,17 @@ def test_sweep_labels_follow_the_supercritical_type():
 
     point = hopf_point(0.5)
     assert point.type == "supercritical" and point.l1 < 0
-    config = config_from_dict({
-        "grid": {"lam": {"values": [point.lam_cr - 0.3, point.lam_cr - 0.1, point.lam_cr + 0.3]},
-                 "q1_0": {"values": [0.01, 0.3, 1.0]}},
-        "parameters": {"mu": 0.5}, "initial": {"q2_0": 0.0},
-        "solver": {"t_end": 400, "engine": "numpy"},
-    })
+    config = config_from_dict(
+        {
+            "grid": {
+                "lam": {"values": [point.lam_cr - 0.3, point.lam_cr - 0.1, point.lam_cr + 0.3]},
+                "q1_0": {"values": [0.01, 0.3, 1.0]},
+            },
+            "parameters": {"mu": 0.5},
+            "initial": {"q2_0": 0.0},
+            "solver": {"t_end": 400, "engine": "numpy"},
+        }
+    )
     params, y0 = batch_inputs(grid_values(config))
     labels = run_batch(params, y0, config.solver, config.classifier)["label"].reshape(3, 3)
     assert (labels[:2] == "stable").all()

@@ -1,0 +1,42 @@
+"""The benchmark runs and reports every figure with a unit (no test asserts a time)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from pipeline.bench import format_report, plain_numpy_rk4, run_benchmarks
+from pipeline.integrate import Schedule, integrate
+from pipeline.model import Parameters, initial_state
+
+
+def test_baseline_is_the_same_rk4():
+    """The baseline must compute what the engines compute, only slower."""
+    params = Parameters.batch(lam=np.linspace(0.5, 5.0, 8), mu=0.5)
+    y0 = initial_state(8, 0.01, 0.01)
+    ours = integrate("cubic", params, y0, Schedule.from_step(2.0, 0.01)).y
+    np.testing.assert_allclose(plain_numpy_rk4(params, y0, 0.01, 200), ours, rtol=1e-12, atol=1e-15)
+
+
+def test_quick_benchmark_reports_every_figure():
+    report = run_benchmarks(quick=True)
+    json.dumps(report)  # machine-readable as it stands
+    figures = report["figures"]
+    for name in (
+        "baseline_numpy_plain_traj_steps_per_s",
+        "engine_numpy_traj_steps_per_s",
+        "solve_ivp_RK45_traj_steps_per_s",
+        "solve_ivp_DOP853_traj_steps_per_s",
+        "study_points_per_second_n_jobs_1",
+        "study_points_per_second_n_jobs_2",
+        "memory_peak_mib",
+        "refine_label_agreement",
+        "refine_fraction_run",
+    ):
+        assert math.isfinite(figures[name]) and figures[name] > 0, name
+    assert 0 < figures["refine_fraction_run"] <= 1 and 0 < figures["refine_label_agreement"] <= 1
+    assert "engine_numpy_vs_baseline" in report["ratios"]
+    assert report["units"] and report["machine"]["cpu_count"] >= 1
+    assert "baseline_numpy_plain" in format_report(report)
