@@ -369,26 +369,24 @@ def _integrate(
 
 @numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
 def _kernel_cubic(
-    terms, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+    y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
     y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
 ):  # fmt: skip
     """The fused loop for the cubic model (see ``_integrate``)."""
-    numba.literally(terms)
     _integrate(
-        False, terms, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+        False, STAGE_TERMS, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
         y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
     )  # fmt: skip
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
 def _kernel_exact(
-    terms, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+    y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
     y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
 ):  # fmt: skip
     """The fused loop for the exact (trigonometric) model (see ``_integrate``)."""
-    numba.literally(terms)
     _integrate(
-        True, terms, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+        True, STAGE_TERMS, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
         y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
     )  # fmt: skip
 
@@ -447,7 +445,7 @@ def numba_engine(
         "last_time": np.empty(n),
     }
     KERNELS[model_name](
-        STAGE_TERMS, columns["y0"], columns["prm"], columns["dt"], columns["n_steps"],
+        columns["y0"], columns["prm"], columns["dt"], columns["n_steps"],
         columns["tail_first"], columns["settle_first"], TABLEAU_A, TABLEAU_B,
         float(request.escape_radius), n_windows, int(n_steps.max()) if n else 0,
         out["y"], out["escape_time"], out["envelope"], out["amplitude"],

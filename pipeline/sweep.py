@@ -146,9 +146,16 @@ def _save_chunk(path: Path, columns: dict[str, np.ndarray]) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def _compute(config: SweepConfig, chunk: Chunk) -> tuple[Chunk, dict[str, np.ndarray]]:
-    # Top-level so that loky and dask can pickle it; the config and indices travel.
-    return chunk, chunk_columns(config, chunk.points)
+def _compute(config: SweepConfig, chunk: Chunk, path: Path | None) -> tuple[Chunk, dict[str, np.ndarray] | None]:
+    """Run a chunk. With ``path`` (workers on this machine) the worker stores the chunk
+    itself, so writing Parquet is parallel too; without (a Dask cluster, whose workers
+    may not share this disk) the columns travel back to be stored here.
+    Top-level so that loky and dask can pickle it; the config and indices travel."""
+    columns = chunk_columns(config, chunk.points)
+    if path is None:
+        return chunk, columns
+    _save_chunk(path, columns)
+    return chunk, None
 
 
 @contextmanager
@@ -211,16 +218,18 @@ class ChunkRunner:
             from pipeline.engine_numba import warm_up
 
             warm_up()
-        if config.run.backend == "sequential" or (len(pending) == 1 and config.run.backend != "dask"):
-            self._store(_compute(config, chunk) for chunk in pending)
+        local = config.run.backend != "dask"
+        if config.run.backend == "sequential" or (len(pending) == 1 and local):
+            self._store(_compute(config, chunk, self.path(chunk)) for chunk in pending)
             return
         with _backend(config) as settings:
             parallel = joblib.Parallel(return_as="generator_unordered", **settings)
-            self._store(parallel(joblib.delayed(_compute)(config, chunk) for chunk in pending))
+            self._store(parallel(joblib.delayed(_compute)(config, c, self.path(c) if local else None) for c in pending))
 
     def _store(self, results) -> None:
         for chunk, columns in results:
-            _save_chunk(self.path(chunk), columns)
+            if columns is not None:
+                _save_chunk(self.path(chunk), columns)
             self.computed += 1
             self.bar.update(chunk.points.size)
             self.bar.set_postfix_str(f"chunks {self.computed + self.cached}")
