@@ -26,11 +26,6 @@ ENVELOPE_WINDOWS = 256
 #: Trailing fraction of a run whose maxima are the reported amplitudes.
 AMPLITUDE_TAIL = 0.1
 
-#: The kernel side's name for the validated solver settings (model, t_end, t_max, dt,
-#: escape_radius, engine): the same frozen dataclass that config loading produces.
-SolverSettings = SolverConfig
-
-
 #: Feature columns produced for every run, with units (see README).
 FEATURE_COLUMNS: tuple[str, ...] = (
     "amplitude_q1",
@@ -47,7 +42,7 @@ FEATURE_COLUMNS: tuple[str, ...] = (
 )
 
 
-def step_sizes(params: Parameters, solver: SolverSettings, thresholds: Thresholds) -> np.ndarray:
+def step_sizes(params: Parameters, solver: SolverConfig, thresholds: Thresholds) -> np.ndarray:
     """The time step of every run (N,), s: the configured one, or ``auto_step``."""
     if solver.dt is None:
         return auto_step(params, thresholds.growth_tol)
@@ -58,7 +53,7 @@ def _run_once(
     params: Parameters,
     y0: np.ndarray,
     schedule: Schedule,
-    solver: SolverSettings,
+    solver: SolverConfig,
     thresholds: Thresholds,
     slow_period: np.ndarray,
 ) -> dict[str, np.ndarray]:
@@ -87,7 +82,7 @@ def _run_once(
 def run_batch(
     params: Parameters,
     y0: np.ndarray,
-    solver: SolverSettings,
+    solver: SolverConfig,
     thresholds: Thresholds,
 ) -> dict[str, np.ndarray]:
     """Integrate, measure and classify every run of the batch.
@@ -130,7 +125,7 @@ RECORD_POINTS = 20_000
 
 
 def record_trajectory(
-    params: Parameters, y0: np.ndarray, solver: SolverSettings, t_end: float, dt: float
+    params: Parameters, y0: np.ndarray, solver: SolverConfig, t_end: float, dt: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """The decimated trajectory of ONE run: times (M,) s and states (M, 4)."""
     schedule = Schedule.from_step(t_end, dt)

@@ -10,14 +10,15 @@ import numpy as np
 import pytest
 
 from pipeline.classify import LABEL_MEANINGS, LABELS, Label, Thresholds, classify
+from pipeline.config import SolverConfig
 from pipeline.features import fit_envelope
 from pipeline.integrate import Schedule
 from pipeline.model import Parameters, initial_state
 from pipeline.observers import Envelope, TailMaximum, ZeroCrossings
-from pipeline.simulate import AMPLITUDE_TAIL, ENVELOPE_WINDOWS, SolverSettings, run_batch
+from pipeline.simulate import AMPLITUDE_TAIL, ENVELOPE_WINDOWS, run_batch
 from pipeline.timestep import longest_period
 
-SOLVER = SolverSettings(model="cubic", t_end=400.0, t_max=1600.0, dt=None, escape_radius=2.5, engine="numpy")
+SOLVER = SolverConfig(model="cubic", t_end=400.0, t_max=1600.0, dt=None, escape_radius=2.5, engine="numpy")
 
 
 DEFAULT_THRESHOLDS = Thresholds()
@@ -93,7 +94,7 @@ CASES = [
 
 @pytest.mark.parametrize(("model", "lam", "mu", "expected"), CASES)
 def test_label_matches_dop853_reference(model, lam, mu, expected):
-    solver = SolverSettings(**{**SOLVER.__dict__, "model": model})
+    solver = SolverConfig(**{**SOLVER.__dict__, "model": model})
     ours = run_batch(Parameters.batch(lam=lam, mu=mu), initial_state(1, 0.01, 0.01), solver, Thresholds())
     reference, label = reference_label(model, lam, mu, ours["t_end_used"][0], ours["dt"][0])
     assert label == expected

@@ -11,12 +11,13 @@ import pytest
 pytest.importorskip("numba")
 
 from pipeline.classify import Thresholds  # noqa: E402
+from pipeline.config import SolverConfig  # noqa: E402
 from pipeline.engine_numba import BLOCK, _next_boundary, _window, numba_engine, warm_up  # noqa: E402
 from pipeline.engines import ObservationRequest, get_engine, numpy_engine  # noqa: E402
 from pipeline.integrate import Schedule  # noqa: E402
 from pipeline.model import Parameters, initial_state  # noqa: E402
 from pipeline.observers import Recorder  # noqa: E402
-from pipeline.simulate import FEATURE_COLUMNS, SolverSettings, run_batch  # noqa: E402
+from pipeline.simulate import FEATURE_COLUMNS, run_batch  # noqa: E402
 
 MODELS = ("cubic", "exact")
 REQUEST = ObservationRequest(n_windows=256, tail_fraction=0.1, settle_fraction=0.5, escape_radius=2.5)
@@ -128,9 +129,9 @@ def test_engine_lookup_finds_it():
 def test_run_batch_labels_agree_with_the_numpy_engine(model):
     params = Parameters.batch(lam=CASES["lam"] + [2.5], mu=CASES["mu"] + [0.05])
     y0 = initial_state(len(params), 0.01, 0.01)
-    numba_solver = SolverSettings(model=model, t_end=400.0, t_max=1600.0, engine="numba")
+    numba_solver = SolverConfig(model=model, t_end=400.0, t_max=1600.0, engine="numba")
     ours = run_batch(params, y0, numba_solver, Thresholds())
-    reference = run_batch(params, y0, SolverSettings(**{**numba_solver.__dict__, "engine": "numpy"}), Thresholds())
+    reference = run_batch(params, y0, SolverConfig(**{**numba_solver.__dict__, "engine": "numpy"}), Thresholds())
     assert list(ours["label"]) == list(reference["label"])
     assert list(ours["label"]) == ["stable", "limit_cycle", "flutter", "neutral", "limit_cycle"]
     for name in FEATURE_COLUMNS:

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from pipeline.classify import Thresholds
+from pipeline.config import SolverConfig
 from pipeline.hopf import (
     TAYLOR,
     HopfPoint,
@@ -24,7 +25,7 @@ from pipeline.hopf import (
 )
 from pipeline.linear import jacobian, spectral_abscissa
 from pipeline.model import MODELS, Parameters, initial_state
-from pipeline.simulate import SolverSettings, run_batch
+from pipeline.simulate import run_batch
 
 RNG_SEED = 20240611
 #: Points (mu, kappa, beta) for the analytic-vs-numeric comparison of l1.
@@ -260,7 +261,7 @@ def test_amplitude_from_the_predicted_cycle():
     radius = point.amplitude_q1_coeff * np.sqrt(offsets) / (2.0 * abs(q[0]))
     y0 = np.ascontiguousarray(2.0 * np.real(np.outer(q, radius)))
     lam = point.lam_cr + offsets
-    solver = SolverSettings(model="cubic", t_end=1000.0, t_max=1000.0, dt=None, engine=ENGINE)
+    solver = SolverConfig(model="cubic", t_end=1000.0, t_max=1000.0, dt=None, engine=ENGINE)
     out = run_batch(Parameters.batch(lam=lam, mu=mu), y0, solver, Thresholds())
     predicted = point.predicted_amplitude(lam)
     for name, expected in zip(("amplitude_q1", "amplitude_q2"), predicted, strict=True):
@@ -277,7 +278,7 @@ def test_amplitude_from_a_small_disturbance():
     point = hopf_point(mu)
     assert point.type == "supercritical"
     lam = point.lam_cr + np.array([0.01, 0.02])
-    solver = SolverSettings(model="cubic", t_end=8000.0, t_max=8000.0, dt=None, engine=ENGINE)
+    solver = SolverConfig(model="cubic", t_end=8000.0, t_max=8000.0, dt=None, engine=ENGINE)
     out = run_batch(Parameters.batch(lam=lam, mu=mu), initial_state(2, 0.01, 0.01), solver, Thresholds())
     predicted = point.predicted_amplitude(lam)
     for name, expected in zip(("amplitude_q1", "amplitude_q2"), predicted, strict=True):
@@ -294,7 +295,7 @@ def test_no_initial_state_dependence_below_the_boundary():
     point = hopf_point(mu)
     amplitudes = np.array([0.01, 1.0])
     params = Parameters.batch(lam=point.lam_cr - 0.2, mu=mu, n=2)
-    solver = SolverSettings(model="cubic", t_end=600.0, t_max=600.0, dt=None, engine=ENGINE)
+    solver = SolverConfig(model="cubic", t_end=600.0, t_max=600.0, dt=None, engine=ENGINE)
     out = run_batch(params, initial_state(2, amplitudes, amplitudes), solver, Thresholds())
     assert list(out["label"]) == ["stable", "stable"]
     ratio = out["amplitude_q1"] / amplitudes

@@ -8,12 +8,13 @@ import pytest
 from conftest import dop853
 
 from pipeline.classify import Thresholds
+from pipeline.config import SolverConfig
 from pipeline.linear import flutter_load, spectral_abscissa
 from pipeline.model import Parameters, initial_state
-from pipeline.simulate import FEATURE_COLUMNS, SolverSettings, record_trajectory, run_batch, step_sizes
+from pipeline.simulate import FEATURE_COLUMNS, record_trajectory, run_batch, step_sizes
 from pipeline.timestep import auto_step
 
-SOLVER = SolverSettings(model="cubic", t_end=400.0, t_max=1600.0, dt=None, escape_radius=2.5, engine="numpy")
+SOLVER = SolverConfig(model="cubic", t_end=400.0, t_max=1600.0, dt=None, escape_radius=2.5, engine="numpy")
 
 
 def test_paper_cases_decay_and_settle_on_a_limit_cycle():
@@ -53,7 +54,7 @@ def test_runs_still_undecided_at_t_max_are_undetermined():
     out = run_batch(
         Parameters.batch(lam=lam, mu=0.1),
         initial_state(1, 0.01, 0.01),
-        SolverSettings(**{**SOLVER.__dict__, "t_max": 800.0}),
+        SolverConfig(**{**SOLVER.__dict__, "t_max": 800.0}),
         Thresholds(),
     )
     assert out["label"][0] == "undetermined"
@@ -77,7 +78,7 @@ def test_labels_agree_with_linear_theory_away_from_the_boundary():
 def test_small_amplitude_growth_rate_is_the_spectral_abscissa_near_the_boundary(mu):
     lam = flutter_load(mu)[0] + np.array([-0.05, -0.01, 0.01, 0.05])
     params = Parameters.batch(lam=lam, mu=mu)
-    solver = SolverSettings(**{**SOLVER.__dict__, "t_end": 3000.0, "t_max": 3000.0})
+    solver = SolverConfig(**{**SOLVER.__dict__, "t_end": 3000.0, "t_max": 3000.0})
     out = run_batch(params, initial_state(4, 1e-6, 1e-6), solver, Thresholds())
     abscissa = spectral_abscissa(params)
     np.testing.assert_allclose(out["growth_rate"], abscissa, rtol=0.03, atol=2e-6)
@@ -90,12 +91,12 @@ def test_auto_step_keeps_the_growth_rate_within_tolerance_when_halved():
     thresholds = Thresholds()
     dt = auto_step(params, thresholds.growth_tol)
     y0 = initial_state(4, 0.01, 0.01)
-    coarse = run_batch(params, y0, SolverSettings(**{**SOLVER.__dict__, "t_max": 400.0}), thresholds)
+    coarse = run_batch(params, y0, SolverConfig(**{**SOLVER.__dict__, "t_max": 400.0}), thresholds)
     assert np.all(coarse["dt"] == dt)
     # rerun with half the automatic step, per trajectory
     halved = {}
     for i in range(4):
-        solver = SolverSettings(**{**SOLVER.__dict__, "t_max": 400.0, "dt": float(dt[i] / 2)})
+        solver = SolverConfig(**{**SOLVER.__dict__, "t_max": 400.0, "dt": float(dt[i] / 2)})
         halved[i] = run_batch(params.take([i]), y0[:, [i]], solver, thresholds)
     for i in range(4):
         difference = abs(halved[i]["growth_rate"][0] - coarse["growth_rate"][i]) / np.sqrt(params.c[i])
@@ -105,7 +106,7 @@ def test_auto_step_keeps_the_growth_rate_within_tolerance_when_halved():
 
 def test_configured_step_is_used_as_given():
     params = Parameters.batch(lam=[1.0, 2.0], mu=0.1)
-    assert np.all(step_sizes(params, SolverSettings(dt=0.05), Thresholds()) == 0.05)
+    assert np.all(step_sizes(params, SolverConfig(dt=0.05), Thresholds()) == 0.05)
 
 
 def test_recorded_trajectory_matches_dop853():
