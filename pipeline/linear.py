@@ -35,14 +35,7 @@ NEUTRAL_ABSCISSA = 1e-9
 
 def _matrices(params: Parameters) -> tuple[np.ndarray, np.ndarray]:
     """Stiffness-plus-load S (N, 2, 2) and damping C = mu D (N, 2, 2), per m L^2."""
-    lam, mu, c, kappa, beta, gamma = (
-        params.lam,
-        params.mu,
-        params.c,
-        params.kappa,
-        params.beta,
-        params.gamma,
-    )
+    lam, mu, c, kappa, beta, gamma = params.arrays()
     n = len(params)
     stiffness = np.empty((n, 2, 2))
     stiffness[:, 0, 0] = c * (1.0 + kappa - lam) - 3.0 * gamma

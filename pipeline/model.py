@@ -122,6 +122,10 @@ class Parameters:
         """The sub-batch at ``index`` (a boolean mask, integer array or slice)."""
         return Parameters(*(np.ascontiguousarray(getattr(self, f.name)[index]) for f in fields(self)))
 
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """(lam, mu, c, kappa, beta, gamma), in PARAMETER_NAMES order."""
+        return tuple(getattr(self, name) for name in PARAMETER_NAMES)
+
     def as_dict(self) -> dict[str, np.ndarray]:
         return {name: getattr(self, name) for name in PARAMETER_NAMES}
 
@@ -144,14 +148,7 @@ def accelerations(model: ModelTerms, params: Parameters, y: np.ndarray) -> tuple
     d = q1 - q2
     m12 = model.coupling(d)
     s = model.gyroscopic(d)
-    lam, mu, c, kappa, beta, gamma = (
-        params.lam,
-        params.mu,
-        params.c,
-        params.kappa,
-        params.beta,
-        params.gamma,
-    )
+    lam, mu, c, kappa, beta, gamma = params.arrays()
     relative_rate = v1 - v2
     # Generalised forces per unit m L^2 moved to the right-hand side.
     r1 = (
