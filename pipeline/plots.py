@@ -948,9 +948,10 @@ def add_hopf_cycle(fig: Figure, frame: pd.DataFrame, initial: str = "q1_0") -> b
     ax.plot(
         fine,
         amplitude,
-        color="white",
-        lw=2.0,
+        color="black",
+        lw=1.8,
         ls="-.",
+        path_effects=_HALO,
         gid="hopf_prediction",
         label=f"Hopf cycle amplitude ({SYMBOLS.get(initial[:2], initial[:2])}), {point.type}",
     )
