@@ -38,7 +38,7 @@ import numba
 import numpy as np
 
 from pipeline.engines import ObservationRequest
-from pipeline.integrate import Schedule
+from pipeline.integrate import ONE_THIRD, Schedule, weight_groups
 from pipeline.model import MODELS, PAPER_INITIAL, PARAMETER_NAMES, Parameters, initial_state
 from pipeline.observers import Recorder, _first_step_at
 from pipeline.tableau import RK4
@@ -69,8 +69,8 @@ FIELDS = 40
 REPACK_FRACTION = 0.5
 REPACK_MIN_LANES = 16
 
-if RK4.stages != 4:
-    raise ImportError("engine_numba's fused kernel is written for a 4-stage tableau")
+if RK4.stages != 4 or [members for _, members in weight_groups(RK4.b)] != [[0, 3], [1, 2]]:
+    raise ImportError("engine_numba's fused kernel is written for a 4-stage tableau with b0 = b3, b1 = b2")
 #: The tableau as arrays: TABLEAU_A[i, j] = a_ij below the diagonal (zeros elsewhere).
 TABLEAU_A = np.zeros((RK4.stages, RK4.stages))
 for _i, _row in enumerate(RK4.a):
@@ -92,12 +92,14 @@ def _solve(q1, d, v1, v2, m12, s, f, g1, g2, lam_c, mu, c, mu_beta, c_kappa, gam
     """The accelerations (q1'', q2'') in rad/s^2 given the model terms m12 (coupling),
     s (gyroscopic), f (follower) and g1, g2 (gravity), with the numpy engine's
     operation order (``integrate._Stepper``: shared term w, products lam_c = lam c,
-    mu_beta = mu beta, c_kappa = c kappa formed once per run)."""
+    mu_beta = mu beta, c_kappa = c kappa formed once per run; a2 from Cramer's rule,
+    then a1 = (r1 - m12 a2) / 3 from the first row)."""
     w = (v1 - v2) * mu_beta + d * c_kappa
     r1 = f * lam_c - v2 * v2 * s - w - q1 * c - v1 * mu + g1 * gamma * 3.0
     r2 = v1 * v1 * s + w + g2 * gamma
     det = 3.0 - m12 * m12
-    return (r1 - m12 * r2) / det, (r2 * 3.0 - m12 * r1) / det
+    a2 = (r2 * 3.0 - m12 * r1) / det
+    return (r1 - m12 * a2) * ONE_THIRD, a2
 
 
 @numba.njit
@@ -183,7 +185,7 @@ def _integrate(
     # Compile-time constants (terms is a literal): the skipped branches vanish.
     t10, t20, t21 = (terms & 1) != 0, (terms & 2) != 0, (terms & 4) != 0
     t30, t31, t32 = (terms & 8) != 0, (terms & 16) != 0, (terms & 32) != 0
-    b0, b1, b2, b3 = b[0], b[1], b[2], b[3]
+    b0, b1 = b[0], b[1]
     w = np.empty((FIELDS, BLOCK))
     for start in range(0, n, BLOCK):
         width = min(BLOCK, n - start)
@@ -285,12 +287,13 @@ def _integrate(
             for lane in range(active):
                 q1, q2, v1, v2 = w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane]
                 h = w[DT, lane]
-                # y + sum_i (b_i dt) k_i, in i order as the numpy engine sums it.
-                f0, f1, f2, f3 = b0 * h, b1 * h, b2 * h, b3 * h
-                n1 = v1 * f0 + q1 + w[K1Q1, lane] * f1 + w[K2Q1, lane] * f2 + w[K3Q1, lane] * f3
-                n2 = v2 * f0 + q2 + w[K1Q2, lane] * f1 + w[K2Q2, lane] * f2 + w[K3Q2, lane] * f3
-                n3 = w[K0V1, lane] * f0 + v1 + w[K1V1, lane] * f1 + w[K2V1, lane] * f2 + w[K3V1, lane] * f3
-                n4 = w[K0V2, lane] * f0 + v2 + w[K1V2, lane] * f1 + w[K2V2, lane] * f2 + w[K3V2, lane] * f3
+                # y + (b0 dt)(k0 + k3) + (b1 dt)(k1 + k2), as the numpy engine groups
+                # equal weights (integrate.weight_groups; b0 = b3, b1 = b2 for RK4).
+                f03, f12 = b0 * h, b1 * h
+                n1 = ((v1 + w[K3Q1, lane]) * f03 + (w[K1Q1, lane] + w[K2Q1, lane]) * f12) + q1
+                n2 = ((v2 + w[K3Q2, lane]) * f03 + (w[K1Q2, lane] + w[K2Q2, lane]) * f12) + q2
+                n3 = ((w[K0V1, lane] + w[K3V1, lane]) * f03 + (w[K1V1, lane] + w[K2V1, lane]) * f12) + v1
+                n4 = ((w[K0V2, lane] + w[K3V2, lane]) * f03 + (w[K1V2, lane] + w[K2V2, lane]) * f12) + v2
 
                 # Escape: a running lane whose new state is non-finite or outside the
                 # radius keeps its last state and records the end of this step (s).

@@ -8,7 +8,8 @@ O(N) whatever the number of steps.
 
 A trajectory that leaves the escape radius or becomes non-finite is frozen at its
 last good state and flagged with its escape time; it can neither poison its
-neighbours nor raise floating-point warnings.
+neighbours nor raise floating-point warnings. Frozen and finished trajectories
+leave the stepped batch (compaction), so they cost nothing afterwards.
 """
 
 from __future__ import annotations
@@ -67,8 +68,14 @@ class Observer(Protocol):
     def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> None:
         """Called after step ``step`` (1-based) with the times ``t`` (N,) and states
         ``y`` (4, N), and max(|q1|, |q2|) of ``y`` when the caller has it (the
-        integrator computes it for the escape test anyway). Frozen or finished
-        trajectories are passed unchanged."""
+        integrator computes it for the escape test anyway), for the trajectories
+        still being stepped (see ``leave``)."""
+
+    def leave(self, leaving: np.ndarray, from_step: int, frozen: np.ndarray) -> None:
+        """The trajectories where ``leaving`` (bool over the lanes of the last update)
+        is True stop being stepped; from step ``from_step`` to the batch's last step
+        they would have stayed at ``frozen`` (4, K), which the observer must count as
+        seen. Later updates cover only the others, in the same order."""
 
     def result(self) -> dict[str, np.ndarray]: ...
 
@@ -118,14 +125,42 @@ def _compact(values: np.ndarray) -> np.ndarray | float:
     return float(values[0]) if values.size and np.all(values == values[0]) else values
 
 
+#: 1/3 (rounded), the inverse of the mass matrix's M11 = 3.
+ONE_THIRD = 1.0 / 3.0
+
+
+def weight_groups(b: Sequence[float]) -> list[tuple[float, list[int]]]:
+    """The final weights b_i grouped by value, groups in order of their first stage:
+    y + sum_i b_i dt k_i is summed as y + sum_groups (b dt) sum_(i in group) k_i,
+    one multiply per distinct weight (RK4: (k0 + k3) dt/6 + (k1 + k2) dt/3)."""
+    groups: dict[float, list[int]] = {}
+    for i, b_i in enumerate(b):
+        if b_i:
+            groups.setdefault(b_i, []).append(i)
+    return list(groups.items())
+
+
+def _times(x: np.ndarray, k: np.ndarray | float, out: np.ndarray) -> np.ndarray:
+    """x k, into ``out`` unless k is exactly 1 (then x itself: the same numbers)."""
+    if isinstance(k, float) and k == 1.0:
+        return x
+    return np.multiply(x, k, out=out)
+
+
 class _Stepper:
     """The lean form of ``rk_step``: every buffer allocated once per batch, every
     ufunc writing into one with ``out=``, so the step loop allocates nothing.
 
     It evaluates the same equations as ``pipeline.model.accelerations`` (the tests
-    hold them equal), rearranged to share terms: with w = mu beta (v1 - v2) + c kappa d,
-    r2 = s v1^2 + w and r1 = lam c f - s v2^2 - w - c q1 - mu v1. Coefficients that
-    the whole batch shares are used as scalars.
+    hold them equal to rounding), rearranged to share terms: with
+    w = mu beta (v1 - v2) + c kappa d, r2 = s v1^2 + w and
+    r1 = lam c f - s v2^2 - w - c q1 - mu v1; then a2 = (3 r2 - m12 r1) / det and
+    a1 = (r1 - m12 a2) / 3. engine_numba repeats this operation order exactly. Coefficients that
+    the whole batch shares are used as scalars (a product with exactly 1 is skipped).
+
+    Stage i lives in ``stages[i]`` as rows (q1, q2, v1, v2, q1'', q2''), so its slope
+    k_i is the contiguous view ``stages[i, 2:]`` (no copying of velocities); stage 0
+    is the state itself, whose slope is (y[2:], stages[0, 4:]).
     """
 
     def __init__(self, model_name: str, params: Parameters, dt: np.ndarray, tableau: ButcherTableau):
@@ -139,12 +174,12 @@ class _Stepper:
         self.gamma = _compact(params.gamma)
         self.gravity = bool(np.any(params.gamma != 0))
         step = _compact(dt)
-        # (a_ij dt) per stage and term, and (b_i dt): per-trajectory step sizes.
+        # (a_ij dt) per stage and term, and (b dt) per group of equal final weights.
         self.stage_weights = [[(j, a_ij * step) for j, a_ij in enumerate(row) if a_ij] for row in tableau.a]
-        self.final_weights = [b_i * step for b_i in tableau.b]
-        self.slopes = np.empty((tableau.stages, 4, n))
-        self.stage = np.empty((4, n))
+        self.final_groups = [(b * step, members) for b, members in weight_groups(tableau.b)]
+        self.stages = np.empty((tableau.stages, 6, n))
         self.scratch = np.empty((4, n))
+        self.total = np.empty((4, n))
         self.work = np.empty((8, n))
 
     def accelerations_into(self, y: np.ndarray, out: np.ndarray) -> None:
@@ -157,7 +192,7 @@ class _Stepper:
             np.sin(d, out=s)
             f = s
         else:  # m12 = 1 - d^2 / 2, s = d, f = d (1 - d^2 / 6)
-            np.multiply(d, d, out=tmp)
+            np.square(d, out=tmp)
             np.multiply(tmp, -0.5, out=m12)
             m12 += 1.0
             np.multiply(tmp, -1.0 / 6.0, out=f)
@@ -165,21 +200,19 @@ class _Stepper:
             f *= d
             s = d
         np.subtract(v1, v2, out=w)
-        w *= self.mu_beta
-        np.multiply(d, self.c_kappa, out=tmp)
-        w += tmp
-        np.multiply(v1, v1, out=r2)
+        if not (isinstance(self.mu_beta, float) and self.mu_beta == 1.0):
+            w *= self.mu_beta
+        w += _times(d, self.c_kappa, tmp)
+        np.square(v1, out=r2)
         r2 *= s
         r2 += w
         np.multiply(f, self.lam_c, out=r1)
-        np.multiply(v2, v2, out=tmp)
+        np.square(v2, out=tmp)
         tmp *= s
         r1 -= tmp
         r1 -= w
-        np.multiply(q1, self.c, out=tmp)
-        r1 -= tmp
-        np.multiply(v1, self.mu, out=tmp)
-        r1 -= tmp
+        r1 -= _times(q1, self.c, tmp)
+        r1 -= _times(v1, self.mu, tmp)
         if self.gravity:
             g = np.sin if self.exact else np.positive
             g(q1, out=tmp)
@@ -189,38 +222,93 @@ class _Stepper:
             g(q2, out=tmp)
             tmp *= self.gamma
             r2 += tmp
-        # a1 = (r1 - m12 r2) / det, a2 = (3 r2 - m12 r1) / det, det = 3 - m12^2
+        # a2 = (3 r2 - m12 r1) / det with det = 3 - m12^2, then a1 from the first row
+        # of M a = r: a1 = (r1 - m12 a2) / 3 (one division fewer; det >= 2).
         a1, a2 = out
-        np.multiply(m12, m12, out=tmp)
+        np.square(m12, out=tmp)
         np.subtract(3.0, tmp, out=tmp)
-        np.multiply(m12, r2, out=a1)
-        np.subtract(r1, a1, out=a1)
-        a1 /= tmp
         np.multiply(m12, r1, out=a2)
         r2 *= 3.0
         np.subtract(r2, a2, out=a2)
         a2 /= tmp
+        np.multiply(m12, a2, out=a1)
+        np.subtract(r1, a1, out=a1)
+        a1 *= ONE_THIRD
+
+    def _weighted(self, y: np.ndarray, j: int, weight, out: np.ndarray) -> None:
+        """(weight k_j) into ``out`` (4, N)."""
+        if j:
+            np.multiply(self.stages[j, 2:], weight, out=out)
+        else:
+            np.multiply(y[2:], weight, out=out[:2])
+            np.multiply(self.stages[0, 4:], weight, out=out[2:])
+
+    def _sum(self, y: np.ndarray, i: int, j: int, out: np.ndarray) -> None:
+        """k_i + k_j into ``out`` (i < j)."""
+        if i:
+            np.add(self.stages[i, 2:], self.stages[j, 2:], out=out)
+        else:
+            np.add(y[2:], self.stages[j, 2:4], out=out[:2])
+            np.add(self.stages[0, 4:], self.stages[j, 4:], out=out[2:])
+
+    def _accumulate(self, y: np.ndarray, j: int, out: np.ndarray) -> None:
+        """out += k_j."""
+        if j:
+            out += self.stages[j, 2:]
+        else:
+            out[:2] += y[2:]
+            out[2:] += self.stages[0, 4:]
 
     def step(self, y: np.ndarray, out: np.ndarray) -> None:
         """One step from ``y`` into ``out`` (both (4, N))."""
-        stage, scratch, slopes = self.stage, self.scratch, self.slopes
+        stages, scratch = self.stages, self.scratch
         for i, terms in enumerate(self.stage_weights):
             source = y
             if terms:
+                source = stages[i, :4]
                 (j, weight), *rest = terms
-                np.multiply(slopes[j], weight, out=stage)
-                stage += y
+                self._weighted(y, j, weight, source)
+                source += y
                 for j, weight in rest:
-                    np.multiply(slopes[j], weight, out=scratch)
-                    stage += scratch
-                source = stage
-            slopes[i, :2] = source[2:]
-            self.accelerations_into(source, slopes[i, 2:])
-        np.multiply(slopes[0], self.final_weights[0], out=out)
-        out += y
-        for weight, slope in zip(self.final_weights[1:], slopes[1:], strict=True):
-            np.multiply(slope, weight, out=scratch)
-            out += scratch
+                    self._weighted(y, j, weight, scratch)
+                    source += scratch
+            self.accelerations_into(source, stages[i, 4:])
+        # y + sum over groups of (b dt) (sum of the group's k_i), in group order.
+        for g, (weight, (first, *others)) in enumerate(self.final_groups):
+            group = self.total if g == 0 else scratch
+            if others:
+                second, *more = others
+                self._sum(y, first, second, group)
+                for j in more:
+                    self._accumulate(y, j, group)
+                group *= weight
+            else:
+                self._weighted(y, first, weight, group)
+            if g:
+                self.total += group
+        np.add(self.total, y, out=out)
+
+
+class _ActiveLanes:
+    """The trajectories still being stepped: their positions in the batch (``lanes``),
+    step sizes, step counts and a ``_Stepper`` sized to them. ``keep`` returns the
+    smaller set once some have left (compaction)."""
+
+    def __init__(self, model_name: str, params: Parameters, schedule: Schedule, tableau: ButcherTableau, lanes):
+        self.model_name, self.params, self.tableau = model_name, params, tableau
+        self.lanes = lanes
+        self.dt = schedule.dt
+        self.n_steps = schedule.n_steps
+        self.stepper = _Stepper(model_name, params, schedule.dt, tableau)
+        m = lanes.size
+        self.y_new = np.empty((4, m))
+        self.amplitude, self.check, self.t = np.empty(m), np.empty(m), np.empty(m)
+        #: The next step at which some of these runs end (they leave after it).
+        self.next_end = int(self.n_steps.min()) if m else 0
+
+    def keep(self, kept: np.ndarray) -> _ActiveLanes:
+        schedule = Schedule(np.ascontiguousarray(self.dt[kept]), np.ascontiguousarray(self.n_steps[kept]))
+        return _ActiveLanes(self.model_name, self.params.take(kept), schedule, self.tableau, self.lanes[kept])
 
 
 def integrate(
@@ -237,48 +325,65 @@ def integrate(
     ``escape_radius`` (rad) bounds max(|q1|, |q2|); a trajectory beyond it, or with a
     non-finite state, is frozen at its last state inside and its escape time (s, the
     end of the step that left) recorded.
+
+    Runs that escaped or reached their last step leave the stepped batch at once
+    (compaction): later steps cost only the runs still going. Observers are told
+    (``Observer.leave``) and account for the frozen state themselves.
     """
     if model_name not in MODELS:
         raise ValueError(f"unknown model {model_name!r}; allowed: {sorted(MODELS)}")
-    y = np.array(y0, dtype=np.float64, order="C", copy=True)
-    n = y.shape[1]
+    final = np.array(y0, dtype=np.float64, order="C", copy=True)
+    n = final.shape[1]
     schedule = schedule.for_batch(n)
     escape_time = np.full(n, np.nan)
-    dt = schedule.dt
-    uniform = schedule.uniform
     last_step = int(schedule.n_steps.max()) if n else 0
-    stepper = _Stepper(model_name, params, dt, tableau)
-    y_new = np.empty_like(y)
-    amplitude, check = np.empty(n), np.empty(n)
-    inside, finite, running = np.empty(n, bool), np.empty(n, bool), np.ones(n, bool)
-    t = np.empty(n)
+    active = _ActiveLanes(model_name, params, schedule, tableau, np.arange(n))
+    y = final.copy()
     for observer in observers:
         observer.start(y, schedule)
     with np.errstate(all="ignore"):
         for step in range(1, last_step + 1):
-            stepper.step(y, y_new)
-            # Inside: max(|q1|, |q2|) <= radius (False for NaN) and finite velocities.
+            if not active.lanes.size:
+                break
+            y_new, amplitude = active.y_new, active.amplitude
+            active.stepper.step(y, y_new)
             np.abs(y_new[0], out=amplitude)
-            np.abs(y_new[1], out=check)
-            np.maximum(amplitude, check, out=amplitude)
-            np.less_equal(amplitude, escape_radius, out=inside)
-            np.add(y_new[2], y_new[3], out=check)
-            np.isfinite(check, out=finite)
-            inside &= finite
-            np.multiply(dt, step, out=t)
-            if not uniform:
-                running &= step <= schedule.n_steps
-            if inside.all() and running.all():
-                y, y_new = y_new, y
-            else:
-                left = running & ~inside
-                escape_time[left] = t[left]
-                keep = running & inside
-                y[:, keep] = y_new[:, keep]
-                running &= ~left
-                np.maximum(np.abs(y[0]), np.abs(y[1]), out=amplitude)  # of the frozen states too
-            if not uniform:
-                np.minimum(t, schedule.t_end, out=t)
+            np.abs(y_new[1], out=active.check)
+            np.maximum(amplitude, active.check, out=amplitude)
+            # All inside at once: the largest amplitude (NaN if any is) within the
+            # radius, and a finite sum of the velocities (non-finite if any is; an
+            # overflowing sum of finite ones only sends us to the exact test).
+            if not (amplitude.max() <= escape_radius and np.isfinite(y_new[2:].sum())):
+                inside = amplitude <= escape_radius
+                np.add(y_new[2], y_new[3], out=active.check)
+                inside &= np.isfinite(active.check)
+                if not inside.all():
+                    left = ~inside
+                    escape_time[active.lanes[left]] = active.dt[left] * step
+                    # Frozen at the last state inside, which observers see from this step on.
+                    frozen = y[:, left]
+                    final[:, active.lanes[left]] = frozen
+                    for observer in observers:
+                        observer.leave(left, step, frozen)
+                    y_new, amplitude = y_new[:, inside], amplitude[inside]
+                    active = active.keep(inside)
+                    if not active.lanes.size:
+                        break
+                    active.y_new[...], active.amplitude[...] = y_new, amplitude
+                    y_new, amplitude = active.y_new, active.amplitude
+                    y = np.empty_like(y_new)  # the spare buffer, sized to the runs left
+            np.multiply(active.dt, step, out=active.t)
             for observer in observers:
-                observer.update(step, t, y, amplitude)
-    return Outcome(y=y, escape_time=escape_time, schedule=schedule)
+                observer.update(step, active.t, y_new, amplitude)
+            # The new state becomes y; the old buffer takes the next step.
+            active.y_new, y = y, y_new
+            if step == active.next_end and step < last_step:  # (after the last step all stop anyway)
+                ended = active.n_steps == step
+                final[:, active.lanes[ended]] = y[:, ended]
+                for observer in observers:
+                    observer.leave(ended, step + 1, y[:, ended])
+                running = ~ended
+                y = np.ascontiguousarray(y[:, running])
+                active = active.keep(running)
+    final[:, active.lanes] = y
+    return Outcome(y=final, escape_time=escape_time, schedule=schedule)

@@ -2,8 +2,11 @@
 
 Each holds O(N) (or O(N x windows)) arrays, never the trajectory itself, except
 ``Recorder``, which keeps a decimated trajectory for single runs and plots. An
-observer is created for one ``integrate`` call; trajectories that are frozen
-(escaped) or finished are passed unchanged, which leaves every accumulator as it was.
+observer is created for one ``integrate`` call. Its working arrays cover only the
+trajectories still being stepped (``lanes``, their positions in the batch); when
+some leave (escaped or finished, ``leave``) their accumulators are completed with
+the frozen state they would have kept showing until the batch's last step, and
+stored at their positions.
 """
 
 from __future__ import annotations
@@ -18,6 +21,23 @@ def _amplitude(y: np.ndarray) -> np.ndarray:
     return np.maximum(np.abs(y[0]), np.abs(y[1]))
 
 
+#: "Never" for integer step counters (a step number no run reaches).
+NEVER = np.iinfo(np.int64).max
+
+
+def window_of(step: int, n_steps: np.ndarray, n_windows: int) -> np.ndarray:
+    """The envelope window that the state after step ``step`` (1-based) of an
+    ``n_steps``-step run belongs to: floor((step W - 1) / n_steps), at most W - 1
+    (engine_numba._window mirrors it)."""
+    return np.minimum((step * n_windows - 1) // n_steps, n_windows - 1)
+
+
+def next_boundary(window: np.ndarray, n_steps: np.ndarray, n_windows: int) -> np.ndarray:
+    """The first step whose window follows ``window``: the smallest step with
+    step W - 1 >= (window + 1) n_steps; NEVER from the last window."""
+    return np.where(window >= n_windows - 1, NEVER, ((window + 1) * n_steps + n_windows) // n_windows)
+
+
 def _first_step_at(schedule: Schedule, fraction: float) -> np.ndarray:
     """Per trajectory, the first step (1-based) at or after ``fraction`` of the run."""
     return np.maximum(np.ceil(fraction * schedule.n_steps).astype(np.int64), 1)
@@ -28,9 +48,12 @@ class Envelope:
 
     ``result()["envelope"]`` has shape (n_windows, N), rad; window 0 includes the
     initial state. The state at the end of step k (time k dt) belongs to window
-    floor((k W - 1) / n_steps): window w holds the times in (w T/W, (w + 1) T/W]
-    (engine_numba mirrors this formula). Windows merge exactly (max of maxima), so features can coarsen
-    them to any multiple of the window length afterwards.
+    floor((k W - 1) / n_steps) (``window_of``): window w holds the times in
+    (w T/W, (w + 1) T/W]. Windows merge exactly (max of maxima), so features can
+    coarsen them to any multiple of the window length afterwards.
+
+    Each lane keeps the maximum of its current window and stores it when it enters
+    the next one (at most W times per run), as engine_numba does.
     """
 
     def __init__(self, n_windows: int = 256):
@@ -39,24 +62,46 @@ class Envelope:
     def start(self, y0: np.ndarray, schedule: Schedule) -> None:
         n = y0.shape[1]
         self.schedule = schedule
+        self.last_step = int(schedule.n_steps.max()) if n else 0
         self.envelope = np.zeros((self.n_windows, n))
-        self.envelope[0] = _amplitude(y0)
-        self._columns = np.arange(n)
-        self._uniform = schedule.uniform
+        self.lanes = np.arange(n)
+        self.n_steps = schedule.n_steps.astype(np.int64)
+        self.window = np.zeros(n, dtype=np.int64)
+        self.current = _amplitude(y0)
+        self.boundary = next_boundary(self.window, self.n_steps, self.n_windows)
+        self.next_event = int(self.boundary.min()) if n else NEVER
 
     def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> None:
         if amplitude is None:
             amplitude = _amplitude(y)
-        if self._uniform:
-            window = min((step * self.n_windows - 1) // int(self.schedule.n_steps[0]), self.n_windows - 1)
-            np.maximum(self.envelope[window], amplitude, out=self.envelope[window])
-        else:
-            window = np.minimum((step * self.n_windows - 1) // self.schedule.n_steps, self.n_windows - 1)
-            flat = self.envelope.reshape(-1)
-            index = window * self.envelope.shape[1] + self._columns
-            flat[index] = np.maximum(flat[index], amplitude)
+        if step == self.next_event:
+            entering = self.boundary == step
+            self.envelope[self.window[entering], self.lanes[entering]] = self.current[entering]
+            window = window_of(step, self.n_steps[entering], self.n_windows)
+            self.window[entering] = window
+            self.current[entering] = 0.0
+            self.boundary[entering] = next_boundary(window, self.n_steps[entering], self.n_windows)
+            self.next_event = int(self.boundary.min())
+        np.maximum(self.current, amplitude, out=self.current)
+
+    def leave(self, leaving: np.ndarray, from_step: int, frozen: np.ndarray) -> None:
+        lanes, n_steps = self.lanes[leaving], self.n_steps[leaving]
+        self.envelope[self.window[leaving], lanes] = self.current[leaving]
+        if from_step <= self.last_step:
+            # The frozen amplitude in every window of the steps from_step .. last_step.
+            rows = np.arange(self.n_windows)[:, None]
+            first = window_of(from_step, n_steps, self.n_windows)
+            last = window_of(self.last_step, n_steps, self.n_windows)
+            held = (rows >= first) & (rows <= last)
+            block = self.envelope[:, lanes]
+            self.envelope[:, lanes] = np.maximum(block, np.where(held, _amplitude(frozen), 0.0))
+        kept = ~leaving
+        self.lanes, self.n_steps, self.window = self.lanes[kept], self.n_steps[kept], self.window[kept]
+        self.current, self.boundary = self.current[kept], self.boundary[kept]
+        self.next_event = int(self.boundary.min()) if self.lanes.size else NEVER
 
     def result(self) -> dict[str, np.ndarray]:
+        self.envelope[self.window, self.lanes] = self.current
         return {"envelope": self.envelope, "window_length": self.schedule.t_end / self.n_windows}
 
 
@@ -68,10 +113,13 @@ class TailMaximum:
 
     def start(self, y0: np.ndarray, schedule: Schedule) -> None:
         n = y0.shape[1]
+        self.last_step = int(schedule.n_steps.max()) if n else 0
+        self.lanes = np.arange(n)
         self.first = _first_step_at(schedule, 1.0 - self.fraction)
-        self.first_all = int(self.first.min())
+        self.first_all = int(self.first.min()) if n else NEVER
         self._uniform = bool(np.all(self.first == self.first_all))
-        self.amplitude = np.zeros((2, n))
+        self.amplitude = np.zeros((2, n))  # of the batch
+        self.working = np.zeros((2, n))  # of the lanes still stepped
         self._magnitude = np.empty((2, n))
 
     def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> None:
@@ -80,9 +128,18 @@ class TailMaximum:
         np.abs(y[:2], out=self._magnitude)
         if not self._uniform:
             self._magnitude *= step >= self.first  # zero before each run's own tail
-        np.maximum(self.amplitude, self._magnitude, out=self.amplitude)
+        np.maximum(self.working, self._magnitude, out=self.working)
+
+    def leave(self, leaving: np.ndarray, from_step: int, frozen: np.ndarray) -> None:
+        working = self.working[:, leaving]
+        seen = np.maximum(from_step, self.first[leaving]) <= self.last_step  # frozen inside the tail
+        self.amplitude[:, self.lanes[leaving]] = np.where(seen, np.maximum(working, np.abs(frozen[:2])), working)
+        kept = ~leaving
+        self.lanes, self.first, self.working = self.lanes[kept], self.first[kept], self.working[:, kept]
+        self._magnitude = np.empty_like(self.working)
 
     def result(self) -> dict[str, np.ndarray]:
+        self.amplitude[:, self.lanes] = self.working
         return {"amplitude_q1": self.amplitude[0], "amplitude_q2": self.amplitude[1]}
 
 
@@ -90,13 +147,17 @@ class ZeroCrossings:
     """Upward zero crossings of q1 after ``fraction`` of the run: their count and the
     first and last crossing times (s, linearly interpolated within the step)."""
 
+    #: Per-lane accumulators, stored at the batch positions when a lane leaves.
+    ACCUMULATORS = ("count", "first_time", "last_time")
+
     def __init__(self, fraction: float = 0.5):
         self.fraction = fraction
 
     def start(self, y0: np.ndarray, schedule: Schedule) -> None:
         n = y0.shape[1]
+        self.lanes = np.arange(n)
         self.first = _first_step_at(schedule, self.fraction)
-        self.first_all = int(self.first.min())
+        self.first_all = int(self.first.min()) if n else NEVER
         self._uniform = bool(np.all(self.first == self.first_all))
         self._below, self._above = np.empty(n, bool), np.empty(n, bool)
         self.dt = schedule.dt
@@ -104,6 +165,7 @@ class ZeroCrossings:
         self.count = np.zeros(n, dtype=np.int64)
         self.first_time = np.full(n, np.nan)
         self.last_time = np.full(n, np.nan)
+        self.batch = {name: getattr(self, name).copy() for name in self.ACCUMULATORS}
 
     def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> None:
         q1 = y[0]
@@ -122,30 +184,61 @@ class ZeroCrossings:
                 self.count[crossed] += 1
         self.previous[:] = q1
 
+    def leave(self, leaving: np.ndarray, from_step: int, frozen: np.ndarray) -> None:
+        # A frozen state crosses nothing: the counts are final.
+        kept = ~leaving
+        for name in self.ACCUMULATORS:
+            self.batch[name][self.lanes[leaving]] = getattr(self, name)[leaving]
+            setattr(self, name, getattr(self, name)[kept])
+        self.lanes, self.first, self.dt, self.previous = (
+            self.lanes[kept], self.first[kept], self.dt[kept], self.previous[kept],
+        )  # fmt: skip
+        self._below, self._above = np.empty(self.lanes.size, bool), np.empty(self.lanes.size, bool)
+
     def result(self) -> dict[str, np.ndarray]:
+        for name in self.ACCUMULATORS:
+            self.batch[name][self.lanes] = getattr(self, name)
+        count, first_time, last_time = (self.batch[name] for name in self.ACCUMULATORS)
         with np.errstate(invalid="ignore", divide="ignore"):
-            period = np.where(
-                self.count >= 2, (self.last_time - self.first_time) / np.maximum(self.count - 1, 1), np.nan
-            )
-        return {"period": period, "crossings": self.count}
+            period = np.where(count >= 2, (last_time - first_time) / np.maximum(count - 1, 1), np.nan)
+        return {"period": period, "crossings": count}
 
 
 class Recorder:
     """The trajectory itself, every ``stride``-th step: ``t`` (M, N) s and ``y`` (M, 4, N).
 
-    Meant for single runs and plots; a sweep never records."""
+    A run that escaped or finished stays at its last state (and a finished one at
+    its end time) until the batch's last step. Meant for single runs and plots; a
+    sweep never records."""
 
     def __init__(self, stride: int = 1):
         self.stride = stride
 
     def start(self, y0: np.ndarray, schedule: Schedule) -> None:
+        self.schedule = schedule
+        self.last_step = int(schedule.n_steps.max()) if y0.shape[1] else 0
+        self.lanes = np.arange(y0.shape[1])
+        self.state = y0.copy()
+        self.recorded_step = 0
         self.times = [np.zeros(y0.shape[1])]
         self.states = [y0.copy()]
 
+    def _record(self, step: int) -> None:
+        self.times.append(np.minimum(self.schedule.dt * step, self.schedule.t_end))
+        self.states.append(self.state.copy())
+        self.recorded_step = step
+
     def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> None:
         if step % self.stride == 0:
-            self.times.append(t.copy())
-            self.states.append(y.copy())
+            self.state[:, self.lanes] = y
+            self._record(step)
+
+    def leave(self, leaving: np.ndarray, from_step: int, frozen: np.ndarray) -> None:
+        self.state[:, self.lanes[leaving]] = frozen
+        self.lanes = self.lanes[~leaving]
 
     def result(self) -> dict[str, np.ndarray]:
+        # Steps after every run had left: all frozen.
+        for step in range(self.recorded_step + self.stride, self.last_step + 1, self.stride):
+            self._record(step)
         return {"t": np.array(self.times), "y": np.array(self.states)}

@@ -6,7 +6,8 @@
 * a batch equals its trajectories run one at a time (bitwise);
 * escape/blow-up freezes a trajectory without warnings and without touching others;
 * model.md's time-scale invariance (c, mu, gamma, t) -> (a c, sqrt(a) mu, a gamma, t / sqrt(a));
-* per-trajectory schedules.
+* per-trajectory schedules;
+* the lean stepper equals rk_step from model.accelerations to rounding.
 """
 
 from __future__ import annotations
@@ -19,9 +20,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from pipeline.integrate import Schedule, integrate, rk_step
-from pipeline.model import MODELS, Parameters, cubic_energy, derivative, exact_energy, initial_state
+from pipeline.integrate import Schedule, _Stepper, integrate, rk_step, weight_groups
+from pipeline.model import MODELS, Parameters, accelerations, cubic_energy, derivative, exact_energy, initial_state
 from pipeline.observers import Envelope, Recorder, TailMaximum, ZeroCrossings
+from pipeline.tableau import RK4
 
 MODEL_NAMES = ("cubic", "exact")
 
@@ -55,9 +57,15 @@ class EnergyDrift:
         self.drift = np.zeros(y0.shape[1])
         self.final = self.initial.copy()
 
+        self.lanes = np.arange(y0.shape[1])
+
     def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> None:
-        self.final = self.energy(self.params, y)
-        np.maximum(self.drift, np.abs(self.final - self.initial), out=self.drift)
+        energy = self.energy(self.params.take(self.lanes), y)
+        self.final[self.lanes] = energy
+        self.drift[self.lanes] = np.maximum(self.drift[self.lanes], np.abs(energy - self.initial[self.lanes]))
+
+    def leave(self, leaving: np.ndarray, from_step: int, frozen: np.ndarray) -> None:
+        self.lanes = self.lanes[~leaving]  # a frozen state keeps its energy
 
     def result(self) -> dict[str, np.ndarray]:
         return {"drift": self.drift, "final": self.final}
@@ -212,10 +220,11 @@ def test_escaping_trajectory_is_frozen_and_isolated(radius: float, t_end: float)
     assert escape_time == pytest.approx((steps_inside + 1) * dt, rel=1e-12)
     before = integrate("cubic", params.take([1]), y0[:, [1]], Schedule(np.array([dt]), np.array([steps_inside])))
     np.testing.assert_array_equal(before.y[:, 0], frozen)
-    # ... and one more step from it leaves (or is not finite).
-    with np.errstate(all="ignore"):
-        after = rk_step("cubic", params.take([1]), frozen[:, None], np.array([dt]))[:, 0]
-    assert not (np.all(np.isfinite(after)) and np.max(np.abs(after[:2])) <= radius)
+    # ... and one more step from it (with the same arithmetic) leaves or is not finite.
+    again = integrate(
+        "cubic", params.take([1]), frozen[:, None], Schedule(np.array([dt]), np.array([1])), escape_radius=radius
+    )
+    assert again.escaped[0] and again.escape_time[0] == pytest.approx(dt, rel=1e-15)
     for i in (0, 2, 3):
         np.testing.assert_array_equal(outcome.y[:, i], solo("cubic", params, y0, schedule, i).y[:, 0])
         assert np.isnan(outcome.escape_time[i])
@@ -329,3 +338,45 @@ def test_from_step_broadcasts_and_exact_multiples() -> None:
     assert Schedule.from_step(5.0, 10.0).n_steps[0] == 1  # one step of 5 s when dt > t_end
     sub = schedule.take([2])
     assert sub.n_steps.tolist() == [200] and sub.dt.tolist() == [0.1] and sub.uniform
+
+
+# --- the lean stepper against the model's own equations -----------------------------------------
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    shared=st.booleans(),
+    gravity=st.booleans(),
+    model=st.sampled_from(MODEL_NAMES),
+)
+def test_lean_stepper_equals_the_plain_rk_step_to_rounding(seed: int, shared: bool, gravity: bool, model: str) -> None:
+    """_Stepper (shared terms, scalar coefficients, grouped weights, a1 from the first
+    row of M a = r) against rk_step written from model.accelerations; per-lane or
+    batch-shared coefficients, with and without gravity, unit coefficients skipped."""
+    rng = np.random.default_rng(seed)
+    n = 16
+    size = 1 if shared else n
+    params = Parameters.batch(
+        n=n,
+        lam=rng.uniform(0.0, 6.0, n),
+        mu=rng.uniform(0.0, 2.0, size),
+        c=rng.choice([1.0, 0.5, 3.0], size),
+        kappa=rng.choice([1.0, 0.3], size),
+        beta=rng.choice([1.0, 0.2], size),
+        gamma=rng.uniform(0.0, 2.0, size) if gravity else 0.0,
+    )
+    y = np.vstack([rng.uniform(-1.0, 1.0, (2, n)), rng.uniform(-2.0, 2.0, (2, n))])
+    dt = np.full(n, 0.01) if shared else rng.uniform(0.001, 0.05, n)
+    stepper = _Stepper(model, params, dt, RK4)
+    acc = np.empty((2, n))
+    stepper.accelerations_into(y, acc)
+    np.testing.assert_allclose(acc, accelerations(MODELS[model], params, y), rtol=1e-13, atol=1e-14)
+    out = np.empty_like(y)
+    stepper.step(y, out)
+    np.testing.assert_allclose(out, rk_step(model, params, y, dt), rtol=1e-14, atol=1e-15)
+
+
+def test_final_weights_are_grouped_by_value_in_stage_order() -> None:
+    assert weight_groups(RK4.b) == [(1.0 / 6.0, [0, 3]), (1.0 / 3.0, [1, 2])]
+    assert weight_groups((0.5, 0.0, 0.5)) == [(0.5, [0, 2])]

@@ -201,3 +201,48 @@ def test_zero_crossings_of_fewer_than_two_crossings_give_nan_period() -> None:
     )
     assert crossings.result()["crossings"][0] < 2
     assert np.isnan(crossings.result()["period"][0])
+
+
+# --- compaction ---------------------------------------------------------------------------------
+
+
+def _observe(params: Parameters, y0: np.ndarray, schedule: Schedule, radius: float) -> dict[str, np.ndarray]:
+    observers = [Envelope(16), TailMaximum(0.3), ZeroCrossings(0.2)]
+    outcome = integrate("cubic", params, y0, schedule, observers, escape_radius=radius)
+    observed = {"y": outcome.y, "escape_time": outcome.escape_time}
+    for observer in observers:
+        observed.update({name: value for name, value in observer.result().items() if name != "window_length"})
+    return observed
+
+
+def test_runs_leaving_the_batch_get_the_results_they_would_have_alone() -> None:
+    """Escapes at many different steps and per-run schedules make lanes leave the
+    stepped batch one group at a time; every observer's result for every run must
+    equal that run integrated on its own (where nothing is compacted away)."""
+    rng = np.random.default_rng(7)
+    n = 40
+    params = Parameters.batch(lam=rng.uniform(0.5, 12.0, n), mu=rng.uniform(0.0, 1.0, n))
+    y0 = initial_state(n, rng.uniform(-0.4, 0.4, n), rng.uniform(-0.4, 0.4, n))
+    schedule = Schedule(dt=rng.uniform(0.02, 0.08, n), n_steps=rng.integers(50, 400, n))
+    batch = _observe(params, y0, schedule, radius=1.0)
+    escapes = batch["escape_time"][np.isfinite(batch["escape_time"])]
+    assert np.unique(escapes).size >= 5  # many separate compactions
+    for i in range(n):
+        alone = _observe(params.take([i]), y0[:, [i]], schedule.take([i]), radius=1.0)
+        for name, value in alone.items():
+            np.testing.assert_array_equal(batch[name][..., i], value[..., 0], err_msg=f"{name} of run {i}")
+
+
+def test_recorder_keeps_an_escaped_run_at_its_frozen_state() -> None:
+    params = Parameters.batch(lam=[15.0, 1.0], mu=[0.1, 0.1])
+    schedule = Schedule.from_step(np.full(2, 4.0), np.full(2, 0.02))
+    recorder = Recorder(stride=3)
+    outcome = integrate("cubic", params, initial_state(2, 0.01, 0.01), schedule, [recorder], escape_radius=1.0)
+    t, y = recorder.result()["t"], recorder.result()["y"]
+    assert t.shape[0] == schedule.n_steps[0] // 3 + 1
+    np.testing.assert_allclose(t[:, 0], 3 * 0.02 * np.arange(t.shape[0]), rtol=1e-12)
+    frozen_from = int(np.ceil(outcome.escape_time[0] / 0.02 / 3))
+    np.testing.assert_array_equal(
+        y[frozen_from:, :, 0], np.broadcast_to(outcome.y[:, 0], (t.shape[0] - frozen_from, 4))
+    )
+    assert np.all(np.abs(y[:frozen_from, :2, 0]).max(axis=1) <= 1.0)
