@@ -42,6 +42,8 @@ WORKLOAD = {"trajectories": 4096, "steps": 20000, "dt": 0.01, "mu": 0.5, "lam": 
 QUICK = {"trajectories": 1024, "steps": 500}
 #: solve_ivp runs this many trajectories of the workload (it loops in Python).
 SOLVE_IVP_SUBSET = {"full": 16, "quick": 2}
+#: Interleaved rounds of the kernel benchmark (each method keeps its best round).
+KERNEL_ROUNDS = {"full": 3, "quick": 1}
 #: Grid points and steps of the memory benchmark's sweep.
 MEMORY_SWEEP = {"full": (1000, 1000), "quick": (100, 100)}
 MEMORY_T_END = {"full": 10.0, "quick": 2.0}
@@ -90,7 +92,12 @@ def _timed(run: Callable[[], object]) -> float:
 
 
 def kernel_throughput(quick: bool = False) -> dict[str, float]:
-    """Trajectory-steps per second per core of each engine, the baseline and solve_ivp."""
+    """Trajectory-steps per second per core of each engine, the baseline and solve_ivp.
+
+    The runs are interleaved over ``KERNEL_ROUNDS`` rounds and each keeps its best
+    round (as timeit does): on a shared machine a slow round is someone else's load,
+    and interleaving exposes every method to the same conditions.
+    """
     from scipy.integrate import solve_ivp
 
     params, y0, steps = _workload(quick)
@@ -98,34 +105,35 @@ def kernel_throughput(quick: bool = False) -> dict[str, float]:
     dt = WORKLOAD["dt"]
     schedule = Schedule.from_step(steps * dt, dt).for_batch(n)
     request = ObservationRequest(256, 0.1, 0.5, 2.5)
-    figures: dict[str, float] = {}
-    with pinned_to_one_core():
-        figures["baseline_numpy_plain"] = n * steps / _timed(lambda: plain_numpy_rk4(params, y0, dt, steps))
-        figures["engine_numpy"] = (
-            n * steps / _timed(lambda: get_engine("numpy")("cubic", params, y0, schedule, request))
-        )
-        if resolve_engine("auto") == "numba":
-            from pipeline.engine_numba import warm_up
+    subset = SOLVE_IVP_SUBSET["quick" if quick else "full"]
 
-            warm_up()
-            figures["engine_numba"] = (
-                n * steps / _timed(lambda: get_engine("numba")("cubic", params, y0, schedule, request))
+    def solve_ivp_loop(method: str) -> None:
+        for i in range(subset):
+            one = params.take([i])
+            solve_ivp(
+                lambda _t, y, one=one: derivative(MODELS["cubic"], one, y.reshape(4, 1)).ravel(),
+                (0.0, steps * dt),
+                y0[:, i],
+                method=method,
             )
-        subset = SOLVE_IVP_SUBSET["quick" if quick else "full"]
-        for method in ("RK45", "DOP853"):
 
-            def loop(method=method):
-                for i in range(subset):
-                    one = params.take([i])
-                    solve_ivp(
-                        lambda _t, y, one=one: derivative(MODELS["cubic"], one, y.reshape(4, 1)).ravel(),
-                        (0.0, steps * dt),
-                        y0[:, i],
-                        method=method,
-                    )
+    runs: dict[str, tuple[int, Callable[[], object]]] = {
+        "baseline_numpy_plain": (n * steps, lambda: plain_numpy_rk4(params, y0, dt, steps)),
+        "engine_numpy": (n * steps, lambda: get_engine("numpy")("cubic", params, y0, schedule, request)),
+    }
+    if resolve_engine("auto") == "numba":
+        from pipeline.engine_numba import warm_up
 
-            figures[f"solve_ivp_{method}"] = subset * steps / _timed(loop)
-    return figures
+        warm_up()
+        runs["engine_numba"] = (n * steps, lambda: get_engine("numba")("cubic", params, y0, schedule, request))
+    for method in ("RK45", "DOP853"):
+        runs[f"solve_ivp_{method}"] = (subset * steps, lambda method=method: solve_ivp_loop(method))
+    best = dict.fromkeys(runs, np.inf)
+    with pinned_to_one_core():
+        for _ in range(KERNEL_ROUNDS["quick" if quick else "full"]):
+            for name, (_, run) in runs.items():
+                best[name] = min(best[name], _timed(run))
+    return {name: work / best[name] for name, (work, _) in runs.items()}
 
 
 def _sweep_seconds(config_path: Path, n_jobs: int, out_dir: Path, quick: bool) -> tuple[float, int]:
