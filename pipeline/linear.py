@@ -66,14 +66,16 @@ def eigenvalues(params: Parameters) -> np.ndarray:
     return np.linalg.eigvals(jacobian(params))
 
 
-def spectral_abscissa(params: Parameters) -> np.ndarray:
-    """Largest real part of the eigenvalues (N,), 1/s: the linear growth rate."""
-    return eigenvalues(params).real.max(axis=1)
+def spectral_abscissa(params: Parameters, s: np.ndarray | None = None) -> np.ndarray:
+    """Largest real part of the eigenvalues (N,), 1/s: the linear growth rate.
+    ``s``: the eigenvalues when the caller has them already."""
+    return (eigenvalues(params) if s is None else s).real.max(axis=1)
 
 
-def linear_label(params: Parameters) -> np.ndarray:
-    """'stable', 'flutter' or (undamped, all eigenvalues on the imaginary axis) 'neutral'."""
-    abscissa = spectral_abscissa(params)
+def linear_label(params: Parameters, abscissa: np.ndarray | None = None) -> np.ndarray:
+    """'stable', 'flutter' or (undamped, all eigenvalues on the imaginary axis) 'neutral'.
+    ``abscissa``: the spectral abscissa when the caller has it already."""
+    abscissa = spectral_abscissa(params) if abscissa is None else abscissa
     neutral = (params.mu == 0) & (np.abs(abscissa) <= NEUTRAL_ABSCISSA * np.sqrt(params.c))
     return np.where(neutral, "neutral", np.where(abscissa < 0, "stable", "flutter"))
 

@@ -16,7 +16,7 @@ from pipeline.config import SolverConfig
 from pipeline.engines import RAW_FEATURES, ObservationRequest, get_engine
 from pipeline.features import fit_envelope
 from pipeline.integrate import Schedule
-from pipeline.linear import spectral_abscissa
+from pipeline.linear import eigenvalues, spectral_abscissa
 from pipeline.model import Parameters
 from pipeline.observers import Recorder
 from pipeline.timestep import auto_step, longest_period
@@ -42,10 +42,13 @@ FEATURE_COLUMNS: tuple[str, ...] = (
 )
 
 
-def step_sizes(params: Parameters, solver: SolverConfig, thresholds: Thresholds) -> np.ndarray:
-    """The time step of every run (N,), s: the configured one, or ``auto_step``."""
+def step_sizes(
+    params: Parameters, solver: SolverConfig, thresholds: Thresholds, s: np.ndarray | None = None
+) -> np.ndarray:
+    """The time step of every run (N,), s: the configured one, or ``auto_step``
+    (``s``: the linear eigenvalues, if already computed)."""
     if solver.dt is None:
-        return auto_step(params, thresholds.growth_tol)
+        return auto_step(params, thresholds.growth_tol, s)
     return np.full(len(params), float(solver.dt))
 
 
@@ -92,8 +95,9 @@ def run_batch(
     reference; the label never uses it).
     """
     n = len(params)
-    dt = step_sizes(params, solver, thresholds)
-    slow_period = longest_period(params)
+    s = eigenvalues(params)  # once: the step, the slowest period and the abscissa use them
+    dt = step_sizes(params, solver, thresholds, s)
+    slow_period = longest_period(params, s)
     columns: dict[str, np.ndarray] = {}
     labels = np.full(n, Label.UNDETERMINED, dtype=object)
     t_end_used = np.full(n, float(solver.t_end))
@@ -116,7 +120,7 @@ def run_batch(
     columns["label"] = np.array([str(label) for label in labels], dtype=object)
     columns["t_end_used"] = t_end_used
     columns["dt"] = dt
-    columns["linear_abscissa"] = spectral_abscissa(params)
+    columns["linear_abscissa"] = spectral_abscissa(params, s)
     return columns
 
 

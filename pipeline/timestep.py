@@ -28,13 +28,14 @@ STABILITY_LIMIT = 0.5 * 2.785
 FAST_DECAY = 0.5
 
 
-def auto_step(params: Parameters, growth_tol: float) -> np.ndarray:
+def auto_step(params: Parameters, growth_tol: float, s: np.ndarray | None = None) -> np.ndarray:
     """The automatic time step per trajectory (N,), s.
 
     ``growth_tol`` is the classifier's dimensionless tolerance on growth rate /
-    sqrt(c); the integration error may use ERROR_SHARE of it.
+    sqrt(c); the integration error may use ERROR_SHARE of it. ``s``: the linear
+    eigenvalues (N, 4) when the caller has them already.
     """
-    s = eigenvalues(params)
+    s = eigenvalues(params) if s is None else s
     scale = np.sqrt(params.c)
     lasting = s.real >= -FAST_DECAY * scale[:, None]
     slow = np.maximum(np.where(lasting, np.abs(s), 0.0).max(axis=1), scale)
@@ -46,8 +47,8 @@ def auto_step(params: Parameters, growth_tol: float) -> np.ndarray:
     return np.minimum.reduce([accurate, resolved, stable])
 
 
-def longest_period(params: Parameters) -> np.ndarray:
+def longest_period(params: Parameters, s: np.ndarray | None = None) -> np.ndarray:
     """2 pi / min |s| over the linear eigenvalues (N,), s: the slowest time scale,
-    used to size the envelope groups."""
-    slowest = np.abs(eigenvalues(params)).min(axis=1)
+    used to size the envelope groups. ``s`` as for ``auto_step``."""
+    slowest = np.abs(eigenvalues(params) if s is None else s).min(axis=1)
     return 2.0 * np.pi / np.maximum(slowest, 1e-3 * np.sqrt(params.c))
