@@ -65,22 +65,65 @@ CATEGORIES: dict[str, tuple[str, ...]] = {
 }
 
 
-def to_frame(columns: dict[str, np.ndarray]) -> pd.DataFrame:
-    """The typed results DataFrame from column arrays (every key of COLUMNS)."""
+def _typed_array(name: str, dtype: str, values) -> pa.Array:
+    """One column as an Arrow array of its schema type (categories as dictionaries
+    over the fixed category list, so that every chunk shares one dictionary)."""
+    if dtype == "category":
+        categories = CATEGORIES[name]
+        code_of = {value: code for code, value in enumerate(categories)}
+        values = np.asarray(values, dtype=object).tolist()
+        codes = np.fromiter((code_of.get(value, -1) for value in values), dtype=np.int8, count=len(values))
+        if np.any(codes < 0):
+            unknown = sorted({str(value) for value in values if value not in code_of})
+            raise ValueError(f"column {name} has {unknown}; allowed: {categories}")
+        return pa.DictionaryArray.from_arrays(pa.array(codes, pa.int8()), pa.array(list(categories)))
+    return pa.array(np.asarray(values).astype(dtype))
+
+
+def to_table(columns: dict[str, np.ndarray]) -> pa.Table:
+    """The typed results table from column arrays (every key of COLUMNS)."""
     missing = [name for name in COLUMNS if name not in columns]
     if missing:
         raise KeyError(f"results lack columns {missing}")
-    data = {}
-    for name, (dtype, _, _) in COLUMNS.items():
-        if dtype == "category":
-            values = np.asarray(columns[name], dtype=object)
-            unknown = set(values.tolist()) - set(CATEGORIES[name])
-            if unknown:
-                raise ValueError(f"column {name} has {sorted(map(str, unknown))}; allowed: {CATEGORIES[name]}")
-            data[name] = pd.Categorical(values, categories=list(CATEGORIES[name]))
-        else:
-            data[name] = np.asarray(columns[name]).astype(dtype)
-    return pd.DataFrame(data)
+    return pa.table({name: _typed_array(name, dtype, columns[name]) for name, (dtype, _, _) in COLUMNS.items()})
+
+
+def frame_from_tables(tables: list[pa.Table]) -> pd.DataFrame:
+    """One DataFrame from tables of the results schema, in order."""
+    if not tables:
+        return to_frame({name: [] for name in COLUMNS})
+    return pa.concat_tables(tables).to_pandas()
+
+
+def to_frame(columns: dict[str, np.ndarray]) -> pd.DataFrame:
+    """The typed results DataFrame from column arrays (every key of COLUMNS)."""
+    return to_table(columns).to_pandas()
+
+
+#: Suffix of the cached chunks: Arrow IPC files, which write and read about ten
+#: times faster than Parquet at chunk size (the final results are Parquet).
+CHUNK_SUFFIX = ".arrow"
+
+
+def write_chunk(path: Path, columns: dict[str, np.ndarray]) -> None:
+    """Store one chunk's columns at ``path`` atomically (temporary name, rename)."""
+    table = to_table(columns)
+    tmp = atomic_path(path)
+    try:
+        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+            writer.write_table(table)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def read_chunks(paths: list[Path]) -> pd.DataFrame:
+    """The rows of the chunk files ``paths``, in order, as one DataFrame."""
+    tables = []
+    for path in paths:
+        with pa.memory_map(str(path), "r") as source:
+            tables.append(pa.ipc.open_file(source).read_all())
+    return frame_from_tables(tables)
 
 
 def atomic_path(path: Path) -> Path:

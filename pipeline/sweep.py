@@ -31,7 +31,7 @@ from pipeline.engines import resolve_engine
 from pipeline.grid import batch_inputs, chunk_ranges, grid_values
 from pipeline.linear import linear_label
 from pipeline.simulate import run_batch
-from pipeline.store import COLUMNS, atomic_path, to_frame, write_results
+from pipeline.store import CHUNK_SUFFIX, COLUMNS, read_chunks, write_chunk, write_results
 
 #: Name of the folder (beside the output file) that holds chunk caches.
 CACHE_FOLDER = ".cache"
@@ -76,7 +76,7 @@ def chunk_columns(config: SweepConfig, points: np.ndarray) -> dict[str, np.ndarr
     columns = run_batch(params, y0, solver, config.classifier)
     columns.update(values)
     columns["model"] = np.full(points.size, config.solver.model, dtype=object)
-    columns["linear_label"] = linear_label(params)
+    columns["linear_label"] = linear_label(params, columns["linear_abscissa"])
     columns["inferred"] = np.zeros(points.size, dtype=bool)
     return columns
 
@@ -137,15 +137,6 @@ def grid_chunks(n_points: int, chunk_size: int, prefix: str = "chunk") -> list[C
     ]
 
 
-def _save_chunk(path: Path, columns: dict[str, np.ndarray]) -> None:
-    tmp = atomic_path(path)
-    try:
-        to_frame(columns).to_parquet(tmp, index=False)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def _compute(config: SweepConfig, chunk: Chunk, path: Path | None) -> tuple[Chunk, dict[str, np.ndarray] | None]:
     """Run a chunk. With ``path`` (workers on this machine) the worker stores the chunk
     itself, so writing Parquet is parallel too; without (a Dask cluster, whose workers
@@ -154,7 +145,7 @@ def _compute(config: SweepConfig, chunk: Chunk, path: Path | None) -> tuple[Chun
     columns = chunk_columns(config, chunk.points)
     if path is None:
         return chunk, columns
-    _save_chunk(path, columns)
+    write_chunk(path, columns)
     return chunk, None
 
 
@@ -197,7 +188,7 @@ class ChunkRunner:
         self.computed = self.cached = 0
 
     def path(self, chunk: Chunk) -> Path:
-        return self.directory / f"{chunk.name}.parquet"
+        return self.directory / f"{chunk.name}{CHUNK_SUFFIX}"
 
     def run(self, chunks: list[Chunk]) -> pd.DataFrame:
         """The rows of ``chunks``, in their order (computing the missing ones)."""
@@ -206,9 +197,7 @@ class ChunkRunner:
         self.bar.update(sum(chunk.points.size for chunk in chunks) - sum(chunk.points.size for chunk in pending))
         if pending:
             self._compute(pending)
-        if not chunks:
-            return pd.DataFrame(columns=list(COLUMNS))
-        return pd.concat([pd.read_parquet(self.path(chunk)) for chunk in chunks], ignore_index=True)
+        return read_chunks([self.path(chunk) for chunk in chunks])
 
     def _compute(self, pending: list[Chunk]) -> None:
         config = self.config
@@ -217,7 +206,7 @@ class ChunkRunner:
             # instead of all compiling at the same time.
             from pipeline.engine_numba import warm_up
 
-            warm_up()
+            warm_up((config.solver.model,))
         local = config.run.backend != "dask"
         if config.run.backend == "sequential" or (len(pending) == 1 and local):
             self._store(_compute(config, chunk, self.path(chunk)) for chunk in pending)
@@ -229,7 +218,7 @@ class ChunkRunner:
     def _store(self, results) -> None:
         for chunk, columns in results:
             if columns is not None:
-                _save_chunk(self.path(chunk), columns)
+                write_chunk(self.path(chunk), columns)
             self.computed += 1
             self.bar.update(chunk.points.size)
             self.bar.set_postfix_str(f"chunks {self.computed + self.cached}")
@@ -258,7 +247,7 @@ def run_sweep(
     began = time.perf_counter()
     directory = cache_directory(config)
     if force and directory.exists():
-        for stale in directory.glob("*.parquet"):
+        for stale in directory.glob(f"*{CHUNK_SUFFIX}"):
             stale.unlink()
     directory.mkdir(parents=True, exist_ok=True)
     show = sys.stderr.isatty() if progress is None else progress
