@@ -28,11 +28,21 @@ The kernel is single-threaded and releases the GIL (``nogil``); parallelism come
 from running batches in separate workers. ``cache=True`` stores the machine code in
 ``__pycache__`` beside this file, so later processes load it instead of compiling
 (~10 s for both models).
+
+Tuning: on a host with AVX-512 the kernels are compiled for the CPU model
+``TUNING_CPU`` (LLVM's generic AVX2-level x86-64-v3 scheduling, with every feature of
+the host still allowed), unless the user chose one with NUMBA_CPU_NAME or
+NUMBA_CPU_FEATURES. Measured on this project's machine (KVM, AVX-512 Xeon),
+alternating runs of the same kernel: 1.95-2.03 s with it against 2.28-2.42 s with
+numba's default (the host's own model), about 17 % faster. The choice is process-wide
+(numba.config.CPU_NAME) and takes effect if nothing was compiled with numba before
+this module is imported (workers import it afresh).
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -42,6 +52,22 @@ from pipeline.integrate import ONE_THIRD, Schedule, weight_groups
 from pipeline.model import MODELS, PAPER_INITIAL, PARAMETER_NAMES, Parameters, initial_state
 from pipeline.observers import Recorder, _first_step_at
 from pipeline.tableau import RK4
+
+#: The CPU model to compile for on AVX-512 hosts (see the module docstring).
+TUNING_CPU = "x86-64-v3"
+
+
+def _host_has_avx512() -> bool:
+    try:
+        return " avx512f" in Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+
+
+# numba builds its code generator at the first compilation, reading config.CPU_NAME
+# then: nothing has compiled yet when this module is imported by the pipeline.
+if numba.config.CPU_NAME is None and numba.config.CPU_FEATURES is None and _host_has_avx512():
+    numba.config.CPU_NAME = TUNING_CPU
 
 #: Trajectories per block (SIMD lanes of the inner loop share one cache-resident block).
 BLOCK = 128
@@ -173,13 +199,14 @@ def _repack(w, active, t_step):
 
 @numba.njit
 def _integrate(
-    exact, terms, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+    exact, terms, y0, prm, dt, n_steps, tail_first, settle_first, position, a, b, radius, n_windows, last_step,
     y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
 ):  # fmt: skip
     """Integrate and observe the batch ``y0`` (4, N) block by block, writing the
     ``*_out`` arrays; ``exact`` (a compile-time constant) picks the model."""
     numba.literally(exact)
     numba.literally(terms)
+    # Run g of the inputs (sorted by length) is run position[g] of the outputs.
     n = y0.shape[1]
     a10, a20, a21, a30, a31, a32 = a[1, 0], a[2, 0], a[2, 1], a[3, 0], a[3, 1], a[3, 2]
     # Compile-time constants (terms is a literal): the skipped branches vanish.
@@ -231,7 +258,7 @@ def _integrate(
                 for lane in range(active):
                     if w[BOUNDARY, lane] == t_step:
                         steps = int(w[N_STEPS, lane])
-                        envelope_out[int(w[WINDOW, lane]), start + int(w[ORIGIN, lane])] = w[CURRENT, lane]
+                        envelope_out[int(w[WINDOW, lane]), position[start + int(w[ORIGIN, lane])]] = w[CURRENT, lane]
                         window = _window(step, steps, n_windows)
                         w[WINDOW, lane], w[CURRENT, lane] = window, 0.0
                         w[BOUNDARY, lane] = _next_boundary(window, steps, n_windows)
@@ -343,11 +370,12 @@ def _integrate(
             w[STOPPED, lane] = step
 
         for lane in range(width):
-            g = start + int(w[ORIGIN, lane])
+            g = start + int(w[ORIGIN, lane])  # input index (sorted order)
+            o = position[g]  # output index (batch order)
             stopped = int(w[STOPPED, lane])
             steps = int(w[N_STEPS, lane])
             window = int(w[WINDOW, lane])
-            envelope_out[window, g] = w[CURRENT, lane]
+            envelope_out[window, o] = w[CURRENT, lane]
             q1, q2 = w[Q1, lane], w[Q2, lane]
             # The numpy observers keep seeing this frozen state in the steps
             # step+1 .. last_step of the batch: add it to the windows those fall in...
@@ -355,7 +383,7 @@ def _integrate(
             later = stopped + 1
             while later <= last_step:
                 window = _window(later, steps, n_windows)
-                envelope_out[window, g] = _maximum(envelope_out[window, g], frozen)
+                envelope_out[window, o] = _maximum(envelope_out[window, o], frozen)
                 if window == n_windows - 1:
                     break
                 later = int(_next_boundary(window, steps, n_windows))
@@ -363,34 +391,34 @@ def _integrate(
             if max(stopped + 1, tail_first[g]) <= last_step:
                 w[AMP1, lane] = _maximum(w[AMP1, lane], abs(q1))
                 w[AMP2, lane] = _maximum(w[AMP2, lane], abs(q2))
-            y_out[0, g], y_out[1, g], y_out[2, g], y_out[3, g] = q1, q2, w[V1, lane], w[V2, lane]
-            escape_out[g] = w[ESCAPE, lane]
-            amplitude_out[0, g], amplitude_out[1, g] = w[AMP1, lane], w[AMP2, lane]
-            count_out[g] = int(w[COUNT, lane])
-            first_out[g], last_out[g] = w[FIRST_TIME, lane], w[LAST_TIME, lane]
+            y_out[0, o], y_out[1, o], y_out[2, o], y_out[3, o] = q1, q2, w[V1, lane], w[V2, lane]
+            escape_out[o] = w[ESCAPE, lane]
+            amplitude_out[0, o], amplitude_out[1, o] = w[AMP1, lane], w[AMP2, lane]
+            count_out[o] = int(w[COUNT, lane])
+            first_out[o], last_out[o] = w[FIRST_TIME, lane], w[LAST_TIME, lane]
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
 def _kernel_cubic(
-    y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+    y0, prm, dt, n_steps, tail_first, settle_first, position, a, b, radius, n_windows, last_step,
     y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
 ):  # fmt: skip
     """The fused loop for the cubic model (see ``_integrate``)."""
     _integrate(
-        False, STAGE_TERMS, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
-        y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
+        False, STAGE_TERMS, y0, prm, dt, n_steps, tail_first, settle_first, position, a, b, radius, n_windows,
+        last_step, y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
     )  # fmt: skip
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
 def _kernel_exact(
-    y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
+    y0, prm, dt, n_steps, tail_first, settle_first, position, a, b, radius, n_windows, last_step,
     y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
 ):  # fmt: skip
     """The fused loop for the exact (trigonometric) model (see ``_integrate``)."""
     _integrate(
-        True, STAGE_TERMS, y0, prm, dt, n_steps, tail_first, settle_first, a, b, radius, n_windows, last_step,
-        y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
+        True, STAGE_TERMS, y0, prm, dt, n_steps, tail_first, settle_first, position, a, b, radius, n_windows,
+        last_step, y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
     )  # fmt: skip
 
 
@@ -434,9 +462,10 @@ def numba_engine(
     }
     # A block steps until its longest run ends: order the runs by length so that
     # each block's lanes finish together. Every run's result is independent of it.
-    order = np.argsort(n_steps, kind="stable") if np.any(np.diff(n_steps) < 0) else None
-    if order is not None:
-        columns = {name: column[..., order] for name, column in columns.items()}
+    # The kernel writes each run's results straight to its batch position.
+    position = np.argsort(n_steps, kind="stable") if np.any(np.diff(n_steps) < 0) else np.arange(n)
+    if np.any(np.diff(n_steps) < 0):
+        columns = {name: column[..., position] for name, column in columns.items()}
     columns = {name: np.ascontiguousarray(column) for name, column in columns.items()}
     out = {
         "y": np.empty((4, n)),
@@ -449,16 +478,11 @@ def numba_engine(
     }
     KERNELS[model_name](
         columns["y0"], columns["prm"], columns["dt"], columns["n_steps"],
-        columns["tail_first"], columns["settle_first"], TABLEAU_A, TABLEAU_B,
+        columns["tail_first"], columns["settle_first"], position, TABLEAU_A, TABLEAU_B,
         float(request.escape_radius), n_windows, int(n_steps.max()) if n else 0,
         out["y"], out["escape_time"], out["envelope"], out["amplitude"],
         out["crossings"], out["first_time"], out["last_time"],
     )  # fmt: skip
-    if order is not None:
-        for name, column in out.items():
-            restored = np.empty_like(column)
-            restored[..., order] = column
-            out[name] = restored
     # As observers.ZeroCrossings.result.
     count, first_time, last_time = out["crossings"], out["first_time"], out["last_time"]
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -474,12 +498,13 @@ def numba_engine(
     }
 
 
-def warm_up() -> None:
-    """Compile (or load from the cache) both kernels on a tiny batch."""
+def warm_up(models: tuple[str, ...] = tuple(KERNELS)) -> None:
+    """Compile (or load from the cache, ~0.4 s each) the kernels of ``models`` on a
+    tiny batch."""
     params = Parameters.batch(n=2)
     y0 = initial_state(2, PAPER_INITIAL["q1_0"], PAPER_INITIAL["q2_0"])
     schedule = Schedule.from_step(1.0, 0.1)
     schedule = Schedule(np.full(2, schedule.dt[0]), np.full(2, schedule.n_steps[0]))
     request = ObservationRequest(n_windows=4, tail_fraction=0.1, settle_fraction=0.5, escape_radius=2.5)
-    for model_name in KERNELS:
+    for model_name in models:
         numba_engine(model_name, params, y0, schedule, request)
