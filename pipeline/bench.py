@@ -42,6 +42,8 @@ WORKLOAD = {"trajectories": 4096, "steps": 20000, "dt": 0.01, "mu": 0.5, "lam": 
 QUICK = {"trajectories": 1024, "steps": 500}
 #: solve_ivp runs this many trajectories of the workload (it loops in Python).
 SOLVE_IVP_SUBSET = {"full": 16, "quick": 2}
+#: Simulated seconds of the parallel-ceiling task (1024 trajectories of the workload).
+CEILING_T_END = 100.0
 #: Interleaved rounds of the kernel benchmark (each method keeps its best round).
 KERNEL_ROUNDS = {"full": 3, "quick": 1}
 #: Grid points and steps of the memory benchmark's sweep.
@@ -124,7 +126,7 @@ def kernel_throughput(quick: bool = False) -> dict[str, float]:
     if resolve_engine("auto") == "numba":
         from pipeline.engine_numba import warm_up
 
-        warm_up()
+        warm_up(("cubic",))
         runs["engine_numba"] = (n * steps, lambda: get_engine("numba")("cubic", params, y0, schedule, request))
     for method in ("RK45", "DOP853"):
         runs[f"solve_ivp_{method}"] = (subset * steps, lambda method=method: solve_ivp_loop(method))
@@ -157,18 +159,52 @@ def _sweep_seconds(config_path: Path, n_jobs: int, out_dir: Path, quick: bool) -
     return time.perf_counter() - start, len(outcome.frame)
 
 
+def _kernel_task() -> float:
+    """Seconds of a fixed kernel workload (the parallel ceiling's unit of work)."""
+    params, y0, _ = _workload(quick=True)
+    schedule = Schedule.from_step(CEILING_T_END, WORKLOAD["dt"]).for_batch(len(params))
+    request = ObservationRequest(256, 0.1, 0.5, 2.5)
+    engine = get_engine("auto")
+    engine("cubic", params, y0, schedule, request)  # load the kernel first
+    return _timed(lambda: engine("cubic", params, y0, schedule, request))
+
+
+def parallel_ceiling() -> float:
+    """What this machine gives two processes: the throughput of two copies of one
+    kernel workload run at once in two workers, over one copy run alone. Two cores
+    of a shared or virtual machine (hyperthreads, power limits) often give less than
+    2x; the sweep's speed-up is to be read against this."""
+    from joblib import Parallel, delayed
+
+    alone = min(_kernel_task() for _ in range(2))
+    together = Parallel(n_jobs=2, backend="loky")(delayed(_kernel_task)() for _ in range(2))
+    return 2.0 * alone / max(together)
+
+
 def scaling(quick: bool = False) -> dict[str, float]:
     """The default study (at REFINE_GRID resolution) end to end at n_jobs 1 and 2:
-    points per second and speed-up."""
+    points per second and speed-up, with the worker pool started afresh (cold: what
+    one command pays) and already running (warm: the scaling itself), beside the
+    machine's own two-process ceiling."""
+    from joblib.externals.loky import get_reusable_executor
+
+    get_reusable_executor().shutdown(wait=True)  # the cold run starts its workers
     with tempfile.TemporaryDirectory() as tmp:
-        one, points = _sweep_seconds(DEFAULT_STUDY, 1, Path(tmp), quick)
+        cold, points = _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick)
         two, _ = _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick)
+        one, _ = _sweep_seconds(DEFAULT_STUDY, 1, Path(tmp), quick)
+    ceiling = parallel_ceiling()
     return {
         "study_points": points,
         "study_points_per_second_n_jobs_1": points / one,
         "study_points_per_second_n_jobs_2": points / two,
         "study_seconds_n_jobs_1": one,
+        "study_seconds_n_jobs_2": two,
+        "study_seconds_n_jobs_2_cold": cold,
         "study_speedup_2_workers": one / two,
+        "study_speedup_2_workers_cold": one / cold,
+        "machine_two_process_ceiling": ceiling,
+        "study_parallel_efficiency": one / two / ceiling,
     }
 
 
