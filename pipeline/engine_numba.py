@@ -19,8 +19,9 @@ parameters, RK4 stage slopes and accumulators live in one small (fields, BLOCK)
 array that stays in L1 cache, and each step is five loops over the lanes (four
 stages, then update, escape test and observers) whose bodies have no lane-dependent
 branches, only selects, so LLVM vectorises them across trajectories (SIMD). Lanes
-that escaped or finished leave the active lanes (compaction: once fewer than half of
-them would still step, the done ones are moved behind the rest), and a block stops
+that escaped, finished or decayed (``ObservationRequest``) leave the active lanes
+(compaction: once fewer than half of them would still step, the done ones are moved
+behind the rest), and a block stops
 once none is left; what the numpy observers would still record from the frozen
 states is filled in afterwards.
 
@@ -89,7 +90,11 @@ K3Q1, K3Q2, K3V1, K3V2 = 34, 35, 36, 37
 # Compaction: the lane's trajectory within the block, and the step after which it
 # stopped being stepped (escaped or finished lanes leave the active lanes).
 ORIGIN, STOPPED = 38, 39
-FIELDS = 40
+# Decay: the floor (rad), the quiet windows it needs, the quiet windows so far, the
+# decay time (s, NaN if none) and the last step the lane takes (its n_steps, or the
+# step it decayed at).
+FLOOR, HOLD, QUIET, DECAY, STOP = 40, 41, 42, 43, 44
+FIELDS = 45
 #: Active lanes are repacked (the finished ones moved behind them) once fewer than
 #: this fraction of them would still step, unless only a few lanes are left.
 REPACK_FRACTION = 0.5
@@ -179,12 +184,12 @@ def _next_boundary(window, n, n_windows):
 @numba.njit
 def _repack(w, active, t_step):
     """Move the lanes among the first ``active`` that will not step again (escaped,
-    or finished at step ``t_step``) behind those that will (which keep their order);
+    or finished or decayed by step ``t_step``) behind those that will (which keep their order);
     each done lane remembers ``t_step`` as its stopping step and ``ORIGIN`` where its
     results go. Returns the new number of active lanes."""
     keep = 0
     for lane in range(active):
-        done = (w[ESCAPE, lane] == w[ESCAPE, lane]) | (t_step >= w[N_STEPS, lane])
+        done = (w[ESCAPE, lane] == w[ESCAPE, lane]) | (t_step >= w[STOP, lane])
         if not done:
             if lane != keep:
                 for field in range(FIELDS):
@@ -199,8 +204,9 @@ def _repack(w, active, t_step):
 
 @numba.njit
 def _integrate(
-    exact, terms, y0, prm, dt, n_steps, tail_first, settle_first, position, a, b, radius, n_windows, last_step,
-    y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
+    exact, terms, y0, prm, dt, n_steps, tail_first, settle_first, position, decay_windows, a, b, radius,
+    decay_ratio, n_windows, last_step,
+    y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out, decay_out,
 ):  # fmt: skip
     """Integrate and observe the batch ``y0`` (4, N) block by block, writing the
     ``*_out`` arrays; ``exact`` (a compile-time constant) picks the model."""
@@ -230,18 +236,21 @@ def _integrate(
                 w[TAIL_FIRST, lane], w[SETTLE_FIRST, lane] = tail_first[g], settle_first[g]
                 w[CURRENT, lane] = _maximum(abs(q1), abs(q2))  # window 0 holds the initial amplitude
                 w[BOUNDARY, lane] = _next_boundary(0, steps, n_windows)
+                w[FLOOR, lane], w[HOLD, lane], w[STOP, lane] = decay_ratio * w[CURRENT, lane], decay_windows[g], steps
             else:  # padding lane of the last block: never running, never stored
                 lam, mu, c, kappa, beta, gamma = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
                 w[Q1, lane], w[Q2, lane], w[V1, lane], w[V2, lane] = 0.0, 0.0, 0.0, 0.0
                 w[DT, lane], w[N_STEPS, lane], w[T_END, lane] = 0.0, 0.0, 0.0
                 w[TAIL_FIRST, lane], w[SETTLE_FIRST, lane] = np.inf, np.inf
                 w[CURRENT, lane], w[BOUNDARY, lane] = 0.0, np.inf
+                w[FLOOR, lane], w[HOLD, lane], w[STOP, lane] = 0.0, 1.0, 0.0
             w[LAM_C, lane], w[MU, lane], w[C, lane] = lam * c, mu, c
             w[MU_BETA, lane], w[C_KAPPA, lane], w[GAMMA, lane] = mu * beta, c * kappa, gamma
             w[ESCAPE, lane], w[AMP1, lane], w[AMP2, lane] = np.nan, 0.0, 0.0
             w[COUNT, lane], w[FIRST_TIME, lane], w[LAST_TIME, lane] = 0.0, np.nan, np.nan
             w[WINDOW, lane] = 0.0
             w[ORIGIN, lane], w[STOPPED, lane] = lane, 0.0
+            w[QUIET, lane], w[DECAY, lane] = 0.0, np.nan
         active = width  # lanes 0 .. active-1 are stepped; the others are done
         next_event = np.inf  # the next step at which some lane enters a new window
         for lane in range(active):
@@ -259,6 +268,15 @@ def _integrate(
                     if w[BOUNDARY, lane] == t_step:
                         steps = int(w[N_STEPS, lane])
                         envelope_out[int(w[WINDOW, lane]), position[start + int(w[ORIGIN, lane])]] = w[CURRENT, lane]
+                        if decay_ratio > 0.0:
+                            # As observers.Envelope: a running lane whose last HOLD complete
+                            # windows stayed at or below its floor takes this step, then stops.
+                            quiet = w[QUIET, lane] + 1.0 if w[CURRENT, lane] <= w[FLOOR, lane] else 0.0
+                            w[QUIET, lane] = quiet
+                            escape = w[ESCAPE, lane]
+                            if quiet >= w[HOLD, lane] and t_step < w[STOP, lane] and escape != escape:
+                                w[DECAY, lane] = w[DT, lane] * t_step
+                                w[STOP, lane] = t_step
                         window = _window(step, steps, n_windows)
                         w[WINDOW, lane], w[CURRENT, lane] = window, 0.0
                         w[BOUNDARY, lane] = _next_boundary(window, steps, n_windows)
@@ -325,15 +343,15 @@ def _integrate(
                 # Escape: a running lane whose new state is non-finite or outside the
                 # radius keeps its last state and records the end of this step (s).
                 # Every condition is a select, not a branch, so the loop vectorises.
-                steps = w[N_STEPS, lane]
+                stop = w[STOP, lane]
                 escape = w[ESCAPE, lane]
-                running = (escape != escape) & (t_step <= steps)
+                running = (escape != escape) & (t_step <= stop)
                 # (max(|q1|, |q2|) <= radius is False for NaN; v1 + v2 is non-finite if
                 # either velocity is.)
                 inside = _maximum(abs(n1), abs(n2)) <= radius
                 keep = running & inside & (abs(n3 + n4) < np.inf)
                 escape = h * t_step if (running and not keep) else escape
-                alive += 1 if keep & (t_step < steps) else 0
+                alive += 1 if keep & (t_step < stop) else 0
                 previous = q1
                 if keep:
                     q1, q2, v1, v2 = n1, n2, n3, n4
@@ -360,7 +378,7 @@ def _integrate(
             if alive == 0:
                 break
             if alive < REPACK_FRACTION * active and active > REPACK_MIN_LANES:
-                # Compaction: lanes that escaped or finished leave the active lanes
+                # Compaction: lanes that escaped, finished or decayed leave the active lanes
                 # (moved behind them, order kept), so later steps cost only the rest.
                 active = _repack(w, active, t_step)
                 next_event = np.inf
@@ -393,6 +411,7 @@ def _integrate(
                 w[AMP2, lane] = _maximum(w[AMP2, lane], abs(q2))
             y_out[0, o], y_out[1, o], y_out[2, o], y_out[3, o] = q1, q2, w[V1, lane], w[V2, lane]
             escape_out[o] = w[ESCAPE, lane]
+            decay_out[o] = w[DECAY, lane]
             amplitude_out[0, o], amplitude_out[1, o] = w[AMP1, lane], w[AMP2, lane]
             count_out[o] = int(w[COUNT, lane])
             first_out[o], last_out[o] = w[FIRST_TIME, lane], w[LAST_TIME, lane]
@@ -400,25 +419,27 @@ def _integrate(
 
 @numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
 def _kernel_cubic(
-    y0, prm, dt, n_steps, tail_first, settle_first, position, a, b, radius, n_windows, last_step,
-    y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
+    y0, prm, dt, n_steps, tail_first, settle_first, position, decay_windows, a, b, radius, decay_ratio,
+    n_windows, last_step, y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out, decay_out,
 ):  # fmt: skip
     """The fused loop for the cubic model (see ``_integrate``)."""
     _integrate(
-        False, STAGE_TERMS, y0, prm, dt, n_steps, tail_first, settle_first, position, a, b, radius, n_windows,
-        last_step, y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
+        False, STAGE_TERMS, y0, prm, dt, n_steps, tail_first, settle_first, position, decay_windows, a, b, radius,
+        decay_ratio, n_windows, last_step,
+        y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out, decay_out,
     )  # fmt: skip
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
 def _kernel_exact(
-    y0, prm, dt, n_steps, tail_first, settle_first, position, a, b, radius, n_windows, last_step,
-    y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
+    y0, prm, dt, n_steps, tail_first, settle_first, position, decay_windows, a, b, radius, decay_ratio,
+    n_windows, last_step, y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out, decay_out,
 ):  # fmt: skip
     """The fused loop for the exact (trigonometric) model (see ``_integrate``)."""
     _integrate(
-        True, STAGE_TERMS, y0, prm, dt, n_steps, tail_first, settle_first, position, a, b, radius, n_windows,
-        last_step, y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out,
+        True, STAGE_TERMS, y0, prm, dt, n_steps, tail_first, settle_first, position, decay_windows, a, b, radius,
+        decay_ratio, n_windows, last_step,
+        y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out, decay_out,
     )  # fmt: skip
 
 
@@ -459,6 +480,7 @@ def numba_engine(
         "n_steps": n_steps,
         "tail_first": _first_step_at(schedule, 1.0 - request.tail_fraction),
         "settle_first": _first_step_at(schedule, request.settle_fraction),
+        "decay_windows": np.broadcast_to(np.asarray(request.decay_windows, dtype=np.int64), (n,)),
     }
     # A block steps until its longest run ends: order the runs by length so that
     # each block's lanes finish together. Every run's result is independent of it.
@@ -475,13 +497,14 @@ def numba_engine(
         "crossings": np.empty(n, dtype=np.int64),
         "first_time": np.empty(n),
         "last_time": np.empty(n),
+        "decay_time": np.empty(n),
     }
     KERNELS[model_name](
         columns["y0"], columns["prm"], columns["dt"], columns["n_steps"],
-        columns["tail_first"], columns["settle_first"], position, TABLEAU_A, TABLEAU_B,
-        float(request.escape_radius), n_windows, int(n_steps.max()) if n else 0,
+        columns["tail_first"], columns["settle_first"], position, columns["decay_windows"], TABLEAU_A, TABLEAU_B,
+        float(request.escape_radius), float(request.decay_ratio), n_windows, int(n_steps.max()) if n else 0,
         out["y"], out["escape_time"], out["envelope"], out["amplitude"],
-        out["crossings"], out["first_time"], out["last_time"],
+        out["crossings"], out["first_time"], out["last_time"], out["decay_time"],
     )  # fmt: skip
     # As observers.ZeroCrossings.result.
     count, first_time, last_time = out["crossings"], out["first_time"], out["last_time"]
@@ -490,6 +513,7 @@ def numba_engine(
     return {
         "y": out["y"],
         "escape_time": out["escape_time"],
+        "decay_time": out["decay_time"],
         "envelope": out["envelope"],
         "amplitude_q1": out["amplitude"][0],
         "amplitude_q2": out["amplitude"][1],

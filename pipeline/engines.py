@@ -22,19 +22,27 @@ from pipeline.model import Parameters
 from pipeline.observers import Envelope, Recorder, TailMaximum, ZeroCrossings
 
 #: Observations every engine returns besides ``envelope`` (W, N) and the final ``y``.
-RAW_FEATURES: tuple[str, ...] = ("amplitude_q1", "amplitude_q2", "period", "crossings", "escape_time")
+RAW_FEATURES: tuple[str, ...] = ("amplitude_q1", "amplitude_q2", "period", "crossings", "escape_time", "decay_time")
 
 
 @dataclass(frozen=True)
 class ObservationRequest:
     """What to measure: envelope windows per run, the trailing fraction whose maxima
     are the amplitudes, the fraction of the run after which zero crossings count,
-    and the escape radius (rad)."""
+    and the escape radius (rad).
+
+    Decay (off when ``decay_ratio`` is 0): a run whose last ``decay_windows`` (per
+    run, or one count for all) complete envelope windows all stayed at or below
+    decay_ratio x max(|q1(0)|, |q2(0)|) is stopped there, as an escape is, and its
+    ``decay_time`` (s) reported.
+    """
 
     n_windows: int
     tail_fraction: float
     settle_fraction: float
     escape_radius: float
+    decay_ratio: float = 0.0
+    decay_windows: np.ndarray | int = 1
 
 
 Engine = Callable[..., dict[str, np.ndarray]]
@@ -50,12 +58,17 @@ def numpy_engine(
 ) -> dict[str, np.ndarray]:
     """The reference engine: numpy RK4 with the observers of ``pipeline.observers``."""
     schedule = schedule.for_batch(y0.shape[1])
-    envelope = Envelope(request.n_windows)
+    envelope = Envelope(request.n_windows, request.decay_ratio, request.decay_windows)
     tail = TailMaximum(request.tail_fraction)
     crossings = ZeroCrossings(request.settle_fraction)
     observers = [envelope, tail, crossings] + ([recorder] if recorder is not None else [])
     outcome = integrate(model_name, params, y0, schedule, observers, escape_radius=request.escape_radius)
-    observed = {"y": outcome.y, "escape_time": outcome.escape_time, "envelope": envelope.result()["envelope"]}
+    observed = {
+        "y": outcome.y,
+        "escape_time": outcome.escape_time,
+        "decay_time": outcome.decay_time,
+        "envelope": envelope.result()["envelope"],
+    }
     observed.update(tail.result())
     observed.update(crossings.result())
     return observed

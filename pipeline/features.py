@@ -27,14 +27,15 @@ def fit_envelope(
     envelope: np.ndarray,
     window_length: np.ndarray,
     longest_period: np.ndarray,
-    settle_fraction: float,
+    settle_fraction: float | np.ndarray,
     filled_windows: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Envelope features per trajectory from ``envelope`` (W, N) in rad.
 
     ``filled_windows`` (N,) limits each trajectory to its first windows (a run that
     escaped is frozen afterwards: its later windows carry no information); by
-    default all W windows count.
+    default all W windows count. ``settle_fraction`` (the trailing share of the
+    filled windows that is fitted) may differ per trajectory.
 
     Returns growth_rate (1/s, NaN when fewer than two groups fit in the settled part),
     envelope_groups (groups fitted), settled_duration (s, time spanned by them),
@@ -53,10 +54,12 @@ def fit_envelope(
         "settled_amplitude": np.zeros(n),
         "envelope_spread": np.full(n, np.nan),
     }
-    keys = np.stack([sizes, filled])
-    for size, end in np.unique(keys, axis=1).T:
-        columns = np.flatnonzero((sizes == size) & (filled == end))
-        _fit_block(envelope[:end, columns], int(size), settle_fraction, window_length[columns], columns, out)
+    settle = np.broadcast_to(np.asarray(settle_fraction, dtype=np.float64), (n,))
+    fractions, settle_code = np.unique(settle, return_inverse=True)
+    keys = np.stack([sizes, filled, settle_code.reshape(-1)])
+    for size, end, code in np.unique(keys, axis=1).T:
+        columns = np.flatnonzero((sizes == size) & (filled == end) & (settle_code.reshape(-1) == code))
+        _fit_block(envelope[:end, columns], int(size), float(fractions[code]), window_length[columns], columns, out)
     return out
 
 

@@ -65,11 +65,12 @@ class Observer(Protocol):
 
     def start(self, y0: np.ndarray, schedule: Schedule) -> None: ...
 
-    def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> None:
+    def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> np.ndarray | None:
         """Called after step ``step`` (1-based) with the times ``t`` (N,) and states
         ``y`` (4, N), and max(|q1|, |q2|) of ``y`` when the caller has it (the
         integrator computes it for the escape test anyway), for the trajectories
-        still being stepped (see ``leave``)."""
+        still being stepped (see ``leave``). May return a boolean mask of runs that
+        are decided (decayed) and need not be stepped further, or None."""
 
     def leave(self, leaving: np.ndarray, from_step: int, frozen: np.ndarray) -> None:
         """The trajectories where ``leaving`` (bool over the lanes of the last update)
@@ -82,12 +83,14 @@ class Observer(Protocol):
 
 @dataclass(frozen=True)
 class Outcome:
-    """Final state (4, N), escape time (s, NaN where the run stayed inside) and the
-    schedule that was run."""
+    """Final state (4, N), escape time (s, NaN where the run stayed inside), decay
+    time (s, NaN unless an observer stopped the run as decayed: its state then) and
+    the schedule that was run."""
 
     y: np.ndarray
     escape_time: np.ndarray
     schedule: Schedule
+    decay_time: np.ndarray
 
     @property
     def escaped(self) -> np.ndarray:
@@ -326,7 +329,8 @@ def integrate(
     non-finite state, is frozen at its last state inside and its escape time (s, the
     end of the step that left) recorded.
 
-    Runs that escaped or reached their last step leave the stepped batch at once
+    Runs that escaped, reached their last step or were decided by an observer
+    (decayed, see ``observers.Envelope``) leave the stepped batch at once
     (compaction): later steps cost only the runs still going. Observers are told
     (``Observer.leave``) and account for the frozen state themselves.
     """
@@ -336,6 +340,7 @@ def integrate(
     n = final.shape[1]
     schedule = schedule.for_batch(n)
     escape_time = np.full(n, np.nan)
+    decay_time = np.full(n, np.nan)
     last_step = int(schedule.n_steps.max()) if n else 0
     active = _ActiveLanes(model_name, params, schedule, tableau, np.arange(n))
     y = final.copy()
@@ -373,17 +378,26 @@ def integrate(
                     y_new, amplitude = active.y_new, active.amplitude
                     y = np.empty_like(y_new)  # the spare buffer, sized to the runs left
             np.multiply(active.dt, step, out=active.t)
+            decided = None
             for observer in observers:
-                observer.update(step, active.t, y_new, amplitude)
+                verdict = observer.update(step, active.t, y_new, amplitude)
+                if verdict is not None:
+                    decided = verdict if decided is None else decided | verdict
             # The new state becomes y; the old buffer takes the next step.
             active.y_new, y = y, y_new
-            if step == active.next_end and step < last_step:  # (after the last step all stop anyway)
-                ended = active.n_steps == step
-                final[:, active.lanes[ended]] = y[:, ended]
+            if step == last_step:
+                break  # all stop here anyway
+            if decided is not None:
+                decay_time[active.lanes[decided]] = active.dt[decided] * step
+            ended = active.n_steps == step if step == active.next_end else None
+            if ended is not None or decided is not None:
+                # Runs decided now, or at their last step, leave with this state.
+                leaving = decided if ended is None else (ended if decided is None else ended | decided)
+                final[:, active.lanes[leaving]] = y[:, leaving]
                 for observer in observers:
-                    observer.leave(ended, step + 1, y[:, ended])
-                running = ~ended
+                    observer.leave(leaving, step + 1, y[:, leaving])
+                running = ~leaving
                 y = np.ascontiguousarray(y[:, running])
                 active = active.keep(running)
     final[:, active.lanes] = y
-    return Outcome(y=final, escape_time=escape_time, schedule=schedule)
+    return Outcome(y=final, escape_time=escape_time, schedule=schedule, decay_time=decay_time)

@@ -54,10 +54,16 @@ class Envelope:
 
     Each lane keeps the maximum of its current window and stores it when it enters
     the next one (at most W times per run), as engine_numba does.
+
+    Decay: with ``decay_ratio`` > 0, a run whose last ``decay_windows`` complete
+    windows all stayed at or below decay_ratio x its initial amplitude has decayed:
+    ``update`` returns it as decided, and the integrator stops it there.
     """
 
-    def __init__(self, n_windows: int = 256):
+    def __init__(self, n_windows: int = 256, decay_ratio: float = 0.0, decay_windows: np.ndarray | int = 1):
         self.n_windows = n_windows
+        self.decay_ratio = decay_ratio
+        self.decay_windows = decay_windows
 
     def start(self, y0: np.ndarray, schedule: Schedule) -> None:
         n = y0.shape[1]
@@ -70,19 +76,33 @@ class Envelope:
         self.current = _amplitude(y0)
         self.boundary = next_boundary(self.window, self.n_steps, self.n_windows)
         self.next_event = int(self.boundary.min()) if n else NEVER
+        self.floor = self.decay_ratio * self.current  # rad, per run
+        self.hold = np.broadcast_to(np.asarray(self.decay_windows, dtype=np.int64), (n,)).copy()
+        self.quiet = np.zeros(n, dtype=np.int64)  # complete windows in a row at or below the floor
 
-    def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> None:
+    def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> np.ndarray | None:
+        """Returns the runs that decayed at this step (bool over the lanes), or None."""
         if amplitude is None:
             amplitude = _amplitude(y)
+        decided = None
         if step == self.next_event:
             entering = self.boundary == step
-            self.envelope[self.window[entering], self.lanes[entering]] = self.current[entering]
+            finished = self.current[entering]
+            self.envelope[self.window[entering], self.lanes[entering]] = finished
+            if self.decay_ratio > 0:
+                quiet = np.where(finished <= self.floor[entering], self.quiet[entering] + 1, 0)
+                self.quiet[entering] = quiet
+                decided = np.zeros(self.lanes.size, dtype=bool)
+                decided[entering] = (quiet >= self.hold[entering]) & (step < self.n_steps[entering])
             window = window_of(step, self.n_steps[entering], self.n_windows)
             self.window[entering] = window
             self.current[entering] = 0.0
             self.boundary[entering] = next_boundary(window, self.n_steps[entering], self.n_windows)
             self.next_event = int(self.boundary.min())
+            if decided is not None and not decided.any():
+                decided = None
         np.maximum(self.current, amplitude, out=self.current)
+        return decided
 
     def leave(self, leaving: np.ndarray, from_step: int, frozen: np.ndarray) -> None:
         lanes, n_steps = self.lanes[leaving], self.n_steps[leaving]
@@ -98,6 +118,7 @@ class Envelope:
         kept = ~leaving
         self.lanes, self.n_steps, self.window = self.lanes[kept], self.n_steps[kept], self.window[kept]
         self.current, self.boundary = self.current[kept], self.boundary[kept]
+        self.floor, self.hold, self.quiet = self.floor[kept], self.hold[kept], self.quiet[kept]
         self.next_event = int(self.boundary.min()) if self.lanes.size else NEVER
 
     def result(self) -> dict[str, np.ndarray]:

@@ -14,17 +14,22 @@ import numpy as np
 from pipeline.classify import Label, Thresholds, classify
 from pipeline.config import SolverConfig
 from pipeline.engines import RAW_FEATURES, ObservationRequest, get_engine
-from pipeline.features import fit_envelope
+from pipeline.features import GROUP_PERIODS, fit_envelope
 from pipeline.integrate import Schedule
 from pipeline.linear import eigenvalues, spectral_abscissa
 from pipeline.model import Parameters
-from pipeline.observers import Recorder
+from pipeline.observers import Recorder, window_of
 from pipeline.timestep import auto_step, longest_period
 
 #: Windows of the recorded envelope per run.
 ENVELOPE_WINDOWS = 256
 #: Trailing fraction of a run whose maxima are the reported amplitudes.
 AMPLITUDE_TAIL = 0.1
+#: A run stops as decayed once its envelope has stayed below the classifier's
+#: decay_ratio x its start for this many of its longest linear periods: 1.5 x the
+#: GROUP_PERIODS of an envelope group, so the settled group lies inside the quiet
+#: stretch and the run is labelled stable exactly as if it had run to the end.
+DECAY_HOLD_PERIODS = 1.5 * GROUP_PERIODS
 
 #: Feature columns produced for every run, with units (see README).
 FEATURE_COLUMNS: tuple[str, ...] = (
@@ -33,6 +38,7 @@ FEATURE_COLUMNS: tuple[str, ...] = (
     "growth_rate",
     "period",
     "escape_time",
+    "decay_time",
     "initial_amplitude",
     "settled_amplitude",
     "envelope_spread",
@@ -61,24 +67,28 @@ def _run_once(
     slow_period: np.ndarray,
 ) -> dict[str, np.ndarray]:
     n_windows = int(min(ENVELOPE_WINDOWS, schedule.n_steps.min()))
-    request = ObservationRequest(n_windows, AMPLITUDE_TAIL, thresholds.settle_fraction, solver.escape_radius)
+    window_length = schedule.t_end / n_windows
+    hold = np.clip(np.ceil(DECAY_HOLD_PERIODS * slow_period / window_length), 1, n_windows).astype(np.int64)
+    request = ObservationRequest(
+        n_windows, AMPLITUDE_TAIL, thresholds.settle_fraction, solver.escape_radius, thresholds.decay_ratio, hold
+    )
     observed = get_engine(solver.engine)(solver.model, params, y0, schedule, request)
     features = {name: observed[name] for name in RAW_FEATURES}
     measured = np.where(np.isfinite(features["period"]), features["period"], 0.0)
-    window_length = schedule.t_end / n_windows
-    # An escaped run is frozen: only the windows up to its escape carry information.
-    escaped = np.isfinite(observed["escape_time"])
+    # A run that escaped or decayed is frozen: only the windows before carry information
+    # (for a decayed run, the complete ones, all quiet at the end).
+    escaped, decayed = np.isfinite(observed["escape_time"]), np.isfinite(observed["decay_time"])
+    filled = np.full(len(params), n_windows, dtype=np.int64)
     with np.errstate(invalid="ignore"):
-        filled = np.where(escaped, np.ceil(observed["escape_time"] / window_length), n_windows)
-    features.update(
-        fit_envelope(
-            observed["envelope"],
-            window_length,
-            np.maximum(slow_period, measured),
-            thresholds.settle_fraction,
-            np.clip(filled, 1, n_windows).astype(np.int64),
-        )
-    )
+        filled[escaped] = np.ceil(observed["escape_time"][escaped] / window_length[escaped])
+        decay_step = np.rint(observed["decay_time"][decayed] / schedule.dt[decayed]).astype(np.int64)
+    filled[decayed] = window_of(decay_step, schedule.n_steps[decayed], n_windows)
+    # The groups of a decayed run span the linear period (its tiny motion is linear),
+    # so that the last one lies in the quiet windows (DECAY_HOLD_PERIODS); its decay
+    # rate is fitted over its whole run, which may be short (it has no later part).
+    period = np.where(decayed, slow_period, np.maximum(slow_period, measured))
+    settle = np.where(decayed, 1.0, thresholds.settle_fraction)
+    features.update(fit_envelope(observed["envelope"], window_length, period, settle, np.clip(filled, 1, n_windows)))
     return features
 
 

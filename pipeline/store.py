@@ -22,7 +22,7 @@ from pipeline import __version__
 from pipeline.classify import LABELS
 from pipeline.model import INITIAL_NAMES, PARAMETER_NAMES
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: decay_time
 METADATA_KEY = b"pipeline"
 LINEAR_LABELS: tuple[str, ...] = ("stable", "flutter", "neutral")
 MODEL_NAMES: tuple[str, ...] = ("cubic", "exact")
@@ -45,6 +45,11 @@ COLUMNS: dict[str, tuple[str, str, str]] = {
     "growth_rate": ("float64", "1/s", "envelope growth rate fitted over the settled part (NaN if too short)"),
     "period": ("float64", "s", "mean period of q1 from upward zero crossings (settled part)"),
     "escape_time": ("float64", "s", "time the run left the escape radius or went non-finite (NaN if never)"),
+    "decay_time": (
+        "float64",
+        "s",
+        "time the run was stopped as decayed, its envelope below decay_ratio x its start (NaN if it ran on)",
+    ),
     "initial_amplitude": ("float64", "rad", "max(|q1|, |q2|) in the first envelope window"),
     "settled_amplitude": ("float64", "rad", "max(|q1|, |q2|) in the last envelope group"),
     "envelope_spread": ("float64", "", "(max - min) / max of the settled envelope groups"),

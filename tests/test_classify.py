@@ -15,7 +15,7 @@ from pipeline.features import fit_envelope
 from pipeline.integrate import Schedule
 from pipeline.model import Parameters, initial_state
 from pipeline.observers import Envelope, TailMaximum, ZeroCrossings
-from pipeline.simulate import AMPLITUDE_TAIL, ENVELOPE_WINDOWS, run_batch
+from pipeline.simulate import AMPLITUDE_TAIL, DECAY_HOLD_PERIODS, ENVELOPE_WINDOWS, run_batch
 from pipeline.timestep import longest_period
 
 SOLVER = SolverConfig(model="cubic", t_end=400.0, t_max=1600.0, dt=None, escape_radius=2.5, engine="numpy")
@@ -50,8 +50,13 @@ def reference_label(model, lam, mu, t_end, dt, thresholds=DEFAULT_THRESHOLDS, ra
         dense_output=True,
     )
     escape = sol.t_events[0][0] if sol.t_events[0].size else np.nan
+    n_windows = min(ENVELOPE_WINDOWS, n)
+    window = schedule.t_end / n_windows
+    # The decay rule of run_batch: stop once the envelope stayed below decay_ratio x
+    # the start for DECAY_HOLD_PERIODS of the longest linear period.
+    hold = int(np.ceil(DECAY_HOLD_PERIODS * longest_period(params)[0] / window[0]))
     observers = [
-        Envelope(min(ENVELOPE_WINDOWS, n)),
+        Envelope(n_windows, thresholds.decay_ratio, hold),
         TailMaximum(AMPLITUDE_TAIL),
         ZeroCrossings(thresholds.settle_fraction),
     ]
@@ -59,21 +64,32 @@ def reference_label(model, lam, mu, t_end, dt, thresholds=DEFAULT_THRESHOLDS, ra
     for observer in observers:
         observer.start(y0, schedule)
     frozen = y0[:, 0]
+    decay, decay_step = np.nan, None
     for step, t in enumerate(times, start=1):
-        if not np.isfinite(escape) or t < escape:
+        if (not np.isfinite(escape) or t < escape) and decay_step is None:
             frozen = sol.sol(t)
         for observer in observers:
-            observer.update(step, np.array([t]), frozen.reshape(4, 1))
-    features = {**observers[1].result(), **observers[2].result(), "escape_time": np.array([escape])}
-    window = schedule.t_end / observers[0].n_windows
-    filled = np.array([observers[0].n_windows if np.isnan(escape) else int(np.ceil(escape / window[0]))])
+            decided = observer.update(step, np.array([t]), frozen.reshape(4, 1))
+            if decided is not None and decay_step is None:
+                decay, decay_step = t, step
+    features = {
+        **observers[1].result(),
+        **observers[2].result(),
+        "escape_time": np.array([escape]),
+        "decay_time": np.array([decay]),
+    }
+    filled = np.array([n_windows if np.isnan(escape) else int(np.ceil(escape / window[0]))])
+    if decay_step is not None:
+        filled[0] = (decay_step * n_windows - 1) // n  # the complete windows before it
     period = np.maximum(longest_period(params), np.nan_to_num(features["period"]))
+    if decay_step is not None:
+        period = longest_period(params)
     features.update(
         fit_envelope(
             observers[0].result()["envelope"],
             window,
             period,
-            thresholds.settle_fraction,
+            thresholds.settle_fraction if decay_step is None else 1.0,  # a decayed run: all of it
             np.clip(filled, 1, None),
         )
     )
@@ -99,6 +115,9 @@ def test_label_matches_dop853_reference(model, lam, mu, expected):
     reference, label = reference_label(model, lam, mu, ours["t_end_used"][0], ours["dt"][0])
     assert label == expected
     assert ours["label"][0] == str(expected)
+    if np.isfinite(reference["decay_time"][0]):
+        # stopped as decayed at the same step, with the same stable label
+        assert ours["decay_time"][0] == pytest.approx(reference["decay_time"][0], rel=1e-12)
     if expected is Label.FLUTTER:
         # escape is detected at the end of the RK4 step that left: at most one dt late
         assert 0 <= ours["escape_time"][0] - reference["escape_time"][0] <= ours["dt"][0]
@@ -108,7 +127,7 @@ def test_label_matches_dop853_reference(model, lam, mu, expected):
             # checked in test_integrate)
             assert ours[name][0] == pytest.approx(reference[name][0], rel=1e-3), name
         assert ours["growth_rate"][0] == pytest.approx(reference["growth_rate"][0], rel=1e-3, abs=1e-6)
-        assert ours["period"][0] == pytest.approx(reference["period"][0], rel=1e-5)
+        assert ours["period"][0] == pytest.approx(reference["period"][0], rel=1e-5, nan_ok=True)
 
 
 def _features(**overrides):

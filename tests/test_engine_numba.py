@@ -151,3 +151,22 @@ def test_compaction_when_most_lanes_escape_early():
     ours, reference = both_engines("cubic", params, initial_state(n, 0.01, 0.01), schedule)
     assert np.isfinite(ours["escape_time"]).sum() == n - n // 5
     assert_same_observations(ours, reference)
+
+
+def test_decayed_runs_stop_at_the_same_step_in_both_engines():
+    """Strongly damped runs fall below decay_ratio x their start and stop, at
+    different steps (per-run dt, n_steps and hold windows); weakly damped and
+    unstable ones run on. Everything else must still agree."""
+    n = 300
+    rng = np.random.default_rng(11)
+    params = Parameters.batch(lam=rng.uniform(0.2, 6.0, n), mu=rng.uniform(0.0, 2.5, n))
+    y0 = initial_state(n, rng.uniform(-0.2, 0.2, n), rng.uniform(-0.2, 0.2, n))
+    schedule = Schedule(dt=rng.uniform(0.02, 0.06, n), n_steps=rng.integers(2000, 6000, n))
+    request = ObservationRequest(64, 0.1, 0.5, 2.5, decay_ratio=1e-6, decay_windows=rng.integers(1, 6, n))
+    for model in MODELS:
+        ours, reference = both_engines(model, params, y0, schedule, request)
+        assert_same_observations(ours, reference)
+        decayed = np.isfinite(reference["decay_time"])
+        assert 20 <= decayed.sum() <= n - 20
+        assert np.unique(reference["decay_time"][decayed]).size > 10
+        assert not np.any(decayed & np.isfinite(reference["escape_time"]))

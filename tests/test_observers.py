@@ -246,3 +246,33 @@ def test_recorder_keeps_an_escaped_run_at_its_frozen_state() -> None:
         y[frozen_from:, :, 0], np.broadcast_to(outcome.y[:, 0], (t.shape[0] - frozen_from, 4))
     )
     assert np.all(np.abs(y[:frozen_from, :2, 0]).max(axis=1) <= 1.0)
+
+
+# --- decay ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("hold", [1, 3, 7])
+def test_a_run_decays_when_its_last_complete_windows_stay_below_the_floor(hold: int) -> None:
+    """Reference from the recorded trajectory of the same run without decay: the
+    first window boundary (first step of window w) at which windows w - hold .. w - 1
+    all peak at or below decay_ratio x the initial amplitude. The run stops there
+    with the state of that step; a weakly damped neighbour runs to its end."""
+    params = Parameters.batch(lam=[0.5, 1.0], mu=[2.0, 0.02])
+    y0 = initial_state(2, 0.2, -0.1)
+    n_steps, n_windows, ratio = 4000, 80, 1e-6
+    schedule = Schedule(np.full(2, 0.05), np.full(2, n_steps))
+    recorder = Recorder(stride=1)
+    integrate("cubic", params, y0, schedule, [recorder])
+    states = recorder.result()["y"][:, :, 0]
+    maxima = reference_envelope(states, n_steps, n_windows)
+    floor = ratio * np.abs(y0[:2, 0]).max()
+    quiet = maxima <= floor
+    expected = next(w for w in range(hold, n_windows) if quiet[w - hold : w].all())
+    step = next(k for k in range(1, n_steps + 1) if reference_windows(n_steps, n_windows)[k] == expected)
+
+    envelope = Envelope(n_windows, decay_ratio=ratio, decay_windows=hold)
+    outcome = integrate("cubic", params, y0, schedule, [envelope])
+    assert outcome.decay_time[0] == pytest.approx(step * 0.05, rel=1e-12)
+    np.testing.assert_array_equal(outcome.y[:, 0], states[step])
+    assert np.isnan(outcome.decay_time[1])
+    np.testing.assert_array_equal(envelope.result()["envelope"][:expected, 0], maxima[:expected])

@@ -58,6 +58,7 @@ def results(**axes: np.ndarray) -> object:
         growth_rate=np.where(cycle, 0.0, 0.05 * (lam - critical)),
         period=np.full(n, 4.0),
         escape_time=np.where(label == "flutter", 50.0, np.nan),
+        decay_time=np.full(n, np.nan),
         initial_amplitude=np.full(n, 0.01),
         settled_amplitude=amp,
         envelope_spread=np.full(n, 0.01),

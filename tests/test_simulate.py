@@ -115,3 +115,31 @@ def test_recorded_trajectory_matches_dop853():
     assert t[0] == 0 and t[-1] == pytest.approx(50.0)
     ref = dop853("cubic", params, [0.01, 0.01, 0, 0], 50.0, t_eval=t)
     np.testing.assert_allclose(y, ref.y.T, atol=1e-8)
+
+
+def test_stopping_decayed_runs_changes_no_label(monkeypatch):
+    """Across the lam-mu plane (stable, cycles, flutter, undamped) the labels with
+    decayed runs stopped early equal those of every run integrated to its end (the
+    decay hold made endless); a good share of the stable runs does stop."""
+    import pipeline.simulate as simulate
+
+    lam, mu = np.meshgrid(np.linspace(0.5, 5.0, 16), np.linspace(0.0, 2.5, 10))
+    params = Parameters.batch(lam=lam.ravel(), mu=mu.ravel())
+    y0 = initial_state(len(params), 0.01, 0.01)
+    solver = SolverConfig(**{**SOLVER.__dict__, "engine": "auto", "t_end": 200.0, "t_max": 400.0})
+    stopped = run_batch(params, y0, solver, Thresholds())
+    monkeypatch.setattr(simulate, "DECAY_HOLD_PERIODS", np.inf)
+    full = run_batch(params, y0, solver, Thresholds())
+    assert np.all(np.isnan(full["decay_time"]))
+    np.testing.assert_array_equal(stopped["label"], full["label"])
+    decayed = np.isfinite(stopped["decay_time"])
+    assert decayed.sum() >= 0.3 * (full["label"] == "stable").sum()
+    assert np.all(stopped["label"][decayed] == "stable")
+    assert np.all(stopped["decay_time"][decayed] < stopped["t_end_used"][decayed])
+    # Their settled envelope is at or below the floor (rule 3 of the classifier) and
+    # where it was fitted, its decay rate is that of the full run to within the
+    # mixing of the two modes (fitted over an earlier stretch of the same decay).
+    assert np.all(stopped["settled_amplitude"][decayed] <= 1e-6 * stopped["initial_amplitude"][decayed])
+    fitted = decayed & np.isfinite(stopped["growth_rate"])
+    assert fitted.sum() >= 0.8 * decayed.sum()
+    np.testing.assert_allclose(stopped["growth_rate"][fitted], full["growth_rate"][fitted], rtol=0.25)
