@@ -10,4 +10,4 @@ grid:
 parameters: {mu: 0.5, kappa: 1.0, beta: 1.0, gamma: 0.0}
 initial: {q1_0: 0.01, q2_0: 0.01, v1_0: 0.0, v2_0: 0.0}
 solver: {t_end: 800, t_max: 3200}
-run: {chunk_size: 384, n_jobs: 2}
+run: {chunk_size: 384, n_jobs: 2, backend: threads}

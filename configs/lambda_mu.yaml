@@ -18,8 +18,11 @@ solver:
   t_max: 3200
   dt: auto
   escape_radius: 2.5
+# Threads, not processes: the numba kernel runs without the GIL, and a study of a few
+# seconds would spend more on starting worker processes than it gains (measured:
+# 2.2 s with threads, 2.4 s sequential, 4.5 s with two loky processes).
 run:
   chunk_size: 512
   n_jobs: 2
-  backend: loky
+  backend: threads
 output: results/lambda_mu.parquet

@@ -11,4 +11,4 @@ grid:
 parameters: {mu: 0.5, c: 1.0, kappa: 1.0, beta: 1.0, gamma: 0.0}
 initial: {q2_0: 0.0, v1_0: 0.0, v2_0: 0.0}
 solver: {t_end: 400, t_max: 1600}
-run: {chunk_size: 384, n_jobs: 2}
+run: {chunk_size: 384, n_jobs: 2, backend: threads}

@@ -138,7 +138,7 @@ def kernel_throughput(quick: bool = False) -> dict[str, float]:
     return {name: work / best[name] for name, (work, _) in runs.items()}
 
 
-def _sweep_seconds(config_path: Path, n_jobs: int, out_dir: Path, quick: bool) -> tuple[float, int]:
+def _sweep_seconds(config_path: Path, n_jobs: int, out_dir: Path, quick: bool, backend: str) -> tuple[float, int]:
     from pipeline.config import load_config
     from pipeline.sweep import run_sweep
 
@@ -147,7 +147,8 @@ def _sweep_seconds(config_path: Path, n_jobs: int, out_dir: Path, quick: bool) -
     # second, too short to measure workers rather than their start-up.
     overrides: dict[str, object] = {
         "run.n_jobs": n_jobs,
-        "output": str(out_dir / f"bench-{n_jobs}.parquet"),
+        "run.backend": backend,
+        "output": str(out_dir / f"bench-{n_jobs}-{backend}.parquet"),
         "grid.lam": {"start": 0.5, "stop": 5.0, "num": lam_num},
         "grid.mu": {"start": 0.0, "stop": 2.5, "num": mu_num},
     }
@@ -182,17 +183,18 @@ def parallel_ceiling() -> float:
 
 
 def scaling(quick: bool = False) -> dict[str, float]:
-    """The default study (at REFINE_GRID resolution) end to end at n_jobs 1 and 2:
-    points per second and speed-up, with the worker pool started afresh (cold: what
-    one command pays) and already running (warm: the scaling itself), beside the
-    machine's own two-process ceiling."""
+    """The default study (at REFINE_GRID resolution) end to end with one worker and
+    with two: loky worker processes started afresh (cold: what one command pays) and
+    already running (warm: the scaling itself), and two threads (no start-up; the
+    numba kernel releases the GIL), beside the machine's own two-process ceiling."""
     from joblib.externals.loky import get_reusable_executor
 
     get_reusable_executor().shutdown(wait=True)  # the cold run starts its workers
     with tempfile.TemporaryDirectory() as tmp:
-        cold, points = _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick)
-        two, _ = _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick)
-        one, _ = _sweep_seconds(DEFAULT_STUDY, 1, Path(tmp), quick)
+        cold, points = _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick, "loky")
+        two, _ = _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick, "loky")
+        threads, _ = _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick, "threads")
+        one, _ = _sweep_seconds(DEFAULT_STUDY, 1, Path(tmp), quick, "sequential")
     ceiling = parallel_ceiling()
     return {
         "study_points": points,
@@ -201,8 +203,10 @@ def scaling(quick: bool = False) -> dict[str, float]:
         "study_seconds_n_jobs_1": one,
         "study_seconds_n_jobs_2": two,
         "study_seconds_n_jobs_2_cold": cold,
+        "study_seconds_threads_2": threads,
         "study_speedup_2_workers": one / two,
         "study_speedup_2_workers_cold": one / cold,
+        "study_speedup_2_threads": one / threads,
         "machine_two_process_ceiling": ceiling,
         "study_parallel_efficiency": one / two / ceiling,
     }

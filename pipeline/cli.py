@@ -244,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output Parquet path")
     p.add_argument("--n-jobs", type=int, default=None)
     p.add_argument("--chunk-size", type=int, default=None)
-    p.add_argument("--backend", default=None, help="loky | sequential | dask")
+    p.add_argument("--backend", default=None, help="loky | threads | sequential | dask")
     p.add_argument("--scheduler", default=None, help="dask scheduler address (with --backend dask)")
     p.add_argument("--engine", default=None, help="auto | numpy | numba")
     p.add_argument("--model", default=None, help="cubic | exact")

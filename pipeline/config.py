@@ -69,7 +69,7 @@ SCALES: tuple[str, ...] = ("linear", "log", "values")
 
 MODEL_NAMES: tuple[str, ...] = tuple(MODELS)
 ENGINES: tuple[str, ...] = ("auto", "numpy", "numba")
-BACKENDS: tuple[str, ...] = ("loky", "sequential", "dask")
+BACKENDS: tuple[str, ...] = ("loky", "threads", "sequential", "dask")
 #: Defaults of ``solver``; t_max defaults to T_MAX_FACTOR * t_end, dt "auto" means None.
 SOLVER_DEFAULTS: dict[str, Any] = {
     "model": "cubic",
@@ -186,7 +186,9 @@ class RunConfig:
 
     chunk_size  trajectories per batch, >= 1
     n_jobs      worker count >= 1, or -1 for all cores
-    backend     "loky", "sequential" or "dask"
+    backend     "loky" (worker processes), "threads" (worker threads in this process:
+                no start-up, for the numba engine, which releases the GIL),
+                "sequential" or "dask"
     scheduler   dask scheduler address such as "tcp://127.0.0.1:8786"; None with dask
                 starts a local cluster
     """

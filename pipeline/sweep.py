@@ -1,8 +1,8 @@
 """Run a sweep: grid -> chunks -> workers -> labelled rows -> one results table.
 
 Chunks are independent batches of grid points. They run through joblib (``loky``
-processes by default, ``sequential`` in-process, or ``dask`` on a distributed
-cluster through joblib's dask backend). Every finished chunk is kept in a cache
+processes by default, ``threads`` in this process, ``sequential`` in-process, or
+``dask`` on a distributed cluster through joblib's dask backend). Every finished chunk is kept in a cache
 directory keyed by the config's fingerprint, the engine and a digest of the code,
 so an interrupted sweep resumes where it stopped and a repeated one costs nothing.
 Each trajectory's numbers depend on its own inputs only: results are identical
@@ -174,6 +174,10 @@ def _backend(config: SweepConfig) -> Iterator[dict]:
     elif run.backend == "loky":
         # One kernel thread per worker: no BLAS or numba oversubscription.
         with joblib.parallel_config(backend="loky", inner_max_num_threads=1):
+            yield {"n_jobs": run.n_jobs}
+    elif run.backend == "threads":
+        # The numba kernel runs without the GIL; features, labels and storing hold it.
+        with joblib.parallel_config(backend="threading"):
             yield {"n_jobs": run.n_jobs}
     else:
         yield {"n_jobs": 1}

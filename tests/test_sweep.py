@@ -35,6 +35,7 @@ def test_same_numbers_whatever_n_jobs_and_chunk_size(smoke_dict):
     reference = run_sweep(_config(smoke_dict, chunk_size=6), progress=False).frame
     for run in (
         {"chunk_size": 1, "backend": "loky", "n_jobs": 2},
+        {"chunk_size": 3, "backend": "threads", "n_jobs": 2},
         {"chunk_size": 4, "backend": "sequential"},
     ):
         config = _config(
