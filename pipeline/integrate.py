@@ -143,27 +143,33 @@ def weight_groups(b: Sequence[float]) -> list[tuple[float, list[int]]]:
     return list(groups.items())
 
 
-def _times(x: np.ndarray, k: np.ndarray | float, out: np.ndarray) -> np.ndarray:
-    """x k, into ``out`` unless k is exactly 1 (then x itself: the same numbers)."""
-    if isinstance(k, float) and k == 1.0:
-        return x
-    return np.multiply(x, k, out=out)
+def _is_one(k: np.ndarray | float) -> bool:
+    return isinstance(k, float) and k == 1.0
+
+
+#: A planned ufunc call: the ufunc and its operands, the output last.
+Call = tuple[np.ufunc, tuple]
 
 
 class _Stepper:
     """The lean form of ``rk_step``: every buffer allocated once per batch, every
-    ufunc writing into one with ``out=``, so the step loop allocates nothing.
+    ufunc writing into one, so the step loop allocates nothing.
 
     It evaluates the same equations as ``pipeline.model.accelerations`` (the tests
     hold them equal to rounding), rearranged to share terms: with
     w = mu beta (v1 - v2) + c kappa d, r2 = s v1^2 + w and
     r1 = lam c f - s v2^2 - w - c q1 - mu v1; then a2 = (3 r2 - m12 r1) / det and
-    a1 = (r1 - m12 a2) / 3. engine_numba repeats this operation order exactly. Coefficients that
-    the whole batch shares are used as scalars (a product with exactly 1 is skipped).
+    a1 = (r1 - m12 a2) / 3. engine_numba repeats this operation order exactly.
+    Coefficients that the whole batch shares are used as scalars (a product with
+    exactly 1 is skipped).
 
     Stage i lives in ``stages[i]`` as rows (q1, q2, v1, v2, q1'', q2''), so its slope
     k_i is the contiguous view ``stages[i, 2:]`` (no copying of velocities); stage 0
     is the state itself, whose slope is (y[2:], stages[0, 4:]).
+
+    A step is a fixed sequence of ~130 ufunc calls on fixed views: it is planned once
+    per (y, out) pair of buffers (the integrator alternates two) and then replayed,
+    which takes the Python work of slicing and dispatching out of the step loop.
     """
 
     def __init__(self, model_name: str, params: Parameters, dt: np.ndarray, tableau: ButcherTableau):
@@ -184,112 +190,141 @@ class _Stepper:
         self.scratch = np.empty((4, n))
         self.total = np.empty((4, n))
         self.work = np.empty((8, n))
+        self._plans: list[tuple[np.ndarray, np.ndarray, list[Call]]] = []
 
-    def accelerations_into(self, y: np.ndarray, out: np.ndarray) -> None:
-        """(q1'', q2'') of the states ``y`` into ``out`` (2, N)."""
+    def _accelerations_plan(self, y: np.ndarray, out: np.ndarray) -> list[Call]:
+        """The calls that put (q1'', q2'') of the states ``y`` into ``out`` (2, N)."""
         q1, q2, v1, v2 = y
         d, m12, s, f, w, r1, r2, tmp = self.work
-        np.subtract(q1, q2, out=d)
+        plan: list[Call] = [(np.subtract, (q1, q2, d))]
         if self.exact:
-            np.cos(d, out=m12)
-            np.sin(d, out=s)
+            plan += [(np.cos, (d, m12)), (np.sin, (d, s))]
             f = s
         else:  # m12 = 1 - d^2 / 2, s = d, f = d (1 - d^2 / 6)
-            np.square(d, out=tmp)
-            np.multiply(tmp, -0.5, out=m12)
-            m12 += 1.0
-            np.multiply(tmp, -1.0 / 6.0, out=f)
-            f += 1.0
-            f *= d
+            plan += [
+                (np.square, (d, tmp)),
+                (np.multiply, (tmp, -0.5, m12)),
+                (np.add, (m12, 1.0, m12)),
+                (np.multiply, (tmp, -1.0 / 6.0, f)),
+                (np.add, (f, 1.0, f)),
+                (np.multiply, (f, d, f)),
+            ]
             s = d
-        np.subtract(v1, v2, out=w)
-        if not (isinstance(self.mu_beta, float) and self.mu_beta == 1.0):
-            w *= self.mu_beta
-        w += _times(d, self.c_kappa, tmp)
-        np.square(v1, out=r2)
-        r2 *= s
-        r2 += w
-        np.multiply(f, self.lam_c, out=r1)
-        np.square(v2, out=tmp)
-        tmp *= s
-        r1 -= tmp
-        r1 -= w
-        r1 -= _times(q1, self.c, tmp)
-        r1 -= _times(v1, self.mu, tmp)
+        plan.append((np.subtract, (v1, v2, w)))
+        if not _is_one(self.mu_beta):
+            plan.append((np.multiply, (w, self.mu_beta, w)))
+        plan += self._add_scaled(w, d, self.c_kappa, tmp, np.add)
+        plan += [
+            (np.square, (v1, r2)),
+            (np.multiply, (r2, s, r2)),
+            (np.add, (r2, w, r2)),
+            (np.multiply, (f, self.lam_c, r1)),
+            (np.square, (v2, tmp)),
+            (np.multiply, (tmp, s, tmp)),
+            (np.subtract, (r1, tmp, r1)),
+            (np.subtract, (r1, w, r1)),
+        ]
+        plan += self._add_scaled(r1, q1, self.c, tmp, np.subtract)
+        plan += self._add_scaled(r1, v1, self.mu, tmp, np.subtract)
         if self.gravity:
             g = np.sin if self.exact else np.positive
-            g(q1, out=tmp)
-            tmp *= self.gamma
-            tmp *= 3.0
-            r1 += tmp
-            g(q2, out=tmp)
-            tmp *= self.gamma
-            r2 += tmp
+            plan += [
+                (g, (q1, tmp)),
+                (np.multiply, (tmp, self.gamma, tmp)),
+                (np.multiply, (tmp, 3.0, tmp)),
+                (np.add, (r1, tmp, r1)),
+                (g, (q2, tmp)),
+                (np.multiply, (tmp, self.gamma, tmp)),
+                (np.add, (r2, tmp, r2)),
+            ]
         # a2 = (3 r2 - m12 r1) / det with det = 3 - m12^2, then a1 from the first row
         # of M a = r: a1 = (r1 - m12 a2) / 3 (one division fewer; det >= 2).
         a1, a2 = out
-        np.square(m12, out=tmp)
-        np.subtract(3.0, tmp, out=tmp)
-        np.multiply(m12, r1, out=a2)
-        r2 *= 3.0
-        np.subtract(r2, a2, out=a2)
-        a2 /= tmp
-        np.multiply(m12, a2, out=a1)
-        np.subtract(r1, a1, out=a1)
-        a1 *= ONE_THIRD
+        plan += [
+            (np.square, (m12, tmp)),
+            (np.subtract, (3.0, tmp, tmp)),
+            (np.multiply, (m12, r1, a2)),
+            (np.multiply, (r2, 3.0, r2)),
+            (np.subtract, (r2, a2, a2)),
+            (np.divide, (a2, tmp, a2)),
+            (np.multiply, (m12, a2, a1)),
+            (np.subtract, (r1, a1, a1)),
+            (np.multiply, (a1, ONE_THIRD, a1)),
+        ]
+        return plan
 
-    def _weighted(self, y: np.ndarray, j: int, weight, out: np.ndarray) -> None:
-        """(weight k_j) into ``out`` (4, N)."""
+    @staticmethod
+    def _add_scaled(target, x, k, tmp, ufunc) -> list[Call]:
+        """target = ufunc(target, x k), the product skipped when k is exactly 1."""
+        if _is_one(k):
+            return [(ufunc, (target, x, target))]
+        return [(np.multiply, (x, k, tmp)), (ufunc, (target, tmp, target))]
+
+    def _slope(self, y: np.ndarray, j: int) -> list[tuple[np.ndarray, slice]]:
+        """k_j as (array, rows of out) pieces: one for j >= 1, two for the state's."""
         if j:
-            np.multiply(self.stages[j, 2:], weight, out=out)
-        else:
-            np.multiply(y[2:], weight, out=out[:2])
-            np.multiply(self.stages[0, 4:], weight, out=out[2:])
+            return [(self.stages[j, 2:], slice(0, 4))]
+        return [(y[2:], slice(0, 2)), (self.stages[0, 4:], slice(2, 4))]
 
-    def _sum(self, y: np.ndarray, i: int, j: int, out: np.ndarray) -> None:
+    def _weighted(self, y: np.ndarray, j: int, weight, out: np.ndarray) -> list[Call]:
+        """(weight k_j) into ``out`` (4, N)."""
+        return [(np.multiply, (piece, weight, out[rows])) for piece, rows in self._slope(y, j)]
+
+    def _sum(self, y: np.ndarray, i: int, j: int, out: np.ndarray) -> list[Call]:
         """k_i + k_j into ``out`` (i < j)."""
         if i:
-            np.add(self.stages[i, 2:], self.stages[j, 2:], out=out)
-        else:
-            np.add(y[2:], self.stages[j, 2:4], out=out[:2])
-            np.add(self.stages[0, 4:], self.stages[j, 4:], out=out[2:])
+            return [(np.add, (self.stages[i, 2:], self.stages[j, 2:], out))]
+        return [(np.add, (piece, self.stages[j, 2:][rows], out[rows])) for piece, rows in self._slope(y, 0)]
 
-    def _accumulate(self, y: np.ndarray, j: int, out: np.ndarray) -> None:
+    def _accumulate(self, y: np.ndarray, j: int, out: np.ndarray) -> list[Call]:
         """out += k_j."""
-        if j:
-            out += self.stages[j, 2:]
-        else:
-            out[:2] += y[2:]
-            out[2:] += self.stages[0, 4:]
+        return [(np.add, (out[rows], piece, out[rows])) for piece, rows in self._slope(y, j)]
 
-    def step(self, y: np.ndarray, out: np.ndarray) -> None:
-        """One step from ``y`` into ``out`` (both (4, N))."""
-        stages, scratch = self.stages, self.scratch
+    def _step_plan(self, y: np.ndarray, out: np.ndarray) -> list[Call]:
+        stages, scratch, total = self.stages, self.scratch, self.total
+        plan: list[Call] = []
         for i, terms in enumerate(self.stage_weights):
             source = y
             if terms:
                 source = stages[i, :4]
                 (j, weight), *rest = terms
-                self._weighted(y, j, weight, source)
-                source += y
+                plan += self._weighted(y, j, weight, source)
+                plan.append((np.add, (source, y, source)))
                 for j, weight in rest:
-                    self._weighted(y, j, weight, scratch)
-                    source += scratch
-            self.accelerations_into(source, stages[i, 4:])
+                    plan += self._weighted(y, j, weight, scratch)
+                    plan.append((np.add, (source, scratch, source)))
+            plan += self._accelerations_plan(source, stages[i, 4:])
         # y + sum over groups of (b dt) (sum of the group's k_i), in group order.
         for g, (weight, (first, *others)) in enumerate(self.final_groups):
-            group = self.total if g == 0 else scratch
+            group = total if g == 0 else scratch
             if others:
                 second, *more = others
-                self._sum(y, first, second, group)
+                plan += self._sum(y, first, second, group)
                 for j in more:
-                    self._accumulate(y, j, group)
-                group *= weight
+                    plan += self._accumulate(y, j, group)
+                plan.append((np.multiply, (group, weight, group)))
             else:
-                self._weighted(y, first, weight, group)
+                plan += self._weighted(y, first, weight, group)
             if g:
-                self.total += group
-        np.add(self.total, y, out=out)
+                plan.append((np.add, (total, group, total)))
+        plan.append((np.add, (total, y, out)))
+        return plan
+
+    def accelerations_into(self, y: np.ndarray, out: np.ndarray) -> None:
+        """(q1'', q2'') of the states ``y`` into ``out`` (2, N)."""
+        for ufunc, operands in self._accelerations_plan(y, out):
+            ufunc(*operands)
+
+    def step(self, y: np.ndarray, out: np.ndarray) -> None:
+        """One step from ``y`` into ``out`` (both (4, N))."""
+        plan = next(
+            (plan for planned_y, planned_out, plan in self._plans if planned_y is y and planned_out is out), None
+        )
+        if plan is None:  # the plan holds views of these two buffers (kept alive with it)
+            plan = self._step_plan(y, out)
+            self._plans = [*self._plans[-1:], (y, out, plan)]
+        for ufunc, operands in plan:
+            ufunc(*operands)
 
 
 class _ActiveLanes:

@@ -195,14 +195,17 @@ class ZeroCrossings:
             crossed &= np.greater_equal(q1, 0.0, out=self._above)
             if not self._uniform:
                 crossed &= step >= self.first
-            if crossed.any():
-                fraction = self.previous[crossed] / (self.previous[crossed] - q1[crossed])
-                when = t[crossed] - self.dt[crossed] * (1.0 - fraction)
-                self.last_time[crossed] = when
-                fresh = crossed.copy()
-                fresh[crossed] = self.count[crossed] == 0
-                self.first_time[fresh] = when[self.count[crossed] == 0]
-                self.count[crossed] += 1
+            # A few lanes cross per step: index them, not the whole batch by mask.
+            lanes = np.flatnonzero(crossed)
+            if lanes.size:
+                previous = self.previous[lanes]
+                fraction = previous / (previous - q1[lanes])
+                when = t[lanes] - self.dt[lanes] * (1.0 - fraction)
+                self.last_time[lanes] = when
+                count = self.count[lanes]
+                first = count == 0
+                self.first_time[lanes[first]] = when[first]
+                self.count[lanes] = count + 1
         self.previous[:] = q1
 
     def leave(self, leaving: np.ndarray, from_step: int, frozen: np.ndarray) -> None:
