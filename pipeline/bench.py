@@ -42,8 +42,9 @@ WORKLOAD = {"trajectories": 4096, "steps": 20000, "dt": 0.01, "mu": 0.5, "lam": 
 QUICK = {"trajectories": 1024, "steps": 500}
 #: solve_ivp runs this many trajectories of the workload (it loops in Python).
 SOLVE_IVP_SUBSET = {"full": 16, "quick": 2}
-#: Simulated seconds of the parallel-ceiling task (1024 trajectories of the workload).
+#: Simulated seconds and repeats of the parallel-ceiling task (about 0.3 s a run).
 CEILING_T_END = 100.0
+CEILING_REPEATS = 4
 #: Interleaved rounds of the kernel benchmark (each method keeps its best round).
 KERNEL_ROUNDS = {"full": 3, "quick": 1}
 #: Grid points and steps of the memory benchmark's sweep.
@@ -161,13 +162,14 @@ def _sweep_seconds(config_path: Path, n_jobs: int, out_dir: Path, quick: bool, b
 
 
 def _kernel_task() -> float:
-    """Seconds of a fixed kernel workload (the parallel ceiling's unit of work)."""
-    params, y0, _ = _workload(quick=True)
+    """Best of CEILING_REPEATS runs (s) of a fixed kernel workload: the parallel
+    ceiling's unit of work (4096 trajectories of the standard workload)."""
+    params, y0, _ = _workload(quick=False)
     schedule = Schedule.from_step(CEILING_T_END, WORKLOAD["dt"]).for_batch(len(params))
     request = ObservationRequest(256, 0.1, 0.5, 2.5)
     engine = get_engine("auto")
     engine("cubic", params, y0, schedule, request)  # load the kernel first
-    return _timed(lambda: engine("cubic", params, y0, schedule, request))
+    return min(_timed(lambda: engine("cubic", params, y0, schedule, request)) for _ in range(CEILING_REPEATS))
 
 
 def parallel_ceiling() -> float:
@@ -177,7 +179,7 @@ def parallel_ceiling() -> float:
     2x; the sweep's speed-up is to be read against this."""
     from joblib import Parallel, delayed
 
-    alone = min(_kernel_task() for _ in range(2))
+    alone = _kernel_task()
     together = Parallel(n_jobs=2, backend="loky")(delayed(_kernel_task)() for _ in range(2))
     return 2.0 * alone / max(together)
 
