@@ -139,20 +139,32 @@ def kernel_throughput(quick: bool = False) -> dict[str, float]:
     return {name: work / best[name] for name, (work, _) in runs.items()}
 
 
-def _sweep_seconds(config_path: Path, n_jobs: int, out_dir: Path, quick: bool, backend: str) -> tuple[float, int]:
+def _sweep_seconds(
+    config_path: Path, n_jobs: int, out_dir: Path, quick: bool, backend: str, half: int | None = None
+) -> tuple[float, int]:
+    """Seconds and points of the default study at REFINE_GRID resolution (``half``
+    0 or 1: only the lower or upper half of its mu rows)."""
     from pipeline.config import load_config
+    from pipeline.engines import resolve_engine
     from pipeline.sweep import run_sweep
 
     lam_num, mu_num, _ = REFINE_GRID["quick" if quick else "full"]
+    mu = np.linspace(0.0, 2.5, mu_num)
+    if half is not None:
+        mu = np.array_split(mu, 2)[half]
     # The default study at 256 x 256: at its own 91 x 51 a numba sweep takes about a
     # second, too short to measure workers rather than their start-up.
     overrides: dict[str, object] = {
         "run.n_jobs": n_jobs,
         "run.backend": backend,
-        "output": str(out_dir / f"bench-{n_jobs}-{backend}.parquet"),
+        "output": str(out_dir / f"bench-{n_jobs}-{backend}-{half}.parquet"),
         "grid.lam": {"start": 0.5, "stop": 5.0, "num": lam_num},
-        "grid.mu": {"start": 0.0, "stop": 2.5, "num": mu_num},
+        "grid.mu": {"start": float(mu[0]), "stop": float(mu[-1]), "num": mu.size},
     }
+    if resolve_engine("auto") == "numba":
+        from pipeline.engine_numba import warm_up
+
+        warm_up(("cubic",))  # a worker process loads the kernel before it is timed
     if quick:
         overrides["solver.t_end"] = 100
     config = load_config(config_path, overrides)
@@ -184,11 +196,28 @@ def parallel_ceiling() -> float:
     return 2.0 * alone / max(together)
 
 
+def _half_study_seconds(half: int, out_dir: str, quick: bool) -> float:
+    return _sweep_seconds(DEFAULT_STUDY, 1, Path(out_dir), quick, "sequential", half)[0]
+
+
+def study_ceiling(quick: bool = False) -> float:
+    """The same for the study itself: its two halves (by mu) run one after the other
+    in one process, over both at once in two independent processes (no chunks
+    shared, nothing coordinated): the best any two-worker sweep could do here."""
+    from joblib import Parallel, delayed
+
+    with tempfile.TemporaryDirectory() as tmp:
+        alone = sum(_half_study_seconds(half, tmp, quick) for half in (0, 1))
+        together = Parallel(n_jobs=2, backend="loky")(delayed(_half_study_seconds)(half, tmp, quick) for half in (0, 1))
+    return alone / max(together)
+
+
 def scaling(quick: bool = False) -> dict[str, float]:
     """The default study (at REFINE_GRID resolution) end to end with one worker and
     with two: loky worker processes started afresh (cold: what one command pays) and
     already running (warm: the scaling itself), and two threads (no start-up; the
-    numba kernel releases the GIL), beside the machine's own two-process ceiling."""
+    numba kernel releases the GIL), beside what two independent processes get out of
+    this machine (``parallel_ceiling``, ``study_ceiling``)."""
     from joblib.externals.loky import get_reusable_executor
 
     get_reusable_executor().shutdown(wait=True)  # the cold run starts its workers
@@ -197,7 +226,7 @@ def scaling(quick: bool = False) -> dict[str, float]:
         two, _ = _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick, "loky")
         threads, _ = _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick, "threads")
         one, _ = _sweep_seconds(DEFAULT_STUDY, 1, Path(tmp), quick, "sequential")
-    ceiling = parallel_ceiling()
+    ceiling = study_ceiling(quick)
     return {
         "study_points": points,
         "study_points_per_second_n_jobs_1": points / one,
@@ -209,7 +238,8 @@ def scaling(quick: bool = False) -> dict[str, float]:
         "study_speedup_2_workers": one / two,
         "study_speedup_2_workers_cold": one / cold,
         "study_speedup_2_threads": one / threads,
-        "machine_two_process_ceiling": ceiling,
+        "machine_two_process_ceiling": parallel_ceiling(),
+        "study_two_process_ceiling": ceiling,
         "study_parallel_efficiency": one / two / ceiling,
     }
 
