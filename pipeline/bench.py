@@ -47,6 +47,8 @@ CEILING_T_END = 100.0
 CEILING_REPEATS = 4
 #: Interleaved rounds of the kernel benchmark (each method keeps its best round).
 KERNEL_ROUNDS = {"full": 3, "quick": 1}
+#: Rounds of the scaling runs (best of each way; the ceilings: best of the rounds).
+SCALING_ROUNDS = {"full": 3, "quick": 1}
 #: Grid points and steps of the memory benchmark's sweep.
 MEMORY_SWEEP = {"full": (1000, 1000), "quick": (100, 100)}
 MEMORY_T_END = {"full": 10.0, "quick": 2.0}
@@ -221,12 +223,16 @@ def scaling(quick: bool = False) -> dict[str, float]:
     from joblib.externals.loky import get_reusable_executor
 
     get_reusable_executor().shutdown(wait=True)  # the cold run starts its workers
+    rounds = SCALING_ROUNDS["quick" if quick else "full"]
     with tempfile.TemporaryDirectory() as tmp:
         cold, points = _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick, "loky")
-        two, _ = _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick, "loky")
-        threads, _ = _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick, "threads")
-        one, _ = _sweep_seconds(DEFAULT_STUDY, 1, Path(tmp), quick, "sequential")
-    ceiling = study_ceiling(quick)
+        # Interleaved rounds, each way keeping its best (as the kernel benchmark).
+        two = threads = one = np.inf
+        for _ in range(rounds):
+            two = min(two, _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick, "loky")[0])
+            threads = min(threads, _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick, "threads")[0])
+            one = min(one, _sweep_seconds(DEFAULT_STUDY, 1, Path(tmp), quick, "sequential")[0])
+    ceiling = max(study_ceiling(quick) for _ in range(rounds))
     return {
         "study_points": points,
         "study_points_per_second_n_jobs_1": points / one,
@@ -238,7 +244,7 @@ def scaling(quick: bool = False) -> dict[str, float]:
         "study_speedup_2_workers": one / two,
         "study_speedup_2_workers_cold": one / cold,
         "study_speedup_2_threads": one / threads,
-        "machine_two_process_ceiling": parallel_ceiling(),
+        "machine_two_process_ceiling": max(parallel_ceiling() for _ in range(rounds)),
         "study_two_process_ceiling": ceiling,
         "study_parallel_efficiency": one / two / ceiling,
     }
