@@ -212,6 +212,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     report = run_benchmarks(quick=args.quick)
     print(json.dumps(report, indent=2) if args.json else format_report(report))
+    if args.out:
+        from pipeline.store import write_atomic_bytes
+
+        write_atomic_bytes(Path(args.out), (json.dumps(report, indent=2) + "\n").encode())
     return EXIT_OK
 
 
@@ -278,6 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="throughput benchmarks")
     p.add_argument("--quick", action="store_true", help="a small workload (for tests)")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default=None, help="also write the JSON report there (e.g. benchmarks/<date>.json)")
     p.set_defaults(handler=cmd_bench)
     return parser
 

@@ -31,6 +31,9 @@ def test_quick_benchmark_reports_every_figure():
         "solve_ivp_DOP853_traj_steps_per_s",
         "study_points_per_second_n_jobs_1",
         "study_points_per_second_n_jobs_2",
+        "study_seconds_threads_2",
+        "study_two_process_ceiling",
+        "machine_two_process_ceiling",
         "memory_peak_mib",
         "refine_label_agreement",
         "refine_fraction_run",
@@ -40,3 +43,16 @@ def test_quick_benchmark_reports_every_figure():
     assert "engine_numpy_vs_baseline" in report["ratios"]
     assert report["units"] and report["machine"]["cpu_count"] >= 1
     assert "baseline_numpy_plain" in format_report(report)
+
+
+def test_bench_command_writes_the_report_it_prints(tmp_path, monkeypatch, capsys):
+    import pipeline.bench
+    from pipeline.cli import main
+
+    report = {"date": "2026-12-13", "machine": {"cpu_count": 2, "platform": "x"}, "quick": True}
+    report |= {"figures": {"engine_numba_traj_steps_per_s": 1.0e8}, "ratios": {"engine_numba_vs_baseline": 20.0}}
+    monkeypatch.setattr(pipeline.bench, "run_benchmarks", lambda quick: report)
+    out = tmp_path / "benchmarks" / "today.json"
+    assert main(["bench", "--quick", "--json", "--out", str(out)]) == 0
+    assert json.loads(capsys.readouterr().out) == report == json.loads(out.read_text())
+    assert [p.name for p in out.parent.iterdir()] == ["today.json"]  # no temporary left
