@@ -522,6 +522,16 @@ def numba_engine(
     }
 
 
+def kernels_cached(models: tuple[str, ...]) -> bool:
+    """Whether numba's disk cache already holds the kernels of ``models`` for this
+    version of this file (then worker processes load them and the parent need not).
+    A hint read from numba's cache index (not public API): False whenever unsure."""
+    try:
+        return all(bool(KERNELS[model]._cache._cache_file._load_index()) for model in models)
+    except (AttributeError, KeyError, OSError, EOFError, ValueError):
+        return False
+
+
 def warm_up(models: tuple[str, ...] = tuple(KERNELS)) -> None:
     """Compile (or load from the cache, ~0.4 s each) the kernels of ``models`` on a
     tiny batch."""
