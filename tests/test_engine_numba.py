@@ -12,7 +12,7 @@ pytest.importorskip("numba")
 
 from pipeline.classify import Thresholds  # noqa: E402
 from pipeline.config import SolverConfig  # noqa: E402
-from pipeline.engine_numba import BLOCK, _next_boundary, _window, numba_engine, warm_up  # noqa: E402
+from pipeline.engine_numba import BLOCK, _next_boundary, _window, kernels_cached, numba_engine, warm_up  # noqa: E402
 from pipeline.engines import ObservationRequest, get_engine, numpy_engine  # noqa: E402
 from pipeline.integrate import Schedule  # noqa: E402
 from pipeline.model import Parameters, initial_state  # noqa: E402
@@ -47,6 +47,8 @@ def both_engines(model: str, params: Parameters, y0: np.ndarray, schedule: Sched
 
 def test_warm_up_compiles_both_models():
     warm_up()
+    assert kernels_cached(("cubic", "exact"))  # on disk for this version of the source
+    assert not kernels_cached(("no such model",))
 
 
 @pytest.mark.parametrize("model", MODELS)
