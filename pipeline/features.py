@@ -45,52 +45,56 @@ def fit_envelope(
     """
     n_windows, n = envelope.shape
     sizes = group_sizes(window_length, longest_period, n_windows)
-    filled = np.full(n, n_windows, dtype=np.int64) if filled_windows is None else filled_windows
+    filled = np.full(n, n_windows, dtype=np.int64) if filled_windows is None else np.asarray(filled_windows)
+    settle = np.broadcast_to(np.asarray(settle_fraction, dtype=np.float64), (n,))
+    # Per run: the windows of its settled part, and the whole groups that fit in them.
+    settled_windows = filled - np.floor(filled * (1.0 - settle)).astype(np.int64)
+    groups = settled_windows // sizes
     out = {
         "growth_rate": np.full(n, np.nan),
-        "envelope_groups": np.zeros(n, dtype=np.int64),
-        "settled_duration": np.zeros(n),
+        "envelope_groups": groups,
+        "settled_duration": groups * sizes * window_length,
         "initial_amplitude": envelope[0].copy(),
         "settled_amplitude": np.zeros(n),
         "envelope_spread": np.full(n, np.nan),
     }
-    settle = np.broadcast_to(np.asarray(settle_fraction, dtype=np.float64), (n,))
-    fractions, settle_code = np.unique(settle, return_inverse=True)
-    keys = np.stack([sizes, filled, settle_code.reshape(-1)])
-    for size, end, code in np.unique(keys, axis=1).T:
-        columns = np.flatnonzero((sizes == size) & (filled == end) & (settle_code.reshape(-1) == code))
-        _fit_block(envelope[:end, columns], int(size), float(fractions[code]), window_length[columns], columns, out)
+    for size in np.unique(sizes):
+        columns = np.flatnonzero(sizes == size)
+        _fit_size(envelope, int(size), filled[columns], groups[columns], window_length[columns], columns, out)
     return out
 
 
-def _fit_block(
-    block: np.ndarray,
+def _fit_size(
+    envelope: np.ndarray,
     size: int,
-    settle_fraction: float,
+    filled: np.ndarray,
+    groups: np.ndarray,
     window_length: np.ndarray,
     columns: np.ndarray,
     out: dict[str, np.ndarray],
 ) -> None:
-    """Fit the trajectories ``columns`` that share a group size and a filled length."""
-    n_windows = block.shape[0]
-    settled_windows = n_windows - int(np.floor(n_windows * (1.0 - settle_fraction)))
-    groups = settled_windows // size
-    if groups == 0:
-        out["settled_amplitude"][columns] = block[-size:].max(axis=0)
-        return
-    used = block[n_windows - groups * size :].reshape(groups, size, columns.size).max(axis=1)
-    out["settled_amplitude"][columns] = used[-1]
-    out["envelope_groups"][columns] = groups
-    out["settled_duration"][columns] = groups * size * window_length
-    peak = used.max(axis=0)
+    """Fit the trajectories ``columns`` that share a group size, each over its own
+    last ``groups`` groups of ``size`` windows ending at its ``filled`` windows."""
+    n_windows = envelope.shape[0]
+    rows = max(int(groups.max()), 1)  # group rows, aligned on each run's last window
+    span = rows * size
+    if np.all(filled == n_windows):
+        aligned = envelope[n_windows - span :, columns]
+    else:
+        window = filled[None, :] - span + np.arange(span)[:, None]
+        aligned = np.where(window >= 0, envelope[np.maximum(window, 0), columns[None, :]], -np.inf)
+    maxima = aligned.reshape(rows, size, columns.size).max(axis=1)
+    out["settled_amplitude"][columns] = maxima[-1]  # the last group (or what there is of it)
+    used = np.arange(rows)[:, None] >= rows - groups[None, :]
     with np.errstate(invalid="ignore", divide="ignore"):
-        out["envelope_spread"][columns] = (peak - used.min(axis=0)) / peak
-    if groups < 2:
-        return
-    # Group centres in units of the window length; the slope is converted to 1/s.
-    centres = size * (np.arange(groups) + 0.5)
-    centred = centres - centres.mean()
-    with np.errstate(divide="ignore", invalid="ignore"):
-        log_peak = np.log(used)
-        slope = (centred @ (log_peak - log_peak.mean(axis=0))) / (centred @ centred)
-    out["growth_rate"][columns] = slope / window_length
+        peak = np.where(used, maxima, -np.inf).max(axis=0)
+        spread = (peak - np.where(used, maxima, np.inf).min(axis=0)) / peak
+        out["envelope_spread"][columns] = np.where(groups >= 1, spread, np.nan)
+        # Least squares of log(group maximum) against the group centres (in window
+        # lengths, converted to 1/s), over each run's own groups.
+        centred = np.where(used, size * (np.arange(rows)[:, None] - (rows - groups[None, :]) + 0.5), 0.0)
+        centred -= np.where(used, size * groups[None, :] / 2.0, 0.0)
+        log_peak = np.log(np.where(used, maxima, 1.0))
+        mean = np.where(used, log_peak, 0.0).sum(axis=0) / np.maximum(groups, 1)
+        slope = (centred * np.where(used, log_peak - mean, 0.0)).sum(axis=0) / (centred * centred).sum(axis=0)
+    out["growth_rate"][columns] = np.where(groups >= 2, slope / window_length, np.nan)

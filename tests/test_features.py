@@ -178,3 +178,45 @@ def test_group_sizes_span_two_longest_periods() -> None:
     assert GROUP_PERIODS == 2.0
     np.testing.assert_array_equal(sizes, [6, 5, 12, 1, 1, 1, 256])
     assert sizes.dtype == np.int64
+
+
+def _naive_fit(envelope, window_length, period, settle, filled):
+    """One run at a time, the definition spelled out: the settled part is the last
+    settle x filled windows (rounded up), cut into whole groups from its end."""
+    size = int(group_sizes(np.array([window_length]), np.array([period]), envelope.size)[0])
+    block = envelope[:filled]
+    settled = filled - int(np.floor(filled * (1.0 - settle)))
+    groups = settled // size
+    if groups == 0:
+        return {"envelope_groups": 0, "settled_amplitude": block[-size:].max(), "growth_rate": np.nan}
+    maxima = np.array(
+        [block[filled - (groups - j) * size : filled - (groups - j - 1) * size].max() for j in range(groups)]
+    )
+    centres = size * (np.arange(groups) + 0.5)
+    slope = np.polyfit(centres, np.log(maxima), 1)[0] if groups >= 2 else np.nan
+    return {
+        "envelope_groups": groups,
+        "settled_amplitude": maxima[-1],
+        "growth_rate": slope / window_length,
+        "envelope_spread": (maxima.max() - maxima.min()) / maxima.max(),
+        "settled_duration": groups * size * window_length,
+    }
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n_windows=st.sampled_from([4, 16, 64, 256]))
+def test_batched_fit_equals_the_definition_run_by_run(seed: int, n_windows: int) -> None:
+    """Runs with their own group sizes, filled windows (escaped or decayed) and settle
+    fractions in one batch, against the fit of each run alone (numpy.polyfit slope)."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 40))
+    trend = np.linspace(0.0, 1.0, n_windows)[:, None] * rng.normal(0.0, 3.0, n)
+    envelope = np.exp(rng.normal(0.0, 0.5, (n_windows, n)) + trend)
+    window_length, period = rng.uniform(0.1, 3.0, n), rng.uniform(0.1, 40.0, n)
+    filled = np.where(rng.random(n) < 0.5, rng.integers(1, n_windows + 1, n), n_windows)
+    settle = np.where(rng.random(n) < 0.3, 1.0, 0.5)
+    fitted = fit_envelope(envelope, window_length, period, settle, filled)
+    for i in range(n):
+        naive = _naive_fit(envelope[:, i], window_length[i], period[i], settle[i], filled[i])
+        for name, value in naive.items():
+            assert fitted[name][i] == pytest.approx(value, rel=1e-9, abs=1e-12, nan_ok=True), (i, name)
