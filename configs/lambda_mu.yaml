@@ -19,8 +19,9 @@ solver:
   dt: auto
   escape_radius: 2.5
 # Threads, not processes: the numba kernel runs without the GIL, and a study of a few
-# seconds would spend more on starting worker processes than it gains (measured:
-# 2.2 s with threads, 2.4 s sequential, 4.5 s with two loky processes).
+# seconds would spend more on starting worker processes than it gains (measured for
+# the whole command: 1.9 s with threads, 2.0 s sequential, 3.4 s with two loky
+# processes; at 256 x 256, threads give 1.55x one worker).
 run:
   chunk_size: 512
   n_jobs: 2
