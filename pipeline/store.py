@@ -11,9 +11,9 @@ import json
 import os
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import yaml
@@ -21,6 +21,9 @@ import yaml
 from pipeline import __version__
 from pipeline.classify import LABELS
 from pipeline.model import INITIAL_NAMES, PARAMETER_NAMES
+
+if TYPE_CHECKING:  # pandas is imported by pyarrow when a frame is made, not here:
+    import pandas as pd  # sweep workers only write Arrow chunks and never pay for it
 
 SCHEMA_VERSION = 2  # 2: decay_time
 METADATA_KEY = b"pipeline"
@@ -192,4 +195,4 @@ def read_results(path: str | os.PathLike) -> tuple[pd.DataFrame, dict]:
     info = read_metadata(path)
     if info["schema_version"] != SCHEMA_VERSION:
         raise ValueError(f"{path}: schema version {info['schema_version']}, this pipeline reads {SCHEMA_VERSION}")
-    return pd.read_parquet(path), info["config"]
+    return pq.read_table(path).to_pandas(), info["config"]

@@ -20,10 +20,10 @@ from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from functools import cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import joblib
 import numpy as np
-import pandas as pd
 
 from pipeline import __version__
 from pipeline.config import SweepConfig
@@ -32,6 +32,9 @@ from pipeline.grid import batch_inputs, chunk_ranges, grid_values
 from pipeline.linear import linear_label
 from pipeline.simulate import run_batch
 from pipeline.store import CHUNK_SUFFIX, COLUMNS, read_chunks, write_chunk, write_results
+
+if TYPE_CHECKING:  # not imported at run time: worker processes import this module
+    import pandas as pd
 
 #: Name of the folder (beside the output file) that holds chunk caches.
 CACHE_FOLDER = ".cache"
