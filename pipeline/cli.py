@@ -78,6 +78,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             "growth_rate",
             "period",
             "escape_time",
+            "decay_time",
             "linear_abscissa",
             "t_end_used",
             "dt",

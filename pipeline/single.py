@@ -47,7 +47,7 @@ def simulate_point(
     columns = run_batch(params, y0, config.solver, config.classifier)
     row = {name: columns[name][0] for name in columns}
     t, y = record_trajectory(params, y0, config.solver, float(row["t_end_used"]), float(row["dt"]))
-    escape = float(row["escape_time"])
+    escape, decay = float(row["escape_time"]), float(row["decay_time"])
     summary: dict[str, object] = {
         "label": str(row["label"]),
         "model": config.solver.model,
@@ -58,6 +58,7 @@ def simulate_point(
         "growth_rate": float(row["growth_rate"]),
         "period": float(row["period"]),
         "escape_time": escape if np.isfinite(escape) else None,
+        "decay_time": decay if np.isfinite(decay) else None,
         "linear_abscissa": float(row["linear_abscissa"]),
         "t_end_used": float(row["t_end_used"]),
         "dt": float(row["dt"]),

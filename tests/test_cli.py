@@ -23,10 +23,11 @@ def test_simulate_json_summary_and_files(tmp_path, capsys):
         "growth_rate",
         "period",
         "escape_time",
+        "decay_time",
         "linear_abscissa",
     ):
         assert key in summary
-    assert summary["label"] == "limit_cycle" and summary["escape_time"] is None
+    assert summary["label"] == "limit_cycle" and summary["escape_time"] is None and summary["decay_time"] is None
     files = sorted(p.suffix for p in tmp_path.iterdir())
     assert files == [".parquet", ".png"]
     trajectory = pd.read_parquet(next(tmp_path.glob("*.parquet")))
