@@ -25,7 +25,7 @@ from pipeline.observers import Envelope, Recorder, TailMaximum, ZeroCrossings
 RAW_FEATURES: tuple[str, ...] = ("amplitude_q1", "amplitude_q2", "period", "crossings", "escape_time", "decay_time")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # eq=False: a field may be an array (no elementwise ==)
 class ObservationRequest:
     """What to measure: envelope windows per run, the trailing fraction whose maxima
     are the amplitudes, the fraction of the run after which zero crossings count,
