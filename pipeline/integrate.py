@@ -8,8 +8,9 @@ O(N) whatever the number of steps.
 
 A trajectory that leaves the escape radius or becomes non-finite is frozen at its
 last good state and flagged with its escape time; it can neither poison its
-neighbours nor raise floating-point warnings. Frozen and finished trajectories
-leave the stepped batch (compaction), so they cost nothing afterwards.
+neighbours nor raise floating-point warnings. Frozen and finished trajectories, and
+those an observer decides (decayed), leave the stepped batch (compaction), so they
+cost nothing afterwards.
 """
 
 from __future__ import annotations
