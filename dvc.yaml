@@ -26,8 +26,8 @@ stages:
       cmd: python -m pipeline plot results/${item}.parquet --figures-dir results/figures/${item}
       deps:
         - results/${item}.parquet
-        - pipeline/plots.py
-        - pipeline/charts.py
+        - pipeline/report/plots.py
+        - pipeline/report/charts.py
       outs:
         - results/figures/${item}
   verify:

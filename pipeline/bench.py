@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.engines import ObservationRequest, get_engine, resolve_engine
-from pipeline.integrate import Schedule
-from pipeline.model import MODELS, Parameters, derivative, initial_state
+from pipeline.engines.registry import ObservationRequest, get_engine, resolve_engine
+from pipeline.engines.numpy_engine import Schedule
+from pipeline.models.legacy import MODELS, Parameters, derivative, initial_state
 
 #: The standard workload of the kernel benchmark, and its --quick variant.
 WORKLOAD = {"trajectories": 4096, "steps": 20000, "dt": 0.01, "mu": 0.5, "lam": (0.5, 5.0)}
@@ -127,7 +127,7 @@ def kernel_throughput(quick: bool = False) -> dict[str, float]:
         "engine_numpy": (n * steps, lambda: get_engine("numpy")("cubic", params, y0, schedule, request)),
     }
     if resolve_engine("auto") == "numba":
-        from pipeline.engine_numba import warm_up
+        from pipeline.engines.numba_engine import warm_up
 
         warm_up(("cubic",))
         runs["engine_numba"] = (n * steps, lambda: get_engine("numba")("cubic", params, y0, schedule, request))
@@ -146,9 +146,9 @@ def _sweep_seconds(
 ) -> tuple[float, int]:
     """Seconds and points of the default study at REFINE_GRID resolution (``half``
     0 or 1: only the lower or upper half of its mu rows)."""
-    from pipeline.config import load_config
-    from pipeline.engines import resolve_engine
-    from pipeline.sweep import run_sweep
+    from pipeline.study.config import load_config
+    from pipeline.engines.registry import resolve_engine
+    from pipeline.study.sweep import run_sweep
 
     lam_num, mu_num, _ = REFINE_GRID["quick" if quick else "full"]
     mu = np.linspace(0.0, 2.5, mu_num)
@@ -164,7 +164,7 @@ def _sweep_seconds(
         "grid.mu": {"start": float(mu[0]), "stop": float(mu[-1]), "num": mu.size},
     }
     if resolve_engine("auto") == "numba":
-        from pipeline.engine_numba import warm_up
+        from pipeline.engines.numba_engine import warm_up
 
         warm_up(("cubic",))  # a worker process loads the kernel before it is timed
     if quick:
@@ -257,8 +257,8 @@ def peak_memory(quick: bool = False) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         script = textwrap.dedent(f"""
             import resource
-            from pipeline.config import config_from_dict
-            from pipeline.sweep import run_sweep
+            from pipeline.study.config import config_from_dict
+            from pipeline.study.sweep import run_sweep
             config = config_from_dict({{
                 "grid": {{"lam": {{"start": 0.5, "stop": 5.0, "num": {lam_num}}},
                           "mu": {{"start": 0.0, "stop": 2.5, "num": {mu_num}}}}},
@@ -281,8 +281,8 @@ def peak_memory(quick: bool = False) -> dict[str, float]:
 def refinement(quick: bool = False) -> dict[str, float]:
     """The default study at 256 x 256, full and refined: agreement of the labels,
     share of the grid that was run, and points per second of each."""
-    from pipeline.config import load_config
-    from pipeline.sweep import run_sweep
+    from pipeline.study.config import load_config
+    from pipeline.study.sweep import run_sweep
 
     lam_num, mu_num, levels = REFINE_GRID["quick" if quick else "full"]
     figures: dict[str, float] = {}

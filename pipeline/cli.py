@@ -11,7 +11,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from pipeline.config import ConfigError
+from pipeline.study.config import ConfigError
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -37,7 +37,7 @@ def _print_json(data: dict) -> None:
 
 # --------------------------------------------------------------------------- simulate
 def _add_model_flags(parser: argparse.ArgumentParser) -> None:
-    from pipeline.model import PAPER_PARAMETERS
+    from pipeline.models.legacy import PAPER_PARAMETERS
 
     for name in ("lam", "mu", "c", "kappa", "beta", "gamma"):
         parser.add_argument(
@@ -50,7 +50,7 @@ def _add_model_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from pipeline.single import simulate_point
+    from pipeline.study.single import simulate_point
 
     summary, written = simulate_point(
         {name: getattr(args, name) for name in ("lam", "mu", "c", "kappa", "beta", "gamma")},
@@ -93,7 +93,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_boundary(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from pipeline.linear import flutter_load, vanishing_damping_load
+    from pipeline.analysis.linear import flutter_load, vanishing_damping_load
 
     try:
         arrays = np.broadcast_arrays(
@@ -143,8 +143,8 @@ SWEEP_OVERRIDES = {
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from pipeline.config import load_config
-    from pipeline.sweep import run_sweep
+    from pipeline.study.config import load_config
+    from pipeline.study.sweep import run_sweep
 
     overrides = {key: getattr(args, flag) for flag, key in SWEEP_OVERRIDES.items()}
     config = load_config(args.config, overrides)
@@ -157,7 +157,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     )
     print(f"labels: {counts}")
     if args.metrics:
-        from pipeline.store import write_atomic_bytes
+        from pipeline.study.store import write_atomic_bytes
 
         path = Path(args.metrics)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -167,7 +167,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- plot
 def cmd_plot(args: argparse.Namespace) -> int:
-    from pipeline.charts import write_charts
+    from pipeline.report.charts import write_charts
 
     results = Path(args.results)
     if not results.exists():
@@ -180,7 +180,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- verify
 def cmd_verify(args: argparse.Namespace) -> int:
-    from pipeline.verify import herrmann_jong, report_lines
+    from pipeline.study.verify import herrmann_jong, report_lines
 
     report = herrmann_jong(Path(args.config), out=Path(args.out))
     if args.json:
@@ -192,7 +192,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- hopf
 def cmd_hopf(args: argparse.Namespace) -> int:
-    from pipeline.hopf import hopf_point
+    from pipeline.analysis.hopf import hopf_point
 
     try:
         point = hopf_point(args.mu, c=args.c, kappa=args.kappa, beta=args.beta, gamma=args.gamma, model=args.model)
@@ -214,7 +214,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     report = run_benchmarks(quick=args.quick)
     print(json.dumps(report, indent=2) if args.json else format_report(report))
     if args.out:
-        from pipeline.store import write_atomic_bytes
+        from pipeline.study.store import write_atomic_bytes
 
         write_atomic_bytes(Path(args.out), (json.dumps(report, indent=2) + "\n").encode())
     return EXIT_OK

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from pipeline.model import MODELS, Parameters, derivative
+from pipeline.models.legacy import MODELS, Parameters, derivative
 
 DOP853_TOLERANCE = {"rtol": 1e-11, "atol": 1e-13}
 

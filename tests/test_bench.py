@@ -8,8 +8,8 @@ import math
 import numpy as np
 
 from pipeline.bench import format_report, plain_numpy_rk4, run_benchmarks
-from pipeline.integrate import Schedule, integrate
-from pipeline.model import Parameters, initial_state
+from pipeline.engines.numpy_engine import Schedule, integrate
+from pipeline.models.legacy import Parameters, initial_state
 
 
 def test_baseline_is_the_same_rk4():

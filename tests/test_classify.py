@@ -9,14 +9,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.classify import LABEL_MEANINGS, LABELS, Label, Thresholds, classify
-from pipeline.config import SolverConfig
-from pipeline.features import fit_envelope
-from pipeline.integrate import Schedule
-from pipeline.model import Parameters, initial_state
-from pipeline.observers import Envelope, TailMaximum, ZeroCrossings
-from pipeline.simulate import AMPLITUDE_TAIL, DECAY_HOLD_PERIODS, ENVELOPE_WINDOWS, run_batch
-from pipeline.timestep import longest_period
+from pipeline.classification.classify import LABEL_MEANINGS, LABELS, Label, Thresholds, classify
+from pipeline.study.config import SolverConfig
+from pipeline.classification.features import fit_envelope
+from pipeline.engines.numpy_engine import Schedule
+from pipeline.models.legacy import Parameters, initial_state
+from pipeline.engines.observers import Envelope, TailMaximum, ZeroCrossings
+from pipeline.study.simulate import AMPLITUDE_TAIL, DECAY_HOLD_PERIODS, ENVELOPE_WINDOWS, run_batch
+from pipeline.analysis.timestep import longest_period
 
 SOLVER = SolverConfig(model="cubic", t_end=400.0, t_max=1600.0, dt=None, escape_radius=2.5, engine="numpy")
 
@@ -37,7 +37,7 @@ def reference_label(model, lam, mu, t_end, dt, thresholds=DEFAULT_THRESHOLDS, ra
     leaves.terminal = True
     from scipy.integrate import solve_ivp
 
-    from pipeline.model import MODELS, derivative
+    from pipeline.models.legacy import MODELS, derivative
 
     sol = solve_ivp(
         lambda _t, y: derivative(MODELS[model], params, y.reshape(4, 1)).ravel(),

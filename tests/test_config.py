@@ -1,4 +1,4 @@
-"""Tests of pipeline.config: every bad-input class gives a one-line ConfigError naming
+"""Tests of pipeline.study.config: every bad-input class gives a one-line ConfigError naming
 the file, the key and what is allowed; valid input resolves as documented."""
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pipeline.classify import Thresholds
-from pipeline.config import (
+from pipeline.classification.classify import Thresholds
+from pipeline.study.config import (
     AXIS_NAMES,
     MAX_POINTS,
     ConfigError,

@@ -10,14 +10,14 @@ import pytest
 
 pytest.importorskip("numba")
 
-from pipeline.classify import Thresholds  # noqa: E402
-from pipeline.config import SolverConfig  # noqa: E402
-from pipeline.engine_numba import BLOCK, _next_boundary, _window, kernels_cached, numba_engine, warm_up  # noqa: E402
-from pipeline.engines import ObservationRequest, get_engine, numpy_engine  # noqa: E402
-from pipeline.integrate import Schedule  # noqa: E402
-from pipeline.model import Parameters, initial_state  # noqa: E402
-from pipeline.observers import Recorder  # noqa: E402
-from pipeline.simulate import FEATURE_COLUMNS, run_batch  # noqa: E402
+from pipeline.classification.classify import Thresholds  # noqa: E402
+from pipeline.study.config import SolverConfig  # noqa: E402
+from pipeline.engines.numba_engine import BLOCK, _next_boundary, _window, kernels_cached, numba_engine, warm_up  # noqa: E402
+from pipeline.engines.registry import ObservationRequest, get_engine, numpy_engine  # noqa: E402
+from pipeline.engines.numpy_engine import Schedule  # noqa: E402
+from pipeline.models.legacy import Parameters, initial_state  # noqa: E402
+from pipeline.engines.observers import Recorder  # noqa: E402
+from pipeline.study.simulate import FEATURE_COLUMNS, run_batch  # noqa: E402
 
 MODELS = ("cubic", "exact")
 REQUEST = ObservationRequest(n_windows=256, tail_fraction=0.1, settle_fraction=0.5, escape_radius=2.5)

@@ -1,6 +1,6 @@
-"""Tests of pipeline.features on synthetic envelopes with a known growth rate.
+"""Tests of pipeline.classification.features on synthetic envelopes with a known growth rate.
 
-The synthetic envelope is built here, independently of pipeline.observers: the
+The synthetic envelope is built here, independently of pipeline.engines.observers: the
 window maxima of |x(t)| sampled every 0.01 s, window k holding the samples at times in
 (k L, (k + 1) L] (and window 0 also t = 0), for x(t) = exp(sigma t) cos(w t + phi) or a
 two-mode beat exp(sigma t) (cos w1 t + b cos(w2 t + phi)). The fitted growth_rate
@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.features import GROUP_PERIODS, fit_envelope, group_sizes
+from pipeline.classification.features import GROUP_PERIODS, fit_envelope, group_sizes
 
 T_END = 2000.0
 N_WINDOWS = 256

@@ -6,8 +6,8 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from pipeline.config import config_from_dict
-from pipeline.grid import batch_inputs, chunk_ranges, grid_values
+from pipeline.study.config import config_from_dict
+from pipeline.study.grid import batch_inputs, chunk_ranges, grid_values
 
 
 def test_grid_is_the_cartesian_product_in_c_order():

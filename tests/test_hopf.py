@@ -1,9 +1,9 @@
-"""Tests of pipeline.hopf: the Hopf bifurcation of q = 0 at the damped flutter load.
+"""Tests of pipeline.analysis.hopf: the Hopf bifurcation of q = 0 at the damped flutter load.
 
 References independent of the code under test: model.md's closed forms for
 kappa = beta = 1 (lam_cr = 41/28 + mu^2 / (2 c) and the characteristic polynomial),
 finite differences of the model functions and of the spectral abscissa, eigenvalue
-perturbation theory, and direct simulation with ``pipeline.simulate.run_batch``.
+perturbation theory, and direct simulation with ``pipeline.study.simulate.run_batch``.
 """
 
 from __future__ import annotations
@@ -14,18 +14,18 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.classify import Thresholds
-from pipeline.config import SolverConfig
-from pipeline.hopf import (
+from pipeline.classification.classify import Thresholds
+from pipeline.study.config import SolverConfig
+from pipeline.analysis.hopf import (
     TAYLOR,
     HopfPoint,
     critical_eigenvectors,
     derivative_forms,
     hopf_point,
 )
-from pipeline.linear import jacobian, spectral_abscissa
-from pipeline.model import MODELS, Parameters, initial_state
-from pipeline.simulate import run_batch
+from pipeline.analysis.linear import jacobian, spectral_abscissa
+from pipeline.models.legacy import MODELS, Parameters, initial_state
+from pipeline.study.simulate import run_batch
 
 RNG_SEED = 20240611
 #: Points (mu, kappa, beta) for the analytic-vs-numeric comparison of l1.
@@ -53,7 +53,7 @@ def _random_complex(rng: np.random.Generator) -> np.ndarray:
 @pytest.mark.parametrize("model", sorted(MODELS))
 def test_taylor_table_matches_model_functions(model):
     """The hand-written derivatives at 0 agree with finite differences of the very
-    functions in pipeline.model.MODELS (orders 0..3)."""
+    functions in pipeline.models.legacy.MODELS (orders 0..3)."""
     terms, table = MODELS[model], TAYLOR[model]
     h = 1e-2
     x = h * np.arange(-3, 4, dtype=np.float64)
@@ -306,9 +306,9 @@ def test_sweep_labels_follow_the_supercritical_type():
     """l1 < 0 at mu = 0.5: no limit cycle below lam_cr whatever the initial angle
     (a subcritical Hopf point would show large cycles there for large q1(0)), and a
     limit cycle above it."""
-    from pipeline.config import config_from_dict
-    from pipeline.grid import batch_inputs, grid_values
-    from pipeline.simulate import run_batch
+    from pipeline.study.config import config_from_dict
+    from pipeline.study.grid import batch_inputs, grid_values
+    from pipeline.study.simulate import run_batch
 
     point = hopf_point(0.5)
     assert point.type == "supercritical" and point.l1 < 0

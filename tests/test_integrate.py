@@ -1,4 +1,4 @@
-"""Tests of pipeline.integrate (batched fixed-step RK4) against independent references:
+"""Tests of pipeline.engines.numpy_engine (batched fixed-step RK4) against independent references:
 
 * scipy's DOP853 at rtol 1e-11 / atol 1e-13 (4th-order convergence);
 * conservation of model.md's energies in the conservative case, and the closed-form
@@ -20,10 +20,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from pipeline.integrate import Schedule, _Stepper, integrate, rk_step, weight_groups
-from pipeline.model import MODELS, Parameters, accelerations, cubic_energy, derivative, exact_energy, initial_state
-from pipeline.observers import Envelope, Recorder, TailMaximum, ZeroCrossings
-from pipeline.tableau import RK4
+from pipeline.engines.numpy_engine import Schedule, _Stepper, integrate, rk_step, weight_groups
+from pipeline.models.legacy import MODELS, Parameters, accelerations, cubic_energy, derivative, exact_energy, initial_state
+from pipeline.engines.observers import Envelope, Recorder, TailMaximum, ZeroCrossings
+from pipeline.engines.tableau import RK4
 
 MODEL_NAMES = ("cubic", "exact")
 

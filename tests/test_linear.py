@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.linear import (
+from pipeline.analysis.linear import (
     eigenvalues,
     flutter_load,
     jacobian,
@@ -16,7 +16,7 @@ from pipeline.linear import (
     stability_margin,
     vanishing_damping_load,
 )
-from pipeline.model import Parameters
+from pipeline.models.legacy import Parameters
 
 UNDAMPED = 3.5 - np.sqrt(2.0)
 VANISHING = 41.0 / 28.0

@@ -1,4 +1,4 @@
-"""Tests of pipeline.model against shared/model.md.
+"""Tests of pipeline.models.legacy against shared/model.md.
 
 Every reference here is rebuilt from model.md's table (mass matrix, h, f, g, D, K, G)
 or from a conservation law, never from the module's own output:
@@ -7,7 +7,7 @@ or from a conservation law, never from the module's own output:
 * power balance: dE/dt = lam c f1(d) v1 - mu v^T D v along the flow;
 * the follower force acts on q1 only (f2 = 0);
 * cubic and exact models agree to O(amplitude^5);
-* the finite-difference Jacobian at q = 0 equals pipeline.linear.jacobian, whose
+* the finite-difference Jacobian at q = 0 equals pipeline.analysis.linear.jacobian, whose
   characteristic polynomial is model.md's quartic.
 """
 
@@ -18,8 +18,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pipeline.linear import jacobian
-from pipeline.model import (
+from pipeline.analysis.linear import jacobian
+from pipeline.models.legacy import (
     INITIAL_NAMES,
     MODELS,
     PAPER_INITIAL,

@@ -1,4 +1,4 @@
-"""Tests of pipeline.observers against references computed from a recorded trajectory
+"""Tests of pipeline.engines.observers against references computed from a recorded trajectory
 (Recorder, stride 1) or from linear theory (model.md):
 
 * Envelope window maxima = max of the recorded max(|q1|, |q2|) in each window, the
@@ -13,10 +13,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.integrate import Schedule, integrate
-from pipeline.linear import eigenvalues
-from pipeline.model import Parameters, initial_state
-from pipeline.observers import Envelope, Recorder, TailMaximum, ZeroCrossings
+from pipeline.engines.numpy_engine import Schedule, integrate
+from pipeline.analysis.linear import eigenvalues
+from pipeline.models.legacy import Parameters, initial_state
+from pipeline.engines.observers import Envelope, Recorder, TailMaximum, ZeroCrossings
 
 
 def reference_windows(n_steps: int, n_windows: int) -> np.ndarray:
@@ -166,7 +166,7 @@ def test_linear_eigenvalues_match_model_md_frequencies(lam: float) -> None:
 def test_zero_crossing_period_of_a_single_linear_mode_is_two_pi_over_omega() -> None:
     """Start 1e-6 rad along one real mode (eigenvector of M0^-1 S, S = c (K - lam B))
     at rest, mu = 0, below the flutter load: q1(t) = q1(0) cos(w t) to O(1e-12), so
-    the crossing period is 2 pi / w with w = |Im| of a pipeline.linear eigenvalue."""
+    the crossing period is 2 pi / w with w = |Im| of a pipeline.analysis.linear eigenvalue."""
     cases = []
     for lam in (0.0, 1.0):
         params = Parameters.batch(lam=lam, mu=0.0)

@@ -1,4 +1,4 @@
-"""Tests of pipeline.plots: the artist tree of each chart (not pixels) against the
+"""Tests of pipeline.report.plots: the artist tree of each chart (not pixels) against the
 closed forms of shared/model.md, and atomic figure saving."""
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ import pytest
 from matplotlib.figure import Figure
 from matplotlib.image import imread
 
-from pipeline import plots
-from pipeline.model import PAPER_INITIAL, PAPER_PARAMETERS
-from pipeline.store import COLUMNS, to_frame
+from pipeline.report import plots
+from pipeline.models.legacy import PAPER_INITIAL, PAPER_PARAMETERS
+from pipeline.study.store import COLUMNS, to_frame
 
 LAM_0 = 41.0 / 28.0  # vanishing-damping flutter load, kappa = beta = 1, gamma = 0
 UNDAMPED = 3.5 - math.sqrt(2.0)  # undamped flutter load
@@ -232,7 +232,7 @@ def lam_line(mu: float = 0.5):
 
 
 def test_bifurcation_chart_flutter_load_and_hopf_degrades(monkeypatch):
-    monkeypatch.setitem(sys.modules, "pipeline.hopf", None)  # import fails
+    monkeypatch.setitem(sys.modules, "pipeline.analysis.hopf", None)  # import fails
     fig = plots.bifurcation_chart(lam_line(0.5))
     (line,) = by_gid(fig, "flutter_load")
     np.testing.assert_allclose(line.get_xdata(), lam_cr(0.5), atol=1e-8)
@@ -258,7 +258,7 @@ def test_bifurcation_chart_hopf_curves(monkeypatch):
         seen.update(mu=mu, model=model)
         return Point()
 
-    monkeypatch.setitem(sys.modules, "pipeline.hopf", types.SimpleNamespace(hopf_point=hopf_point))
+    monkeypatch.setitem(sys.modules, "pipeline.analysis.hopf", types.SimpleNamespace(hopf_point=hopf_point))
     fig = plots.bifurcation_chart(lam_line(0.5))
     curves = by_gid(fig, "hopf_prediction")
     assert len(curves) == 2 and seen == {"mu": 0.5, "model": "cubic"}
@@ -274,12 +274,12 @@ def test_bifurcation_chart_hopf_curves(monkeypatch):
     def refuses(*args):
         raise ValueError("no Hopf point")
 
-    monkeypatch.setitem(sys.modules, "pipeline.hopf", types.SimpleNamespace(hopf_point=refuses))
+    monkeypatch.setitem(sys.modules, "pipeline.analysis.hopf", types.SimpleNamespace(hopf_point=refuses))
     assert not by_gid(plots.bifurcation_chart(lam_line(0.5)), "hopf_prediction")
 
 
 def test_bifurcation_chart_with_real_hopf_module():
-    hopf = pytest.importorskip("pipeline.hopf")
+    hopf = pytest.importorskip("pipeline.analysis.hopf")
     point = hopf.hopf_point(0.5, 1.0, 1.0, 1.0, 0.0, "cubic")
     curves = by_gid(plots.bifurcation_chart(lam_line(0.5)), "hopf_prediction")
     if point.type != "supercritical":

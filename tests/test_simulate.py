@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from conftest import dop853
 
-from pipeline.classify import Thresholds
-from pipeline.config import SolverConfig
-from pipeline.linear import flutter_load, spectral_abscissa
-from pipeline.model import Parameters, initial_state
-from pipeline.simulate import FEATURE_COLUMNS, record_trajectory, run_batch, step_sizes
-from pipeline.timestep import auto_step
+from pipeline.classification.classify import Thresholds
+from pipeline.study.config import SolverConfig
+from pipeline.analysis.linear import flutter_load, spectral_abscissa
+from pipeline.models.legacy import Parameters, initial_state
+from pipeline.study.simulate import FEATURE_COLUMNS, record_trajectory, run_batch, step_sizes
+from pipeline.analysis.timestep import auto_step
 
 SOLVER = SolverConfig(model="cubic", t_end=400.0, t_max=1600.0, dt=None, escape_radius=2.5, engine="numpy")
 
@@ -121,7 +121,7 @@ def test_stopping_decayed_runs_changes_no_label(monkeypatch):
     """Across the lam-mu plane (stable, cycles, flutter, undamped) the labels with
     decayed runs stopped early equal those of every run integrated to its end (the
     decay hold made endless); a good share of the stable runs does stop."""
-    import pipeline.simulate as simulate
+    import pipeline.study.simulate as simulate
 
     lam, mu = np.meshgrid(np.linspace(0.5, 5.0, 16), np.linspace(0.0, 2.5, 10))
     params = Parameters.batch(lam=lam.ravel(), mu=mu.ravel())

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from pipeline import __version__
-from pipeline.store import COLUMNS, SCHEMA_VERSION, read_metadata, read_results, to_frame, write_results
+from pipeline.study.store import COLUMNS, SCHEMA_VERSION, read_metadata, read_results, to_frame, write_results
 
 
 def _columns(n=5):

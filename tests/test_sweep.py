@@ -5,9 +5,9 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from pipeline.config import config_from_dict
-from pipeline.store import read_results
-from pipeline.sweep import cache_directory, run_sweep
+from pipeline.study.config import config_from_dict
+from pipeline.study.store import read_results
+from pipeline.study.sweep import cache_directory, run_sweep
 
 
 class Interrupt(Exception):

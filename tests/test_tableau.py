@@ -1,4 +1,4 @@
-"""Tests of pipeline.tableau: the classical RK4 tableau satisfies the consistency
+"""Tests of pipeline.engines.tableau: the classical RK4 tableau satisfies the consistency
 invariants and every Butcher order condition up to order 4 (and not all of order 5),
 and a malformed tableau is refused with ValueError.
 
@@ -13,9 +13,9 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from pipeline.integrate import rk_step
-from pipeline.model import Parameters, initial_state
-from pipeline.tableau import RK4, ButcherTableau
+from pipeline.engines.numpy_engine import rk_step
+from pipeline.models.legacy import Parameters, initial_state
+from pipeline.engines.tableau import RK4, ButcherTableau
 
 
 def _full_a(tableau: ButcherTableau) -> np.ndarray:

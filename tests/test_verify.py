@@ -11,8 +11,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.config import ConfigError
-from pipeline.verify import REFERENCE, damped_crossing, herrmann_jong, load_verify_config, undamped_onset
+from pipeline.study.config import ConfigError
+from pipeline.study.verify import REFERENCE, damped_crossing, herrmann_jong, load_verify_config, undamped_onset
 
 CONFIG = Path(__file__).parent.parent / "configs" / "herrmann_jong.yaml"
 

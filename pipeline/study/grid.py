@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.config import SweepConfig
-from pipeline.model import INITIAL_NAMES, PARAMETER_NAMES, Parameters
+from pipeline.study.config import SweepConfig
+from pipeline.models.legacy import INITIAL_NAMES, PARAMETER_NAMES, Parameters
 
 
 def grid_values(

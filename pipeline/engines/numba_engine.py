@@ -4,7 +4,7 @@
 the same raw observations: final state (4, N), escape time (s, NaN if none),
 envelope (n_windows, N, rad), tail amplitudes of q1 and q2 (rad), zero-crossing
 period (s) and count. It reproduces the numpy engine step by step: per-trajectory
-``dt`` and ``n_steps``; RK4 with the coefficients of ``pipeline.tableau.RK4``
+``dt`` and ``n_steps``; RK4 with the coefficients of ``pipeline.engines.tableau.RK4``
 (passed in as arrays, zero a_ij skipped); the numpy engine's operation order
 (``integrate._Stepper``, which evaluates ``model.accelerations`` with shared terms),
 with no fastmath, no fused multiply-adds and the same divisions; the same escape
@@ -48,11 +48,11 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from pipeline.engines import ObservationRequest
-from pipeline.integrate import ONE_THIRD, Schedule, weight_groups
-from pipeline.model import MODELS, PAPER_INITIAL, PARAMETER_NAMES, Parameters, initial_state
-from pipeline.observers import Recorder, _first_step_at
-from pipeline.tableau import RK4
+from pipeline.engines.registry import ObservationRequest
+from pipeline.engines.numpy_engine import ONE_THIRD, Schedule, weight_groups
+from pipeline.models.legacy import MODELS, PAPER_INITIAL, PARAMETER_NAMES, Parameters, initial_state
+from pipeline.engines.observers import Recorder, _first_step_at
+from pipeline.engines.tableau import RK4
 
 #: The CPU model to compile for on AVX-512 hosts (see the module docstring).
 TUNING_CPU = "x86-64-v3"
@@ -444,7 +444,7 @@ def _kernel_exact(
 
 
 KERNELS = {"cubic": _kernel_cubic, "exact": _kernel_exact}
-assert set(KERNELS) == set(MODELS), "every model of pipeline.model needs a compiled kernel"
+assert set(KERNELS) == set(MODELS), "every model of pipeline.models.legacy needs a compiled kernel"
 
 
 def numba_engine(

@@ -17,10 +17,10 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from pipeline.config import SweepConfig
-from pipeline.grid import batch_inputs, grid_values
-from pipeline.linear import linear_label, spectral_abscissa
-from pipeline.store import COLUMNS
+from pipeline.study.config import SweepConfig
+from pipeline.study.grid import batch_inputs, grid_values
+from pipeline.analysis.linear import linear_label, spectral_abscissa
+from pipeline.study.store import COLUMNS
 
 #: Columns that an inferred row takes from its grid point rather than from a corner.
 OWN_COLUMNS = ("point", "lam", "mu", "c", "kappa", "beta", "gamma", "q1_0", "q2_0", "v1_0", "v2_0")
@@ -104,6 +104,6 @@ def refined_frame(config: SweepConfig, runner) -> pd.DataFrame:
 
 
 def _chunk(prefix: str, points: np.ndarray):
-    from pipeline.sweep import Chunk
+    from pipeline.study.sweep import Chunk
 
     return Chunk(f"{prefix}-{int(points[0]):010d}-{int(points[-1]):010d}-{points.size}", points)

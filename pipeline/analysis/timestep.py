@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.linear import eigenvalues
-from pipeline.model import Parameters
+from pipeline.analysis.linear import eigenvalues
+from pipeline.models.legacy import Parameters
 
 #: Share of the growth tolerance that the integration error may use up.
 ERROR_SHARE = 0.05

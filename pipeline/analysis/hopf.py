@@ -14,13 +14,13 @@ Theory, 3rd ed., sec. 3.5, eq. 3.20):
                      + <p, B(qbar, (2 i w I - A)^-1 B(q, q))> ]
 
 where A, B, C are the first, second and third derivatives (Jacobian, bilinear and
-trilinear forms) of the vector field F(y) = ``pipeline.model.derivative`` at y = 0,
+trilinear forms) of the vector field F(y) = ``pipeline.models.legacy.derivative`` at y = 0,
 y = [q1, q2, v1, v2] in rad and rad/s. B and C are obtained two independent ways:
 
 * ``analytic``: the third-order Taylor expansion of F = [v; M(d)^-1 r(q, v)] worked
   out by hand (Leibniz rule on W = M^-1 and r, ``_analytic_forms``) from the Taylor
   coefficients at 0 of the four model functions (``TAYLOR``);
-* ``numeric``: sign-weighted central differences of ``pipeline.model.derivative``
+* ``numeric``: sign-weighted central differences of ``pipeline.models.legacy.derivative``
   itself along the state axes, Richardson-extrapolated (``_numeric_forms``).
 
 Both models are odd in y, so B = 0 identically (it is computed, not assumed); at
@@ -50,8 +50,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from pipeline.linear import eigenvalues, flutter_load, jacobian
-from pipeline.model import MODELS, PARAMETER_NAMES, Parameters, derivative
+from pipeline.analysis.linear import eigenvalues, flutter_load, jacobian
+from pipeline.models.legacy import MODELS, PARAMETER_NAMES, Parameters, derivative
 
 #: Base step of the finite-difference derivative forms: rad along q, FD_STEP sqrt(c)
 #: rad/s along v (the rates scale with the time scale); halved FD_LEVELS - 1 times and
@@ -79,7 +79,7 @@ Form = Callable[..., np.ndarray]
 @dataclass(frozen=True)
 class TaylorCoefficients:
     """Derivatives of order 0, 1, 2, 3 at 0 of the model functions of
-    ``pipeline.model.ModelTerms`` (coupling m12(d), gyroscopic s(d), follower f(d),
+    ``pipeline.models.legacy.ModelTerms`` (coupling m12(d), gyroscopic s(d), follower f(d),
     gravity g(x)), worked out by hand from their definitions."""
 
     coupling: tuple[float, float, float, float]
@@ -284,7 +284,7 @@ def _richardson(levels: list[np.ndarray]) -> np.ndarray:
 
 
 def _numeric_forms(model: str, params: Parameters) -> tuple[np.ndarray, Form, Form]:
-    """A, B, C of F at y = 0 by central differences of ``pipeline.model.derivative``.
+    """A, B, C of F at y = 0 by central differences of ``pipeline.models.legacy.derivative``.
 
     Along scaled state axes u_j = sigma_j e_j (sigma = 1 for q, sqrt(c) for v, so the
     steps respect the time scale) the tensors are, for step h,

@@ -11,15 +11,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.classify import Label, Thresholds, classify
-from pipeline.config import SolverConfig
-from pipeline.engines import RAW_FEATURES, ObservationRequest, get_engine
-from pipeline.features import GROUP_PERIODS, fit_envelope
-from pipeline.integrate import Schedule
-from pipeline.linear import eigenvalues, spectral_abscissa
-from pipeline.model import Parameters
-from pipeline.observers import Recorder, window_of
-from pipeline.timestep import auto_step, longest_period
+from pipeline.classification.classify import Label, Thresholds, classify
+from pipeline.study.config import SolverConfig
+from pipeline.engines.registry import RAW_FEATURES, ObservationRequest, get_engine
+from pipeline.classification.features import GROUP_PERIODS, fit_envelope
+from pipeline.engines.numpy_engine import Schedule
+from pipeline.analysis.linear import eigenvalues, spectral_abscissa
+from pipeline.models.legacy import Parameters
+from pipeline.engines.observers import Recorder, window_of
+from pipeline.analysis.timestep import auto_step, longest_period
 
 #: Windows of the recorded envelope per run.
 ENVELOPE_WINDOWS = 256

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.model import Parameters
+from pipeline.models.legacy import Parameters
 
 MASS_INVERSE = np.array([[1.0, -1.0], [-1.0, 3.0]]) / 2.0  # inverse of M0 = [[3, 1], [1, 1]]
 

@@ -26,12 +26,12 @@ import joblib
 import numpy as np
 
 from pipeline import __version__
-from pipeline.config import SweepConfig
-from pipeline.engines import resolve_engine
-from pipeline.grid import batch_inputs, chunk_ranges, grid_values
-from pipeline.linear import linear_label
-from pipeline.simulate import run_batch
-from pipeline.store import CHUNK_SUFFIX, COLUMNS, read_chunks, write_chunk, write_results
+from pipeline.study.config import SweepConfig
+from pipeline.engines.registry import resolve_engine
+from pipeline.study.grid import batch_inputs, chunk_ranges, grid_values
+from pipeline.analysis.linear import linear_label
+from pipeline.study.simulate import run_batch
+from pipeline.study.store import CHUNK_SUFFIX, COLUMNS, read_chunks, write_chunk, write_results
 
 if TYPE_CHECKING:  # not imported at run time: worker processes import this module
     import pandas as pd
@@ -84,34 +84,33 @@ def chunk_columns(config: SweepConfig, points: np.ndarray) -> dict[str, np.ndarr
     return columns
 
 
-#: The modules whose code determines a chunk's numbers (charts, CLI and the like don't).
-NUMERIC_MODULES: tuple[str, ...] = (
-    "model",
-    "tableau",
-    "integrate",
-    "observers",
+#: The packages and modules whose code determines a chunk's numbers (charts, CLI and
+#: the like don't): every source file below them enters the cache digest.
+NUMERIC_SOURCES: tuple[str, ...] = (
+    "models",
     "engines",
-    "engine_numba",
-    "features",
-    "classify",
-    "timestep",
-    "linear",
-    "simulate",
-    "grid",
-    "sweep",
-    "store",
+    "classification",
+    "analysis",
+    "study/simulate.py",
+    "study/grid.py",
+    "study/sweep.py",
+    "study/store.py",
 )
 
 
 @cache
 def code_digest() -> str:
-    """SHA-256 of the numeric modules' sources: a change there invalidates caches."""
+    """SHA-256 of the numeric sources: a change there invalidates caches."""
     digest = hashlib.sha256(__version__.encode())
-    package = Path(__file__).parent
-    for source in sorted(package / f"{name}.py" for name in NUMERIC_MODULES):
+    package = Path(__file__).resolve().parent.parent
+    sources: list[Path] = []
+    for name in NUMERIC_SOURCES:
+        path = package / name
+        sources += sorted(path.rglob("*.py")) if path.is_dir() else [path]
+    for source in sources:
         if not source.exists():
             continue
-        digest.update(source.name.encode())
+        digest.update(str(source.relative_to(package)).encode())
         digest.update(source.read_bytes())
     return digest.hexdigest()
 
@@ -211,7 +210,7 @@ class ChunkRunner:
         local = config.run.backend != "dask"
         in_process = config.run.backend in ("sequential", "threads") or (len(pending) == 1 and local)
         if resolve_engine(config.solver.engine) == "numba":
-            from pipeline.engine_numba import kernels_cached, warm_up
+            from pipeline.engines.numba_engine import kernels_cached, warm_up
 
             models = (config.solver.model,)
             # Compile (or load) the kernel here when this process runs it, or when it
@@ -249,11 +248,11 @@ def run_sweep(
     ``force`` drops the cached chunks first. ``progress``: a tqdm bar on stderr
     (default: only when stderr is a terminal). ``on_chunk(chunk)`` is called after
     every chunk is stored (tests use it to interrupt a sweep). With ``refine.levels``
-    > 0 the grid is refined adaptively (``pipeline.refine``).
+    > 0 the grid is refined adaptively (``pipeline.study.refine``).
     """
     from tqdm import tqdm
 
-    from pipeline.refine import refined_frame
+    from pipeline.study.refine import refined_frame
 
     began = time.perf_counter()
     directory = cache_directory(config)

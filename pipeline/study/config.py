@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from pipeline.classify import Thresholds
-from pipeline.model import INITIAL_NAMES, MODELS, PAPER_INITIAL, PAPER_PARAMETERS, PARAMETER_NAMES
+from pipeline.classification.classify import Thresholds
+from pipeline.models.legacy import INITIAL_NAMES, MODELS, PAPER_INITIAL, PAPER_PARAMETERS, PARAMETER_NAMES
 
 #: Every name that can be a grid axis or a fixed value: model parameters, then initial values.
 AXIS_NAMES: tuple[str, ...] = PARAMETER_NAMES + INITIAL_NAMES
@@ -164,7 +164,7 @@ class Axis:
 class SolverConfig:
     """Integration settings.
 
-    model          "cubic" (the paper's eq. 13) or "exact" (see pipeline.model.MODELS)
+    model          "cubic" (the paper's eq. 13) or "exact" (see pipeline.models.legacy.MODELS)
     engine         "auto", "numpy" or "numba"
     t_end          s, > 0: every run is integrated this long
     t_max          s, >= t_end: undecided runs are extended up to here
@@ -509,7 +509,7 @@ def _thresholds(given: Mapping[str, Any]) -> Thresholds:
         message = str(exc)
         name = next((f.name for f in fields(Thresholds) if f.name in message), None)
         rule = re.search(r"must (.+?), got", message)
-        allowed = f"a number that must {rule[1]}" if rule else "see pipeline.classify.Thresholds"
+        allowed = f"a number that must {rule[1]}" if rule else "see pipeline.classification.classify.Thresholds"
         raise _Problem(f"classifier.{name}" if name else "classifier", message, allowed) from None
 
 

@@ -3,7 +3,7 @@
 Two independent ways:
 
 * linear: lam_cr at mu = 0 (the Krein collision) and the limit of lam_cr(mu) along
-  a decreasing sequence of mu (``pipeline.linear.vanishing_damping_load``);
+  a decreasing sequence of mu (``pipeline.analysis.linear.vanishing_damping_load``);
 * simulation: a sweep over lam at mu = 0 and one at a small mu; each critical load is
   located between grid points from the measured envelope growth rates. Damped, the
   growth rate crosses zero linearly and its zero is interpolated. Undamped, it grows
@@ -23,10 +23,10 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from pipeline.config import ConfigError, SweepConfig, config_from_dict
-from pipeline.linear import flutter_load, vanishing_damping_load
-from pipeline.store import write_atomic_bytes
-from pipeline.sweep import run_sweep
+from pipeline.study.config import ConfigError, SweepConfig, config_from_dict
+from pipeline.analysis.linear import flutter_load, vanishing_damping_load
+from pipeline.study.store import write_atomic_bytes
+from pipeline.study.sweep import run_sweep
 
 REFERENCE = {
     "undamped": 3.5 - math.sqrt(2.0),

@@ -1,12 +1,12 @@
 """Charts of a results table: stability and amplitude maps, bifurcation and growth
 charts, the damping-distribution chart, and atomic figure saving.
 
-Every chart takes the results DataFrame (``pipeline.store.COLUMNS``) and returns a
+Every chart takes the results DataFrame (``pipeline.study.store.COLUMNS``) and returns a
 :class:`matplotlib.figure.Figure` built with the object-oriented API (no pyplot, so
 it is headless and keeps no global state); nothing is saved or shown except by
 :func:`save_figure`. The linear theory drawn over the simulated labels (flutter
 boundary, undamped and vanishing-damping loads) is computed finely from
-``pipeline.linear``, never read off the simulation grid, so the two are independent.
+``pipeline.analysis.linear``, never read off the simulation grid, so the two are independent.
 
 Artists a caller (or a test) may look for carry a ``gid``:
 
@@ -37,10 +37,10 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 from matplotlib.patheffects import Normal, Stroke
 
-from pipeline.classify import LABELS
-from pipeline.linear import flutter_load, vanishing_damping_load
-from pipeline.model import INITIAL_NAMES, PAPER_PARAMETERS, PARAMETER_NAMES
-from pipeline.store import atomic_path
+from pipeline.classification.classify import LABELS
+from pipeline.analysis.linear import flutter_load, vanishing_damping_load
+from pipeline.models.legacy import INITIAL_NAMES, PAPER_PARAMETERS, PARAMETER_NAMES
+from pipeline.study.store import atomic_path
 
 #: Names that can be chart axes (the grid axes of a sweep).
 AXIS_NAMES: tuple[str, ...] = PARAMETER_NAMES + INITIAL_NAMES
@@ -645,12 +645,12 @@ def _flutter_marks(ax, axis: str, fixed: dict[str, float], values: np.ndarray) -
 
 
 def _hopf_point_for(frame: pd.DataFrame, fixed: dict[str, float]):
-    """The Hopf point of the table's fixed parameters, or None when pipeline.hopf is
+    """The Hopf point of the table's fixed parameters, or None when pipeline.analysis.hopf is
     unavailable or declines (ValueError: no damping, no flutter load)."""
     if not fixed.get("mu", 0.0) > 0:
         return None
     try:
-        from pipeline.hopf import hopf_point
+        from pipeline.analysis.hopf import hopf_point
 
         models = _models(frame)
         return hopf_point(
@@ -662,7 +662,7 @@ def _hopf_point_for(frame: pd.DataFrame, fixed: dict[str, float]):
 
 def _hopf_curves(ax, sub: pd.DataFrame, fixed: dict[str, float]) -> None:
     """Hopf normal-form prediction amp ~ sqrt(lam - lam_cr) from lam_cr to the largest
-    plotted lam, skipped silently if pipeline.hopf is unavailable or declines
+    plotted lam, skipped silently if pipeline.analysis.hopf is unavailable or declines
     (ValueError), and where it predicts no stable cycle (NaN amplitudes)."""
     point = _hopf_point_for(sub, fixed)
     if point is None:
@@ -707,7 +707,7 @@ def _colours(labels: pd.Series) -> list[str]:
 def bifurcation_chart(frame: pd.DataFrame, axis: str = "lam", hopf: bool = True, log_y: bool = False) -> Figure:
     """amplitude_q1 and amplitude_q2 against one swept axis (rows at the first value of
     any other swept axis), points coloured by label, with the linear flutter load and,
-    if ``hopf`` and pipeline.hopf is available and mu > 0, the Hopf amplitude curves.
+    if ``hopf`` and pipeline.analysis.hopf is available and mu > 0, the Hopf amplitude curves.
     ``log_y``: a log amplitude axis (decayed runs then show how far they decayed);
     linear by default, the bifurcation diagram's usual form where the sqrt branch shows."""
     sub, fixed, notes = _line_view(frame, axis)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.integrate import Schedule
+from pipeline.engines.numpy_engine import Schedule
 
 
 def _amplitude(y: np.ndarray) -> np.ndarray:

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.config import config_from_dict
-from pipeline.grid import batch_inputs, grid_values
-from pipeline.simulate import record_trajectory, run_batch
-from pipeline.store import write_atomic_bytes
-from pipeline.trajectory import trajectory_figure, trajectory_frame
+from pipeline.study.config import config_from_dict
+from pipeline.study.grid import batch_inputs, grid_values
+from pipeline.study.simulate import record_trajectory, run_batch
+from pipeline.study.store import write_atomic_bytes
+from pipeline.report.trajectory import trajectory_figure, trajectory_frame
 
 #: The source name that errors about command-line values carry.
 COMMAND_LINE = "command line"

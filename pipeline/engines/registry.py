@@ -5,8 +5,8 @@ are computed from (``RAW_FEATURES`` plus the envelope); it is a function
 
     engine(model_name, params, y0, schedule, request, recorder=None) -> dict
 
-``numpy`` is the reference (``pipeline.integrate`` with ``pipeline.observers``);
-``numba`` (``pipeline.engine_numba``) fuses stepping and observing into one
+``numpy`` is the reference (``pipeline.engines.numpy_engine`` with ``pipeline.engines.observers``);
+``numba`` (``pipeline.engines.numba_engine``) fuses stepping and observing into one
 compiled loop. ``auto`` takes numba when it can be imported, numpy otherwise.
 """
 
@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.integrate import Schedule, integrate
-from pipeline.model import Parameters
-from pipeline.observers import Envelope, Recorder, TailMaximum, ZeroCrossings
+from pipeline.engines.numpy_engine import Schedule, integrate
+from pipeline.models.legacy import Parameters
+from pipeline.engines.observers import Envelope, Recorder, TailMaximum, ZeroCrossings
 
 #: Observations every engine returns besides ``envelope`` (W, N) and the final ``y``.
 RAW_FEATURES: tuple[str, ...] = ("amplitude_q1", "amplitude_q2", "period", "crossings", "escape_time", "decay_time")
@@ -56,7 +56,7 @@ def numpy_engine(
     request: ObservationRequest,
     recorder: Recorder | None = None,
 ) -> dict[str, np.ndarray]:
-    """The reference engine: numpy RK4 with the observers of ``pipeline.observers``."""
+    """The reference engine: numpy RK4 with the observers of ``pipeline.engines.observers``."""
     schedule = schedule.for_batch(y0.shape[1])
     envelope = Envelope(request.n_windows, request.decay_ratio, request.decay_windows)
     tail = TailMaximum(request.tail_fraction)
@@ -76,7 +76,7 @@ def numpy_engine(
 
 def _numba_engine() -> Engine | None:
     try:
-        from pipeline.engine_numba import numba_engine
+        from pipeline.engines.numba_engine import numba_engine
     except ImportError:
         return None
     return numba_engine

@@ -1,5 +1,5 @@
 """Write the charts of a results file (``python -m pipeline plot``): the file
-plumbing around ``pipeline.plots``, which only draws.
+plumbing around ``pipeline.report.plots``, which only draws.
 
 Beyond ``plots.charts_for``: a table with a third swept axis of a few values gets one
 set of charts per value (``<stem>-stability-mu0.5.png``); a table that sweeps beta
@@ -15,9 +15,9 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from pipeline.linear import flutter_load, vanishing_damping_load
-from pipeline.plots import add_hopf_cycle, charts_for, damping_distribution_chart, save_figure, swept_axes
-from pipeline.store import read_results
+from pipeline.analysis.linear import flutter_load, vanishing_damping_load
+from pipeline.report.plots import add_hopf_cycle, charts_for, damping_distribution_chart, save_figure, swept_axes
+from pipeline.study.store import read_results
 
 #: Folder (beside the results file) that receives the charts by default.
 FIGURES_FOLDER = "figures"

@@ -2,7 +2,7 @@
 
 Only the classical fourth-order Runge-Kutta method is used by the sweep kernel (the
 paper's method); the tableau is data so that the stepping arithmetic in
-``pipeline.integrate`` is written once, free of coefficients.
+``pipeline.engines.numpy_engine`` is written once, free of coefficients.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Every trajectory n has its own step ``dt[n]`` and step count ``n_steps[n]``
 (``Schedule``); all are advanced together by array operations, never by a Python
 loop over trajectories. After each step the new state is handed to observers that
-accumulate features as the run goes (``pipeline.observers``), so memory stays
+accumulate features as the run goes (``pipeline.engines.observers``), so memory stays
 O(N) whatever the number of steps.
 
 A trajectory that leaves the escape radius or becomes non-finite is frozen at its
@@ -21,8 +21,8 @@ from typing import Protocol
 
 import numpy as np
 
-from pipeline.model import MODELS, Parameters, accelerations
-from pipeline.tableau import RK4, ButcherTableau
+from pipeline.models.legacy import MODELS, Parameters, accelerations
+from pipeline.engines.tableau import RK4, ButcherTableau
 
 
 @dataclass(frozen=True)
@@ -156,7 +156,7 @@ class _Stepper:
     """The lean form of ``rk_step``: every buffer allocated once per batch, every
     ufunc writing into one, so the step loop allocates nothing.
 
-    It evaluates the same equations as ``pipeline.model.accelerations`` (the tests
+    It evaluates the same equations as ``pipeline.models.legacy.accelerations`` (the tests
     hold them equal to rounding), rearranged to share terms: with
     w = mu beta (v1 - v2) + c kappa d, r2 = s v1^2 + w and
     r1 = lam c f - s v2^2 - w - c q1 - mu v1; then a2 = (3 r2 - m12 r1) / det and

@@ -19,8 +19,8 @@ import pyarrow.parquet as pq
 import yaml
 
 from pipeline import __version__
-from pipeline.classify import LABELS
-from pipeline.model import INITIAL_NAMES, PARAMETER_NAMES
+from pipeline.classification.classify import LABELS
+from pipeline.models.legacy import INITIAL_NAMES, PARAMETER_NAMES
 
 if TYPE_CHECKING:  # pandas is imported by pyarrow when a frame is made, not here:
     import pandas as pd  # sweep workers only write Arrow chunks and never pay for it
