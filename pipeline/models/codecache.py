@@ -1,0 +1,92 @@
+"""The on-disk cache of generated model code.
+
+Generated modules are plain Python files named by a digest of everything they are
+made from (the model's statement, the derivation and printing code, sympy's
+version, the model's options), so a second run neither derives nor, with numba's
+own cache beside them, compiles again. The directory is ``$PIPELINE_CACHE_DIR``, or
+``$XDG_CACHE_HOME/pipeline/models`` (``~/.cache/pipeline/models``); when that cannot
+be written, a directory in the system's temporary folder. Files are written under
+a temporary name and renamed into place, so a reader never sees half a file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+import tempfile
+from collections.abc import Callable, Iterable
+from functools import cache
+from pathlib import Path
+from types import ModuleType
+
+
+def _writable(directory: Path) -> bool:
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        probe = directory / f".probe-{os.getpid()}"
+        probe.write_text("")
+        probe.unlink()
+        return True
+    except OSError:
+        return False
+
+
+@cache
+def cache_root() -> Path:
+    """The directory of generated model code (created on first use)."""
+    explicit = os.environ.get("PIPELINE_CACHE_DIR")
+    if explicit:
+        return Path(explicit).expanduser() / "models"
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    preferred = base / "pipeline" / "models"
+    if _writable(preferred):
+        return preferred
+    return Path(tempfile.gettempdir()) / f"pipeline-{os.getuid() if hasattr(os, 'getuid') else 'user'}" / "models"
+
+
+def digest(parts: Iterable[str | bytes]) -> str:
+    """A short SHA-256 digest of ``parts``."""
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(part if isinstance(part, bytes) else part.encode())
+        h.update(b"\0")
+    return h.hexdigest()[:16]
+
+
+def _load(path: Path, module_name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(module_name, path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot load generated module {path}")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[module_name] = module  # numba's cache and pickling look modules up by name
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[module_name]
+        raise
+    return module
+
+
+def generated_module(stem: str, source: Callable[[], str]) -> ModuleType:
+    """The module cached as ``stem``.py, made from ``source()`` when absent (or
+    unreadable: a corrupt cached file is regenerated, never trusted)."""
+    module_name = f"pipeline_generated_{stem}".replace("-", "_").replace(".", "_")
+    if module_name in sys.modules:
+        return sys.modules[module_name]
+    root = cache_root()
+    root.mkdir(parents=True, exist_ok=True)
+    path = root / f"{stem}.py"
+    if path.exists():
+        try:
+            return _load(path, module_name)
+        except Exception:  # a damaged cache file: fall through and write it again
+            pass
+    text = source()
+    compile(text, str(path), "exec")  # a printing bug fails here, not half-way into a run
+    handle, temporary = tempfile.mkstemp(dir=root, prefix=f".{stem}.", suffix=".tmp")
+    with os.fdopen(handle, "w") as stream:
+        stream.write(text)
+    os.replace(temporary, path)
+    return _load(path, module_name)

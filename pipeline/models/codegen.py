@@ -1,0 +1,299 @@
+"""Source code printed from the derived equations: numpy functions and numba lane code.
+
+Nothing here is hand-written physics: every function body is printed by sympy from
+``pipeline.models.derive``. Two printing steps make the code fast:
+
+* parameter-only products are hoisted into per-run constants (``constants``), so
+  that a kernel forms lam c, mu beta, ... once per run, not at every stage;
+* common subexpressions (``sympy.cse``) are computed once per evaluation.
+
+The mass matrix is solved numerically, never inverted symbolically: for N <= 2 by
+the closed-form 2x2 inverse (printed), for larger N by a batched dense solve
+(numpy) or an in-place LDL^T factorisation per lane (numba; M is symmetric
+positive definite for a valid state), O(N^3) per evaluation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import sympy
+from sympy.printing.numpy import NumPyPrinter
+from sympy.printing.pycode import PythonCodePrinter
+
+from pipeline.models.derive import Equations, Linearisation, TaylorPieces
+
+
+class _NumpyPrinter(NumPyPrinter):
+    """numpy code with small integer powers as products (x*x is faster than x**2)."""
+
+    def _print_Pow(self, expr, rational=False):
+        base, exp = expr.as_base_exp()
+        if exp.is_Integer and 2 <= int(exp) <= 4:
+            factor = self.parenthesize(base, 100)
+            return "*".join([factor] * int(exp))
+        return super()._print_Pow(expr, rational=rational)
+
+
+class _ScalarPrinter(PythonCodePrinter):
+    """Scalar code for numba: math functions, small integer powers as products."""
+
+    def _print_Pow(self, expr, rational=False):
+        base, exp = expr.as_base_exp()
+        if exp.is_Integer and 2 <= int(exp) <= 4:
+            factor = self.parenthesize(base, 100)
+            return "*".join([factor] * int(exp))
+        if exp.is_Integer and int(exp) == -1:
+            return f"1.0/{self.parenthesize(base, 100)}"
+        return super()._print_Pow(expr, rational=rational)
+
+    def _print_Rational(self, expr):
+        return f"{float(expr)!r}"
+
+
+def _printer(kind: str):
+    if kind == "numpy":
+        return _NumpyPrinter({"fully_qualified_modules": True, "allow_unknown_functions": False})
+    return _ScalarPrinter({"fully_qualified_modules": True, "allow_unknown_functions": False})
+
+
+def hoist_constants(
+    exprs: Sequence[sympy.Expr], parameters: Sequence[sympy.Symbol]
+) -> tuple[list[sympy.Expr], list[tuple[sympy.Symbol, sympy.Expr]]]:
+    """Replace every maximal parameter-only factor or sum in ``exprs`` by a constant
+    symbol k0, k1, ...; returns the rewritten expressions and (symbol, definition)."""
+    params = set(parameters)
+    table: dict[sympy.Expr, sympy.Symbol] = {}
+
+    def constant(e: sympy.Expr) -> sympy.Expr:
+        if e.is_Number:
+            return e
+        if e not in table:
+            table[e] = sympy.Symbol(f"k{len(table)}", real=True)
+        return table[e]
+
+    def only_parameters(e: sympy.Expr) -> bool:
+        return e.free_symbols <= params
+
+    def collected(e: sympy.Expr) -> sympy.Expr:
+        """A sum regrouped by its state-dependent factors: sum_m (coefficient_m) m."""
+        groups: dict[sympy.Expr, list[sympy.Expr]] = {}
+        for term in sympy.Add.make_args(e):
+            factors = sympy.Mul.make_args(term)
+            state = sympy.Mul(*[f for f in factors if not only_parameters(f)])
+            groups.setdefault(state, []).append(sympy.Mul(*[f for f in factors if only_parameters(f)]))
+        return sympy.Add(*[sympy.Add(*coefficients) * state for state, coefficients in groups.items()])
+
+    def visit(e: sympy.Expr) -> sympy.Expr:
+        if only_parameters(e):
+            return constant(e)
+        if isinstance(e, sympy.Add):
+            e = collected(e)
+        if isinstance(e, sympy.Add | sympy.Mul):
+            fixed = [a for a in e.args if only_parameters(a)]
+            varying = [visit(a) for a in e.args if not only_parameters(a)]
+            if len(fixed) > 1 or (fixed and not fixed[0].is_Number):
+                fixed = [constant(e.func(*fixed))]
+            return e.func(*fixed, *varying)
+        if e.args:
+            return e.func(*[visit(a) for a in e.args])
+        return e
+
+    rewritten = [visit(sympy.sympify(e)) for e in exprs]
+    return rewritten, [(symbol, definition) for definition, symbol in table.items()]
+
+
+def _cse_lines(exprs: Sequence[sympy.Expr], printer, prefix: str = "x") -> tuple[list[str], list[str]]:
+    """Assignments of the common subexpressions and the printed reduced expressions."""
+    symbols = sympy.numbered_symbols(prefix)
+    replacements, reduced = sympy.cse(list(exprs), symbols=symbols, optimizations="basic")
+    lines = [f"{symbol} = {printer.doprint(value)}" for symbol, value in replacements]
+    return lines, [printer.doprint(e) for e in reduced]
+
+
+def _unpack(names: Sequence[str], source: str) -> str:
+    if not names:
+        return ""
+    return f"{', '.join(names)}, = {source}"
+
+
+def _indent(lines: Sequence[str], depth: int = 1) -> str:
+    pad = "    " * depth
+    return "\n".join(pad + line for line in lines if line)
+
+
+class KernelExpressions:
+    """The accelerations' ingredients after hoisting: per-run constants k_i (from the
+    parameters), the mass matrix (upper triangle) and forcing in the state and k."""
+
+    def __init__(self, eq: Equations):
+        lagrangian = eq.lagrangian
+        self.n = lagrangian.n_dof
+        self.state = [str(s) for s in eq.state]
+        self.parameters = list(lagrangian.parameters)
+        n = self.n
+        upper = [eq.mass[i, j] for i in range(n) for j in range(i, n)]
+        exprs, self.constants = hoist_constants(upper + list(eq.forcing), list(lagrangian.parameters.values()))
+        self.mass = exprs[: len(upper)]
+        self.forcing = exprs[len(upper) :]
+        self.constant_names = [str(symbol) for symbol, _ in self.constants]
+
+    def mass_index(self, i: int, j: int) -> int:
+        i, j = min(i, j), max(i, j)
+        return i * self.n - i * (i - 1) // 2 + (j - i)
+
+
+_HEADER = [
+    '"""Generated from the model\'s Lagrangian by pipeline.models.codegen: do not edit."""',
+    "import math",
+    "import numpy",
+    "from pipeline.models.runtime import full, matrices, solve_batch",
+    "",
+]
+
+
+def numpy_kernel_module(eq: Equations) -> str:
+    """Source of the numpy kernel of one model variant: ``constants(p)`` (the per-run
+    constants from the parameters, in PARAMETERS order), ``accelerations(y, k)`` (the
+    N rows of q'' for the state rows y = q1..qN, v1..vN) and ``energy(y, p)``."""
+    printer = _printer("numpy")
+    ke = KernelExpressions(eq)
+    n = ke.n
+    params = ke.parameters
+    out = [*_HEADER, f"N_DOF = {n}", f"PARAMETERS = {tuple(params)!r}", f"CONSTANTS = {tuple(ke.constant_names)!r}", ""]
+    lines, values = _cse_lines([definition for _, definition in ke.constants], printer, "c")
+    out.append("def constants(p):")
+    out.append("    " + (_unpack(params, "p") or "pass"))
+    out.append(_indent(lines))
+    out.append(f"    return ({', '.join(values)}{',' if len(values) == 1 else ''})")
+    out.append("")
+    lines, values = _cse_lines(ke.mass + ke.forcing, printer)
+    mass, forcing = values[: len(ke.mass)], values[len(ke.mass) :]
+    out.append("def accelerations(y, k):")
+    out.append("    " + _unpack(ke.state, "y"))
+    if ke.constant_names:
+        out.append("    " + _unpack(ke.constant_names, "k"))
+    out.append("    size = y[0].shape")
+    out.append(_indent(lines))
+    out.append(f"    f = [full(value, size) for value in ({', '.join(forcing)},)]")
+    if n == 1:
+        out.append(f"    return [f[0] / full({mass[0]}, size)]")
+    elif n == 2:
+        out.append(f"    m00, m01, m11 = {mass[0]}, {mass[1]}, {mass[2]}")
+        out.append("    a1 = full((m00 * f[1] - m01 * f[0]) / (m00 * m11 - m01 * m01), size)")
+        out.append("    return [full((f[0] - m01 * a1) / m00, size), a1]")
+    else:
+        out.append(f"    upper = [{', '.join(mass)}]")
+        out.append(f"    return solve_batch(upper, f, {n}, size)")
+    out.append("")
+    lines, values = _cse_lines([eq.energy], printer)
+    out.append("def energy(y, p):")
+    out.append("    " + _unpack(ke.state, "y"))
+    out.append("    " + _unpack(params, "p"))
+    out.append(_indent(lines))
+    out.append(f"    return full({values[0]}, y[0].shape)")
+    return "\n".join(out) + "\n"
+
+
+def linear_module(lin: Linearisation, parameters: Sequence[str]) -> str:
+    """Source of ``linear(p, size)``: (M0, C, S, K) as (size, N, N) arrays for the
+    parameter arrays p: mass, damping, stiffness with its circulatory part, and the
+    symmetric stiffness alone."""
+    printer = _printer("numpy")
+    n = lin.mass.shape[0]
+    blocks = [lin.mass, lin.damping, lin.total_stiffness, lin.stiffness]
+    flat = [m[i, j] for m in blocks for i in range(n) for j in range(n)]
+    lines, values = _cse_lines(flat, printer)
+    out = [*_HEADER, f"N_DOF = {n}", f"PARAMETERS = {tuple(parameters)!r}", ""]
+    out.append("def linear(p, size):")
+    out.append("    " + _unpack(parameters, "p"))
+    out.append(_indent(lines))
+    out.append(f"    return matrices([{', '.join(values)}], {n}, size)")
+    return "\n".join(out) + "\n"
+
+
+def taylor_module(eq: Equations, pieces: TaylorPieces) -> str:
+    """Source of ``taylor(y, p)`` (see ``_taylor_functions``)."""
+    printer = _printer("scalar")
+    return "\n".join([*_HEADER, *_taylor_functions(eq, pieces, printer)]) + "\n"
+
+
+def _taylor_functions(eq: Equations, pieces: TaylorPieces, printer) -> list[str]:
+    """taylor(y, p): the Taylor pieces of M (orders 1, 2) and F (orders 1, 2, 3) at
+    one state y (complex allowed) and one parameter point p (floats)."""
+    n = eq.lagrangian.n_dof
+    state = [str(s) for s in eq.state]
+    params = list(eq.lagrangian.parameters)
+    flat = [pieces.mass[k][i, j] for k in (1, 2) for i in range(n) for j in range(n)]
+    flat += [pieces.forcing[k][i] for k in (1, 2, 3) for i in range(n)]
+    lines, values = _cse_lines(flat, printer)
+    return [
+        "def taylor(y, p):",
+        '    """([M1, M2], [F1, F2, F3]) at the state y: nested lists (N x N, N)."""',
+        "    " + _unpack(state, "y"),
+        "    " + _unpack(params, "p"),
+        _indent(lines),
+        f"    values = [{', '.join(values)}]",
+        f"    n = {n}",
+        "    mass = [[values[k * n * n + i * n:k * n * n + (i + 1) * n] for i in range(n)] for k in range(2)]",
+        "    base = 2 * n * n",
+        "    force = [values[base + k * n:base + (k + 1) * n] for k in range(3)]",
+        "    return mass, force",
+        "",
+    ]
+
+
+def numba_rate(eq: Equations) -> tuple[str, str, int]:
+    """Numba source of the per-lane rate and constants functions for the fused kernel:
+
+    ``lane_constants(p, w, lane, row)``: the per-run constants into w[row + i, lane];
+    ``rate(w, lane, src, dst, konst, scratch)``: q'' of the state in rows src.. of
+    lane ``lane`` into rows dst.. (N of them), with the constants in rows konst..
+
+    Returns (source, the constants' names joined, their count).
+    """
+    printer = _printer("scalar")
+    ke = KernelExpressions(eq)
+    n = ke.n
+    out: list[str] = []
+    lines, values = _cse_lines([definition for _, definition in ke.constants], printer, "c")
+    out.append("@numba.njit(inline='always')")
+    out.append("def lane_constants(p, w, lane, row):")
+    for index, name in enumerate(ke.parameters):
+        out.append(f"    {name} = p[{index}]")
+    out.append(_indent(lines))
+    for index, value in enumerate(values):
+        out.append(f"    w[row + {index}, lane] = {value}")
+    out.append("    return None")
+    out.append("")
+    lines, values = _cse_lines(ke.mass + ke.forcing, printer)
+    mass, forcing = values[: len(ke.mass)], values[len(ke.mass) :]
+    out.append("@numba.njit(inline='always')")
+    out.append("def rate(w, lane, src, dst, konst, scratch):")
+    for index, name in enumerate(ke.state):
+        out.append(f"    {name} = w[src + {index}, lane]")
+    for index, name in enumerate(ke.constant_names):
+        out.append(f"    {name} = w[konst + {index}, lane]")
+    out.append(_indent(lines))
+    for i, value in enumerate(forcing):
+        out.append(f"    f{i} = {value}")
+    if n == 1:
+        out.append(f"    w[dst, lane] = f0 / ({mass[0]})")
+    elif n == 2:
+        out.append(f"    m00 = {mass[0]}")
+        out.append(f"    m01 = {mass[1]}")
+        out.append(f"    m11 = {mass[2]}")
+        out.append("    a1 = (m00 * f1 - m01 * f0) / (m00 * m11 - m01 * m01)")
+        out.append("    w[dst + 1, lane] = a1")
+        out.append("    w[dst, lane] = (f0 - m01 * a1) / m00")
+    else:
+        for i in range(n):
+            for j in range(i, n):
+                out.append(f"    scratch[{i}, {j}] = {mass[ke.mass_index(i, j)]}")
+            out.append(f"    scratch[{i}, {n}] = f{i}")
+        out.append(f"    ldl_solve(scratch, {n})")
+        out.append(f"    for i in range({n}):")
+        out.append(f"        w[dst + i, lane] = scratch[i, {n}]")
+    out.append("    return None")
+    out.append("")
+    return "\n".join(out), ", ".join(ke.constant_names), len(ke.constant_names)

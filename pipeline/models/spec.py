@@ -1,0 +1,109 @@
+"""What a model is: its parameters and its Lagrangian, stated once, as data.
+
+A model declares its generalised coordinates, its parameters (names, units,
+defaults, allowed ranges) and four things, everything divided by a reference
+inertia (m L^2 for the two-bar column, m l^2 for the chain) so that time is in
+seconds and the parameters carry their units:
+
+    T(q, q')   kinetic energy
+    V(q)       potential energy (springs, gravity)
+    R(q, q')   Rayleigh dissipation function (viscous joints, air damping)
+    Q(q)       non-conservative generalised forces (the follower thrust's virtual work)
+
+Everything else (mass matrix, forcing, the cubic truncation, the linearisation, the
+Hopf derivatives, the kernels) is derived from these by ``pipeline.models.derive``
+and ``pipeline.models.codegen``; nothing downstream re-states the physics.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import sympy
+
+#: The name of the follower-load parameter in every model (the flutter load is sought in it).
+LOAD = "lam"
+#: The variants every model offers: its exact Lagrangian, and the third-order Taylor
+#: truncation of its equations of motion about q = 0 (the paper's eq. 13 for the
+#: two-bar column), which is itself Lagrangian with T and V truncated at fourth order.
+VARIANTS: tuple[str, ...] = ("cubic", "exact")
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One model parameter: ``name`` (as in configs and tables), a plot ``symbol``
+    (matplotlib mathtext), ``unit`` ("" when dimensionless), ``default``, a one-line
+    ``description`` and the allowed range: ``lower`` (None: any finite number),
+    inclusive or not."""
+
+    name: str
+    symbol: str
+    unit: str
+    default: float
+    description: str
+    lower: float | None = None
+    lower_inclusive: bool = True
+    #: A damping coefficient: "vanishing damping" scales all of a model's damping
+    #: parameters to zero together, in the direction (ratios) the caller gives.
+    damping: bool = False
+
+    def allowed(self) -> str:
+        """The allowed values in words, for error messages."""
+        if self.lower is None:
+            return "any finite number"
+        relation = ">=" if self.lower_inclusive else ">"
+        return f"a finite number {relation} {self.lower:g}"
+
+    def admits(self, value: float) -> bool:
+        """Whether ``value`` lies in the allowed range."""
+        if not math.isfinite(value):
+            return False
+        if self.lower is None:
+            return True
+        return value >= self.lower if self.lower_inclusive else value > self.lower
+
+
+@dataclass(frozen=True)
+class Lagrangian:
+    """The symbolic statement of a model: coordinates q_i (rad) and velocities v_i =
+    q_i' (rad/s) as sympy symbols, the parameter symbols by name, and the energies.
+
+    ``forces`` holds one generalised force per coordinate. All expressions may use
+    only these symbols.
+    """
+
+    coordinates: tuple[sympy.Symbol, ...]
+    velocities: tuple[sympy.Symbol, ...]
+    parameters: dict[str, sympy.Symbol]
+    kinetic: sympy.Expr
+    potential: sympy.Expr
+    dissipation: sympy.Expr
+    forces: tuple[sympy.Expr, ...]
+
+    def __post_init__(self) -> None:
+        n = len(self.coordinates)
+        if n < 1 or len(self.velocities) != n or len(self.forces) != n:
+            raise ValueError("a Lagrangian needs as many velocities and generalised forces as coordinates")
+        known = set(self.coordinates) | set(self.velocities) | set(self.parameters.values())
+        for label, expr in (("kinetic", self.kinetic), ("potential", self.potential),
+                            ("dissipation", self.dissipation), *(("force", f) for f in self.forces)):  # fmt: skip
+            stray = sympy.sympify(expr).free_symbols - known
+            if stray:
+                raise ValueError(f"the {label} expression uses undeclared symbols {sorted(map(str, stray))}")
+
+    @property
+    def n_dof(self) -> int:
+        return len(self.coordinates)
+
+
+def coordinate_symbols(n: int) -> tuple[tuple[sympy.Symbol, ...], tuple[sympy.Symbol, ...]]:
+    """The angles q1..qn and rates v1..vn as real sympy symbols."""
+    q = sympy.symbols(f"q1:{n + 1}", real=True)
+    v = sympy.symbols(f"v1:{n + 1}", real=True)
+    return tuple(q), tuple(v)
+
+
+def parameter_symbols(specs: tuple[ParameterSpec, ...]) -> dict[str, sympy.Symbol]:
+    """A real sympy symbol per parameter, by name."""
+    return {spec.name: sympy.Symbol(spec.name, real=True) for spec in specs}
