@@ -21,8 +21,6 @@ the Pfluger column) and J = 2 N^3 tip_inertia (tip_inertia = J / (rho A L^3)).
 
 from __future__ import annotations
 
-import sympy
-
 from pipeline.models.spec import Lagrangian, ParameterSpec, coordinate_symbols, parameter_symbols
 
 NAME = "chain"
@@ -55,6 +53,8 @@ def initial(n_links: int) -> dict[str, float]:
 
 def lagrangian(n_links: int) -> Lagrangian:
     """The energies of the chain of ``n_links`` links."""
+    import sympy
+
     low, high = N_LINKS_RANGE
     if not low <= n_links <= high:
         raise ValueError(f"the chain model takes {low} <= n_links <= {high}, got {n_links}")

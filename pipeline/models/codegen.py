@@ -5,6 +5,10 @@ Nothing here is hand-written physics: every function body is printed by sympy fr
 
 * parameter-only products are hoisted into per-run constants (``constants``), so
   that a kernel forms lam c, mu beta, ... once per run, not at every stage;
+* the expressions are printed from the derivation's compact forms (the linear
+  trigonometric arguments u_j = q1 - q2, ... as units, ``derive``), and each
+  polynomial in the state is factored greedily, Horner-like, on its most common
+  state factor (``factor_state``: u (k0 + k1 u^2 - v2^2) + q1 (k2 + k3 q1^2) + ...);
 * common subexpressions (``sympy.cse``) are computed once per evaluation.
 
 The mass matrix is solved numerically, never inverted symbolically: for N <= 2 by
@@ -103,12 +107,85 @@ def hoist_constants(
     return rewritten, [(symbol, definition) for definition, symbol in table.items()]
 
 
+def factor_state(expr: sympy.Expr, constants: set) -> sympy.Expr:
+    """``expr`` (a sum of products of constants and state factors) factored greedily:
+    the state factor (a symbol, or a function call) that occurs in most terms is taken
+    out of them, to its smallest power there, recursively (multivariate Horner). Sums
+    inside factors are factored too."""
+
+    def fixed(e: sympy.Expr) -> bool:
+        return e.is_Number or e.free_symbols <= constants
+
+    def split(term: sympy.Expr) -> tuple[sympy.Expr, dict]:
+        coefficient, powers = [], {}
+        for factor in sympy.Mul.make_args(term):
+            if fixed(factor):
+                coefficient.append(factor)
+                continue
+            base, exponent = factor.as_base_exp()
+            if not (exponent.is_Integer and exponent > 0):
+                base, exponent = factor, sympy.Integer(1)
+            base = inner(base)
+            powers[base] = powers.get(base, 0) + int(exponent)
+        return sympy.Mul(*coefficient), powers
+
+    def inner(e: sympy.Expr) -> sympy.Expr:
+        if isinstance(e, sympy.Add):
+            return build([split(t) for t in e.args])
+        if e.args and not e.is_Atom and not isinstance(e, sympy.Mul | sympy.Pow):
+            return e.func(*[inner(a) for a in e.args])
+        return e
+
+    def build(terms: list[tuple[sympy.Expr, dict]]) -> sympy.Expr:
+        counts: dict[sympy.Expr, int] = {}
+        for _, powers in terms:
+            for atom in powers:
+                counts[atom] = counts.get(atom, 0) + 1
+        if not counts or max(counts.values()) < 2:
+            return sympy.Add(*[c * sympy.Mul(*[a**k for a, k in p.items()]) for c, p in terms])
+        most = max(counts.values())
+        # Ties go to the first in sympy's canonical order (deterministic output).
+        best = min((a for a, count in counts.items() if count == most), key=sympy.default_sort_key)
+        power = min(p[best] for _, p in terms if best in p)
+        taken, rest = [], []
+        for c, p in terms:
+            if best in p:
+                reduced = dict(p)
+                reduced[best] -= power
+                if not reduced[best]:
+                    del reduced[best]
+                taken.append((c, reduced))
+            else:
+                rest.append((c, p))
+        factored = sympy.Mul(best**power, build(taken), evaluate=False)
+        return sympy.Add(factored, build(rest)) if rest else factored
+
+    expanded = sympy.expand(expr)
+    return inner(expanded) if isinstance(expanded, sympy.Add) else expr
+
+
 def _cse_lines(exprs: Sequence[sympy.Expr], printer, prefix: str = "x") -> tuple[list[str], list[str]]:
     """Assignments of the common subexpressions and the printed reduced expressions."""
     symbols = sympy.numbered_symbols(prefix)
     replacements, reduced = sympy.cse(list(exprs), symbols=symbols, optimizations="basic")
     lines = [f"{symbol} = {printer.doprint(value)}" for symbol, value in replacements]
     return lines, [printer.doprint(e) for e in reduced]
+
+
+def rate_program(ke: KernelExpressions) -> tuple[list[tuple[sympy.Symbol, sympy.Expr]], list[sympy.Expr]]:
+    """The assignments (the units u_j, then the common subexpressions of the mass
+    matrix and forcing) and the reduced mass (upper triangle) + forcing expressions."""
+    replacements, reduced = sympy.cse(ke.mass + ke.forcing, symbols=sympy.numbered_symbols("x"),
+                                      optimizations="basic")  # fmt: skip
+    return list(ke.units) + list(replacements), list(reduced)
+
+
+def _rate_lines(ke: KernelExpressions, printer) -> tuple[list[str], list[str], list[str]]:
+    """Printed assignments, mass entries (upper triangle) and forcing of the rate."""
+    replacements, reduced = rate_program(ke)
+    lines = [f"{symbol} = {printer.doprint(value)}" for symbol, value in replacements]
+    values = [printer.doprint(e) for e in reduced]
+    return lines, values[: len(ke.mass)], values[len(ke.mass) :]
 
 
 def _unpack(names: Sequence[str], source: str) -> str:
@@ -132,11 +209,23 @@ class KernelExpressions:
         self.state = [str(s) for s in eq.state]
         self.parameters = list(lagrangian.parameters)
         n = self.n
-        upper = [eq.mass[i, j] for i in range(n) for j in range(i, n)]
-        exprs, self.constants = hoist_constants(upper + list(eq.forcing), list(lagrangian.parameters.values()))
+        mass = eq.mass if eq.compact_mass is None else eq.compact_mass
+        forcing = eq.forcing if eq.compact_forcing is None else eq.compact_forcing
+        upper = [mass[i, j] for i in range(n) for j in range(i, n)]
+        forms = [form for _, form in eq.arguments]
+        exprs, self.constants = hoist_constants(forms + upper + list(forcing), list(lagrangian.parameters.values()))
+        konst = {symbol for symbol, _ in self.constants}
+        #: (u_j, its definition in the state and the constants), computed first.
+        self.units = [(symbol, expr) for (symbol, _), expr in zip(eq.arguments, exprs, strict=False)]
+        exprs = [factor_state(e, konst) for e in exprs[len(forms) :]]
         self.mass = exprs[: len(upper)]
         self.forcing = exprs[len(upper) :]
         self.constant_names = [str(symbol) for symbol, _ in self.constants]
+
+    def program(self) -> tuple[list[tuple[sympy.Symbol, sympy.Expr]], list[sympy.Expr]]:
+        """The rate as assignments (the u_j, then the common subexpressions) and the
+        reduced mass (upper triangle) and forcing expressions after them."""
+        return rate_program(self)
 
     def mass_index(self, i: int, j: int) -> int:
         i, j = min(i, j), max(i, j)
@@ -167,8 +256,7 @@ def numpy_kernel_module(eq: Equations) -> str:
     out.append(_indent(lines))
     out.append(f"    return ({', '.join(values)}{',' if len(values) == 1 else ''})")
     out.append("")
-    lines, values = _cse_lines(ke.mass + ke.forcing, printer)
-    mass, forcing = values[: len(ke.mass)], values[len(ke.mass) :]
+    lines, mass, forcing = _rate_lines(ke, printer)
     out.append("def accelerations(y, k):")
     out.append("    " + _unpack(ke.state, "y"))
     if ke.constant_names:
@@ -180,8 +268,8 @@ def numpy_kernel_module(eq: Equations) -> str:
         out.append(f"    return [f[0] / full({mass[0]}, size)]")
     elif n == 2:
         out.append(f"    m00, m01, m11 = {mass[0]}, {mass[1]}, {mass[2]}")
-        out.append("    a1 = full((m00 * f[1] - m01 * f[0]) / (m00 * m11 - m01 * m01), size)")
-        out.append("    return [full((f[0] - m01 * a1) / m00, size), a1]")
+        out.append("    r = 1.0 / (m00 * m11 - m01 * m01)")
+        out.append("    return [full((m11 * f[0] - m01 * f[1]) * r, size), full((m00 * f[1] - m01 * f[0]) * r, size)]")
     else:
         out.append(f"    upper = [{', '.join(mass)}]")
         out.append(f"    return solve_batch(upper, f, {n}, size)")
@@ -266,8 +354,7 @@ def numba_rate(eq: Equations) -> tuple[str, str, int]:
         out.append(f"    w[row + {index}, lane] = {value}")
     out.append("    return None")
     out.append("")
-    lines, values = _cse_lines(ke.mass + ke.forcing, printer)
-    mass, forcing = values[: len(ke.mass)], values[len(ke.mass) :]
+    lines, mass, forcing = _rate_lines(ke, printer)
     out.append("@numba.njit(inline='always')")
     out.append("def rate(w, lane, src, dst, konst, scratch):")
     for index, name in enumerate(ke.state):
@@ -283,9 +370,9 @@ def numba_rate(eq: Equations) -> tuple[str, str, int]:
         out.append(f"    m00 = {mass[0]}")
         out.append(f"    m01 = {mass[1]}")
         out.append(f"    m11 = {mass[2]}")
-        out.append("    a1 = (m00 * f1 - m01 * f0) / (m00 * m11 - m01 * m01)")
-        out.append("    w[dst + 1, lane] = a1")
-        out.append("    w[dst, lane] = (f0 - m01 * a1) / m00")
+        out.append("    r = 1.0 / (m00 * m11 - m01 * m01)")
+        out.append("    w[dst, lane] = (m11 * f0 - m01 * f1) * r")
+        out.append("    w[dst + 1, lane] = (m00 * f1 - m01 * f0) * r")
     else:
         for i in range(n):
             for j in range(i, n):

@@ -21,10 +21,24 @@ Also derived: the linearisation at q = 0 (M0 q'' + C q' + S q = 0, with S split
 into its symmetric stiffness d^2 V/dq^2 and the circulatory rest), and the
 homogeneous Taylor pieces of M (orders 1, 2) and F (orders 1, 2, 3) that the Hopf
 analysis needs. Nothing here touches arrays.
+
+Compact forms (what the kernels are printed from, ``Equations.compact_mass`` and
+``compact_forcing``): every sin/cos argument that is a linear combination of the
+coordinates (q1 - q2, (1 - alpha) q, ...) is kept as one symbol u_j (its definition
+in ``Equations.arguments``) through the derivation and the truncation: derivatives
+in q_k by the chain rule (d/dq_k = partial/partial q_k + sum_j du_j/dq_k
+partial/partial u_j), and the cubic variant expands sin u, cos u in u, not in q,
+so that its polynomials stay in powers of u (d - d^3/6, not nine monomials in q1,
+q2). Products of sines and cosines of coordinates are first turned into sums
+(cos a cos b + sin a sin b = cos(a - b): the chain's mass matrix) for the cubic
+variant, and sin^2 + cos^2 = 1 is used for both, whenever the expression does not
+grow. ``mass`` and ``forcing`` are the compact forms with the u_j substituted back
+(not expanded).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -57,7 +71,7 @@ def _trig_taylor(expr: sympy.Expr, order: int) -> sympy.Expr:
 def homogeneous_parts(expr: sympy.Expr, variables: Sequence[sympy.Symbol], order: int) -> list[sympy.Expr]:
     """The homogeneous parts of degree 0..order of ``expr`` in ``variables`` (its
     Taylor expansion about 0, grouped by total degree)."""
-    scaled = sympy.sympify(expr).subs({x: _EPS * x for x in variables}, simultaneous=True)
+    scaled = sympy.sympify(expr).xreplace({x: _EPS * x for x in variables})  # simultaneous
     polynomial = sympy.expand(_trig_taylor(scaled, order))
     if polynomial.has(sympy.Function) and any(f.has(_EPS) for f in polynomial.atoms(sympy.Function)):
         # Some other function of the state (not sin/cos of a small argument): fall back
@@ -78,6 +92,142 @@ def truncate(expr: sympy.Expr, variables: Sequence[sympy.Symbol], order: int) ->
     return sympy.Add(*homogeneous_parts(expr, variables, order))
 
 
+def _is_linear_form(arg: sympy.Expr, coordinates: Sequence[sympy.Symbol]) -> bool:
+    """Whether ``arg`` is a homogeneous linear combination of the coordinates (its
+    coefficients free of them), with at least one coordinate."""
+    return _linear_form(arg, tuple(coordinates))
+
+
+@functools.lru_cache(maxsize=65536)
+def _linear_form(arg: sympy.Expr, coordinates: tuple[sympy.Symbol, ...]) -> bool:
+    if arg.is_Symbol:
+        return arg in coordinates
+    qs = set(coordinates)
+    if not arg.free_symbols & qs:
+        return False
+    if sympy.expand(arg.subs({q: 0 for q in coordinates})) != 0:
+        return False
+    return all(not (sympy.diff(arg, q).free_symbols & qs) for q in coordinates)
+
+
+def _trig_of_forms(expr: sympy.Expr, coordinates: Sequence[sympy.Symbol]) -> list[sympy.Expr]:
+    return [f for f in expr.atoms(sympy.sin, sympy.cos) if _is_linear_form(f.args[0], coordinates)]
+
+
+def _terms(expr: sympy.Expr) -> int:
+    return len(sympy.Add.make_args(expr))
+
+
+def _pythagoras(expr: sympy.Expr, coordinates: Sequence[sympy.Symbol]) -> sympy.Expr:
+    """``expr`` expanded with sin(a)^2 = 1 - cos(a)^2 (so sin^2 + cos^2 collapses to 1),
+    kept only if it has no more terms than before."""
+    expr = sympy.expand(expr)
+    squares = {}
+    for power in expr.atoms(sympy.Pow):
+        base, exponent = power.as_base_exp()
+        if isinstance(base, sympy.sin) and exponent.is_Integer and exponent >= 2 and exponent % 2 == 0:
+            if _is_linear_form(base.args[0], coordinates):
+                squares[power] = (1 - sympy.cos(base.args[0]) ** 2) ** (int(exponent) // 2)
+    if not squares:
+        return expr
+    rewritten = sympy.expand(expr.xreplace(squares))
+    return rewritten if _terms(rewritten) <= _terms(expr) else expr
+
+
+def _products_to_sums(expr: sympy.Expr, coordinates: Sequence[sympy.Symbol]) -> sympy.Expr:
+    """``expr`` expanded with every product of two sines/cosines of linear forms of the
+    coordinates written as a sum (cos a cos b = (cos(a - b) + cos(a + b)) / 2, ...),
+    kept only if it has no more terms than before (cos a cos b + sin a sin b = cos(a - b))."""
+    expr = sympy.expand(expr)
+    out, changed = [], False
+    for term in sympy.Add.make_args(expr):
+        factors = []
+        for factor in sympy.Mul.make_args(term):
+            base, exponent = factor.as_base_exp()
+            if isinstance(base, sympy.sin | sympy.cos) and exponent == 2:
+                factors += [base, base]
+            else:
+                factors.append(factor)
+        trig = [i for i, f in enumerate(factors)
+                if isinstance(f, sympy.sin | sympy.cos) and _is_linear_form(f.args[0], coordinates)]  # fmt: skip
+        if len(trig) != 2:
+            out.append(term)
+            continue
+        f, g = factors[trig[0]], factors[trig[1]]
+        rest = sympy.Mul(*[h for i, h in enumerate(factors) if i not in trig])
+        a, b = f.args[0], g.args[0]
+        if isinstance(f, sympy.cos) and isinstance(g, sympy.cos):
+            pair = (sympy.cos(a - b) + sympy.cos(a + b)) / 2
+        elif isinstance(f, sympy.sin) and isinstance(g, sympy.sin):
+            pair = (sympy.cos(a - b) - sympy.cos(a + b)) / 2
+        else:
+            if isinstance(f, sympy.cos):
+                a, b = b, a  # sin a cos b
+            pair = (sympy.sin(a + b) + sympy.sin(a - b)) / 2
+        out.append(rest * pair)
+        changed = True
+    if not changed:
+        return expr
+    rewritten = sympy.expand(sympy.Add(*out))
+    return rewritten if _terms(rewritten) <= _terms(expr) else expr
+
+
+class _Arguments:
+    """The linear trigonometric arguments kept as symbols u_j (see the module docstring)."""
+
+    def __init__(self, lagrangian: Lagrangian):
+        self.coordinates = lagrangian.coordinates
+        known = set(lagrangian.coordinates) | set(lagrangian.velocities) | set(lagrangian.parameters.values())
+        self.taken = {str(symbol) for symbol in known}
+        self.symbols: dict[sympy.Expr, sympy.Symbol] = {}  # linear form -> u_j
+
+    def _symbol(self, form: sympy.Expr) -> sympy.Symbol:
+        if form not in self.symbols:
+            index = len(self.symbols)
+            name = f"u{index}"
+            while name in self.taken:
+                name = "_" + name
+            self.symbols[form] = sympy.Symbol(name, real=True)
+        return self.symbols[form]
+
+    def introduce(self, expr: sympy.Expr) -> sympy.Expr:
+        """``expr`` with sin/cos of every linear form that is not a single coordinate
+        taken of its u_j instead."""
+        mapping = {}
+        for call in _trig_of_forms(expr, self.coordinates):
+            form = call.args[0]
+            if form.is_Symbol:
+                continue
+            sign = 1
+            if form.could_extract_minus_sign():
+                form, sign = -form, -1
+            mapping[call] = call.func(sign * self._symbol(sympy.expand(form)))
+        return expr.xreplace(mapping) if mapping else expr
+
+    @property
+    def pairs(self) -> tuple[tuple[sympy.Symbol, sympy.Expr], ...]:
+        return tuple((symbol, form) for form, symbol in self.symbols.items())
+
+    def gradient(self, expr: sympy.Expr) -> list[sympy.Expr]:
+        """The total derivatives of ``expr`` in every coordinate (chain rule through the
+        u_j; each partial derivative taken once)."""
+        present = expr.free_symbols
+        partials = [(form, sympy.diff(expr, symbol)) for form, symbol in self.symbols.items() if symbol in present]
+        out = []
+        for q in self.coordinates:
+            total = sympy.diff(expr, q) if q in present else sympy.Integer(0)
+            for form, partial in partials:
+                rate = sympy.diff(form, q)
+                if rate != 0:
+                    total += rate * partial
+            out.append(total)
+        return out
+
+    def substitute(self, expr: sympy.Expr) -> sympy.Expr:
+        """``expr`` with the u_j replaced by their linear forms (not expanded)."""
+        return expr.xreplace({symbol: form for form, symbol in self.symbols.items()})
+
+
 @dataclass(frozen=True)
 class Equations:
     """M(q) q'' = F(q, q') for one variant, with the model's symbols and its energy
@@ -88,6 +238,11 @@ class Equations:
     mass: sympy.Matrix
     forcing: sympy.Matrix
     energy: sympy.Expr
+    #: (u_j, its linear form in q): the trigonometric arguments kept as symbols.
+    arguments: tuple[tuple[sympy.Symbol, sympy.Expr], ...] = ()
+    #: M and F in q, q' and the u_j, expanded (``mass``/``forcing`` when None).
+    compact_mass: sympy.Matrix | None = None
+    compact_forcing: sympy.Matrix | None = None
 
     @property
     def state(self) -> tuple[sympy.Symbol, ...]:
@@ -103,16 +258,28 @@ def _mass_matrix(kinetic: sympy.Expr, velocities: Sequence[sympy.Symbol]) -> sym
     return sympy.Matrix(n, n, lambda i, j: sympy.diff(momenta[i], velocities[j]))
 
 
-def _lagrange(mass: sympy.Matrix, lagrangian: Lagrangian, potential, dissipation, forces) -> sympy.Matrix:
+def _lagrange(mass: sympy.Matrix, lagrangian: Lagrangian, potential, dissipation, forces,
+             arguments: _Arguments) -> sympy.Matrix:  # fmt: skip
     q, v = lagrangian.coordinates, lagrangian.velocities
-    rates = sympy.Matrix(v)
-    momentum = mass * rates
-    kinetic = (rates.T * mass * rates)[0, 0] / 2
+    gradient = arguments.gradient
+    n = len(q)
+    # d/dt dT/dq'_i - dT/dq_i = (M q'')_i + sum_jk (dM_ij/dq_k - 1/2 dM_jk/dq_i) q'_j q'_k:
+    # from the gradients of the (small) mass entries, never of T itself.
+    slopes = {(j, k): gradient(mass[j, k]) for j in range(n) for k in range(j, n)}
+
+    def slope(j: int, k: int, i: int) -> sympy.Expr:
+        return slopes[min(j, k), max(j, k)][i]
+
+    potential_gradient = gradient(potential)
     rows = []
-    for i, qi in enumerate(q):
-        inertial = sum((sympy.diff(momentum[i], qk) * vk for qk, vk in zip(q, v, strict=True)), sympy.Integer(0))
-        inertial -= sympy.diff(kinetic, qi)
-        rows.append(forces[i] - sympy.diff(potential, qi) - sympy.diff(dissipation, v[i]) - inertial)
+    for i in range(n):
+        inertial = sympy.Integer(0)
+        for j in range(n):
+            for k in range(n):
+                christoffel = slope(i, j, k) - slope(j, k, i) / 2
+                if christoffel != 0:
+                    inertial += christoffel * v[j] * v[k]
+        rows.append(forces[i] - potential_gradient[i] - sympy.diff(dissipation, v[i]) - inertial)
     return sympy.Matrix([sympy.expand(row) for row in rows])
 
 
@@ -124,16 +291,32 @@ def equations(lagrangian: Lagrangian, variant: str) -> Equations:
     state = q + v
     mass = _mass_matrix(lagrangian.kinetic, v)
     potential, dissipation, forces = lagrangian.potential, lagrangian.dissipation, lagrangian.forces
+
+    def compact(expr: sympy.Expr) -> sympy.Expr:
+        expr = _pythagoras(expr, q)
+        if variant == "cubic":
+            expr = _products_to_sums(expr, q)
+        return arguments.introduce(expr)
+
+    arguments = _Arguments(lagrangian)
+    mass = mass.applyfunc(compact)
+    potential, dissipation = compact(potential), compact(dissipation)
+    forces = tuple(compact(sympy.sympify(force)) for force in forces)
     if variant == "cubic":
-        mass = mass.applyfunc(lambda entry: truncate(entry, q, 2))
-        potential = truncate(potential, q, 4)
-        dissipation = truncate(dissipation, state, 4)
-        forces = tuple(truncate(force, state, 3) for force in forces)
+        units = tuple(symbol for symbol, _ in arguments.pairs)
+        mass = mass.applyfunc(lambda entry: truncate(entry, q + units, 2))
+        potential = truncate(potential, q + units, 4)
+        dissipation = truncate(dissipation, state + units, 4)
+        forces = tuple(truncate(force, state + units, 3) for force in forces)
     # For cubic, F is of order <= 3 by construction (see the module docstring).
-    forcing = _lagrange(mass, lagrangian, potential, dissipation, forces)
+    forcing = _lagrange(mass, lagrangian, potential, dissipation, forces, arguments)
+    mass = mass.applyfunc(sympy.expand)
     rates = sympy.Matrix(v)
-    energy = (rates.T * mass * rates)[0, 0] / 2 + potential
-    return Equations(lagrangian, variant, mass.applyfunc(sympy.expand), forcing, sympy.expand(energy))
+    energy = arguments.substitute((rates.T * mass * rates)[0, 0] / 2 + potential)
+    return Equations(
+        lagrangian, variant, mass.applyfunc(arguments.substitute), forcing.applyfunc(arguments.substitute),
+        sympy.expand(energy), arguments.pairs, mass, forcing,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)

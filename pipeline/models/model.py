@@ -15,17 +15,21 @@ from __future__ import annotations
 
 import inspect
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, partial
+from importlib.metadata import version
 from pathlib import Path
 from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
-import sympy
 
 from pipeline import __version__
-from pipeline.models import codecache, codegen, derive
+from pipeline.models import codecache
 from pipeline.models.parameters import ArrayLike, Parameters
 from pipeline.models.spec import VARIANTS, ParameterSpec
+
+if TYPE_CHECKING:  # sympy loads only when a generated file is missing
+    from pipeline.models import derive
 
 
 @dataclass(frozen=True)
@@ -43,8 +47,18 @@ class Definition:
     source: Path  # the file that states it (its text enters the cache digest)
 
 
-_CODE_FILES = (derive.__file__, codegen.__file__, codecache.__file__, __file__,
-               str(Path(__file__).with_name("spec.py")), str(Path(__file__).with_name("runtime.py")))  # fmt: skip
+#: The files whose text makes the generated code (their digest names the cache files).
+_CODE_FILES = tuple(
+    Path(__file__).with_name(name)
+    for name in ("derive.py", "codegen.py", "codecache.py", "model.py", "spec.py", "runtime.py")
+)
+
+
+def _codegen():
+    """The code printer, imported on demand (it imports sympy)."""
+    from pipeline.models import codegen
+
+    return codegen
 
 
 class Model:
@@ -76,9 +90,8 @@ class Model:
         return f"Model({self.key!r})"
 
     def __reduce__(self):
-        from pipeline.models import get_model
-
-        return get_model, (self.name, self.variant, self.n_links)
+        # Unpickled in a worker, a model is the worker's own instance of it.
+        return instance, (self.definition, self.variant, self.n_links)
 
     def spec(self, name: str) -> ParameterSpec:
         """The parameter called ``name``."""
@@ -95,14 +108,20 @@ class Model:
 
     @cached_property
     def equations(self) -> derive.Equations:
+        from pipeline.models import derive
+
         return derive.equations(self.lagrangian, self.variant)
 
     @cached_property
     def linearisation(self) -> derive.Linearisation:
+        from pipeline.models import derive
+
         return derive.linearisation(self.lagrangian)
 
     @cached_property
     def taylor_pieces(self) -> derive.TaylorPieces:
+        from pipeline.models import derive
+
         return derive.taylor_pieces(self.equations)
 
     # ------------------------------------------------------------ generated code
@@ -110,7 +129,7 @@ class Model:
     @cached_property
     def _digest(self) -> str:
         texts = [Path(f).read_bytes() for f in (*_CODE_FILES, self.definition.source)]
-        return codecache.digest([__version__, sympy.__version__, self.key, *texts])
+        return codecache.digest([__version__, version("sympy"), self.key, *texts])
 
     def _module(self, part: str, source) -> ModuleType:
         return codecache.generated_module(f"{self.key}-{part}-{self._digest}", source)
@@ -118,24 +137,34 @@ class Model:
     @cached_property
     def kernel(self) -> ModuleType:
         """The generated numpy kernel (constants, accelerations, energy)."""
-        return self._module("numpy", lambda: codegen.numpy_kernel_module(self.equations))
+        return self._module("numpy", lambda: _codegen().numpy_kernel_module(self.equations))
 
     @cached_property
     def linear_code(self) -> ModuleType:
         """The generated linearisation (``linear(p, size)``); the same for both variants."""
         return codecache.generated_module(
             f"{self.key.rsplit('-', 1)[0]}-linear-{self._digest}",
-            lambda: codegen.linear_module(self.linearisation, self.parameter_names),
+            lambda: _codegen().linear_module(self.linearisation, self.parameter_names),
         )
 
     @cached_property
     def taylor_code(self) -> ModuleType:
-        return self._module("taylor", lambda: codegen.taylor_module(self.equations, self.taylor_pieces))
+        return self._module("taylor", lambda: _codegen().taylor_module(self.equations, self.taylor_pieces))
 
     def numba_source(self) -> tuple[str, int]:
-        """The numba lane code (``codegen.numba_rate``) and the number of constants."""
-        source, _, count = codegen.numba_rate(self.equations)
-        return source, count
+        """The numba lane code (``codegen.numba_rate``) and the number of constants,
+        kept in the generated-code cache (a kernel rebuilt for another tableau or
+        engine version does not derive the model again)."""
+
+        def text() -> str:
+            source, _, count = _codegen().numba_rate(self.equations)
+            return (
+                f'"""The numba lane code of model {self.key}, printed by pipeline.models.codegen: do not edit."""\n'
+                f"SOURCE = {source!r}\nN_CONSTANTS = {count}\n"
+            )
+
+        module = self._module("lane", text)
+        return module.SOURCE, module.N_CONSTANTS
 
     @property
     def code_digest(self) -> str:
@@ -197,6 +226,27 @@ class Model:
         return self.taylor_code.taylor(tuple(y), tuple(float(point[name]) for name in self.parameter_names))
 
 
+_INSTANCES: dict[tuple[str, Path, str, int], Model] = {}
+
+
+def instance(definition: Definition, variant: str, n_links: int) -> Model:
+    """The one Model of ``definition`` in ``variant`` with ``n_links`` links in this
+    process (its generated code is loaded once)."""
+    key = (definition.name, definition.source, variant, n_links)
+    if key not in _INSTANCES:
+        _INSTANCES[key] = Model(definition, variant, n_links)
+    return _INSTANCES[key]
+
+
+def forget_instances() -> None:
+    """Drop every cached Model (after the registry changed)."""
+    _INSTANCES.clear()
+
+
+def _fixed_initial(state: dict[str, float], n_links: int) -> dict[str, float]:
+    return dict(state)
+
+
 def definition_from_module(module) -> Definition:
     """A Definition from a model module with NAME, DESCRIPTION, PARAMETERS,
     ``lagrangian(n_links)`` and INITIAL (dict) or ``initial(n_links)``, and optional
@@ -207,8 +257,7 @@ def definition_from_module(module) -> Definition:
         n_links = (fixed, fixed)
     initial = getattr(module, "initial", None)
     if initial is None:
-        state = dict(module.INITIAL)
-        initial = lambda n_links: state  # noqa: E731
+        initial = partial(_fixed_initial, dict(module.INITIAL))
     return Definition(
         name=module.NAME,
         description=module.DESCRIPTION,

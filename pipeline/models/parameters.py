@@ -24,22 +24,13 @@ class Parameters:
         object.__setattr__(self, "_values", dict(values))
 
     @classmethod
-    def batch(
-        cls,
-        n: int | None = None,
-        model=None,
-        **values: ArrayLike,
-    ) -> Parameters:
+    def batch(cls, n: int | None = None, *, model, **values: ArrayLike) -> Parameters:
         """Broadcast scalars and arrays to one common length n.
 
-        Parameters not given take the model's defaults (the two-bar ``ziegler`` model's
-        when ``model`` is None); ``n`` forces the length when every value is a scalar.
-        Raises TypeError for a name the model does not have.
+        Parameters not given take the defaults of ``model`` (a ``Model``; usually
+        called as ``model.batch(...)``); ``n`` forces the length when every value is
+        a scalar. Raises TypeError for a name the model does not have.
         """
-        if model is None:
-            from pipeline.models import get_model
-
-            model = get_model("ziegler")
         names = model.parameter_names
         unknown = set(values) - set(names)
         if unknown:

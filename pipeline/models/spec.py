@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import sympy
+if TYPE_CHECKING:  # sympy is imported only where a model is derived (workers load generated code)
+    import sympy
 
 #: The name of the follower-load parameter in every model (the flutter load is sought in it).
 LOAD = "lam"
@@ -82,6 +84,8 @@ class Lagrangian:
     forces: tuple[sympy.Expr, ...]
 
     def __post_init__(self) -> None:
+        import sympy
+
         n = len(self.coordinates)
         if n < 1 or len(self.velocities) != n or len(self.forces) != n:
             raise ValueError("a Lagrangian needs as many velocities and generalised forces as coordinates")
@@ -99,6 +103,8 @@ class Lagrangian:
 
 def coordinate_symbols(n: int) -> tuple[tuple[sympy.Symbol, ...], tuple[sympy.Symbol, ...]]:
     """The angles q1..qn and rates v1..vn as real sympy symbols."""
+    import sympy
+
     q = sympy.symbols(f"q1:{n + 1}", real=True)
     v = sympy.symbols(f"v1:{n + 1}", real=True)
     return tuple(q), tuple(v)
@@ -106,4 +112,6 @@ def coordinate_symbols(n: int) -> tuple[tuple[sympy.Symbol, ...], tuple[sympy.Sy
 
 def parameter_symbols(specs: tuple[ParameterSpec, ...]) -> dict[str, sympy.Symbol]:
     """A real sympy symbol per parameter, by name."""
+    import sympy
+
     return {spec.name: sympy.Symbol(spec.name, real=True) for spec in specs}

@@ -16,8 +16,6 @@ That is the whole model; ``pipeline.models.derive`` makes the rest.
 
 from __future__ import annotations
 
-import sympy
-
 from pipeline.models.spec import Lagrangian, ParameterSpec, coordinate_symbols, parameter_symbols
 
 NAME = "ziegler"
@@ -39,6 +37,8 @@ INITIAL: dict[str, float] = {"q1_0": 0.01, "q2_0": 0.01, "v1_0": 0.0, "v2_0": 0.
 
 def lagrangian(n_links: int = 2) -> Lagrangian:
     """The two-bar column's energies (``n_links`` must be 2)."""
+    import sympy
+
     if n_links != 2:
         raise ValueError(f"the ziegler model has 2 links, got n_links={n_links}")
     (q1, q2), (v1, v2) = coordinate_symbols(2)
