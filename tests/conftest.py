@@ -6,16 +6,18 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from pipeline.models.legacy import MODELS, Parameters, derivative
+from pipeline.models import Model, Parameters, get_model
 
 DOP853_TOLERANCE = {"rtol": 1e-11, "atol": 1e-13}
 
 
-def dop853(model: str, params: Parameters, y0, t_end: float, t_eval=None):
-    """The reference solution of one trajectory by scipy's DOP853 at tight tolerance."""
+def dop853(model: str | Model, params: Parameters, y0, t_end: float, t_eval=None):
+    """The reference solution of one trajectory by scipy's DOP853 at tight tolerance
+    (``model``: a Model, or a variant name of the two-bar column)."""
+    model = get_model("ziegler", model) if isinstance(model, str) else model
 
     def rhs(_t, y):
-        return derivative(MODELS[model], params, y.reshape(4, 1)).ravel()
+        return model.derivative(params, y.reshape(-1, 1)).ravel()
 
     return solve_ivp(
         rhs,

@@ -9,16 +9,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.classification.classify import LABEL_MEANINGS, LABELS, Label, Thresholds, classify
-from pipeline.study.config import SolverConfig
-from pipeline.classification.features import fit_envelope
-from pipeline.engines.numpy_engine import Schedule
-from pipeline.models.legacy import Parameters, initial_state
-from pipeline.engines.observers import Envelope, TailMaximum, ZeroCrossings
-from pipeline.study.simulate import AMPLITUDE_TAIL, DECAY_HOLD_PERIODS, ENVELOPE_WINDOWS, run_batch
 from pipeline.analysis.timestep import longest_period
+from pipeline.classification.classify import LABEL_MEANINGS, LABELS, Label, Thresholds, classify
+from pipeline.classification.features import fit_envelope
+from pipeline.engines.observers import Envelope, TailMaximum, ZeroCrossings
+from pipeline.engines.schedule import Schedule
+from pipeline.models import get_model
+from pipeline.study.config import SolverConfig
+from pipeline.study.simulate import AMPLITUDE_TAIL, DECAY_HOLD_PERIODS, ENVELOPE_WINDOWS, run_batch
 
-SOLVER = SolverConfig(model="cubic", t_end=400.0, t_max=1600.0, dt=None, escape_radius=2.5, engine="numpy")
+SOLVER = SolverConfig(t_end=400.0, t_max=1600.0, dt=None, escape_radius=2.5, engine="numpy")
 
 
 DEFAULT_THRESHOLDS = Thresholds()
@@ -26,7 +26,8 @@ DEFAULT_THRESHOLDS = Thresholds()
 
 def reference_label(model, lam, mu, t_end, dt, thresholds=DEFAULT_THRESHOLDS, radius=2.5):
     """Features and label of a DOP853 run sampled every dt up to t_end."""
-    params = Parameters.batch(lam=lam, mu=mu)
+    model = get_model("ziegler", model)
+    params = model.batch(lam=lam, mu=mu)
     schedule = Schedule.from_step(t_end, dt).for_batch(1)
     n = int(schedule.n_steps[0])
     times = schedule.dt[0] * np.arange(1, n + 1)
@@ -37,10 +38,8 @@ def reference_label(model, lam, mu, t_end, dt, thresholds=DEFAULT_THRESHOLDS, ra
     leaves.terminal = True
     from scipy.integrate import solve_ivp
 
-    from pipeline.models.legacy import MODELS, derivative
-
     sol = solve_ivp(
-        lambda _t, y: derivative(MODELS[model], params, y.reshape(4, 1)).ravel(),
+        lambda _t, y: model.derivative(params, y.reshape(4, 1)).ravel(),
         (0, t_end),
         [0.01, 0.01, 0, 0],
         method="DOP853",
@@ -54,13 +53,13 @@ def reference_label(model, lam, mu, t_end, dt, thresholds=DEFAULT_THRESHOLDS, ra
     window = schedule.t_end / n_windows
     # The decay rule of run_batch: stop once the envelope stayed below decay_ratio x
     # the start for DECAY_HOLD_PERIODS of the longest linear period.
-    hold = int(np.ceil(DECAY_HOLD_PERIODS * longest_period(params)[0] / window[0]))
+    hold = int(np.ceil(DECAY_HOLD_PERIODS * longest_period(model, params)[0] / window[0]))
     observers = [
         Envelope(n_windows, thresholds.decay_ratio, hold),
         TailMaximum(AMPLITUDE_TAIL),
         ZeroCrossings(thresholds.settle_fraction),
     ]
-    y0 = initial_state(1, 0.01, 0.01)
+    y0 = model.initial_state(1, q1_0=0.01, q2_0=0.01)
     for observer in observers:
         observer.start(y0, schedule)
     frozen = y0[:, 0]
@@ -81,9 +80,9 @@ def reference_label(model, lam, mu, t_end, dt, thresholds=DEFAULT_THRESHOLDS, ra
     filled = np.array([n_windows if np.isnan(escape) else int(np.ceil(escape / window[0]))])
     if decay_step is not None:
         filled[0] = (decay_step * n_windows - 1) // n  # the complete windows before it
-    period = np.maximum(longest_period(params), np.nan_to_num(features["period"]))
+    period = np.maximum(longest_period(model, params), np.nan_to_num(features["period"]))
     if decay_step is not None:
-        period = longest_period(params)
+        period = longest_period(model, params)
     features.update(
         fit_envelope(
             observers[0].result()["envelope"],
@@ -110,8 +109,8 @@ CASES = [
 
 @pytest.mark.parametrize(("model", "lam", "mu", "expected"), CASES)
 def test_label_matches_dop853_reference(model, lam, mu, expected):
-    solver = SolverConfig(**{**SOLVER.__dict__, "model": model})
-    ours = run_batch(Parameters.batch(lam=lam, mu=mu), initial_state(1, 0.01, 0.01), solver, Thresholds())
+    variant = get_model("ziegler", model)
+    ours = run_batch(variant, variant.batch(lam=lam, mu=mu), variant.initial_state(1), SOLVER, Thresholds())
     reference, label = reference_label(model, lam, mu, ours["t_end_used"][0], ours["dt"][0])
     assert label == expected
     assert ours["label"][0] == str(expected)

@@ -1,174 +1,326 @@
-"""The numba engine against the numpy reference engine: the same observations (to
-rounding) for both models, stable, limit-cycle, escaping and undamped runs with
-per-trajectory steps, block remainders, the observers' corner cases, and the same
-labels through ``run_batch``."""
+"""The generated numba engine against a small independent reference written here:
+plain RK4 from ``model.derivative`` with the same per-run schedule, escape freezing,
+envelope windows, tail maxima, zero crossings and decay stop, for the two-bar column
+(cubic and exact) and the chain with N = 1, 2, 3, 7. Runs are short and not chaotic,
+so the engines agree to 1e-9 relative (the kernel may fuse multiply-adds).
+
+Every model here costs one numba compilation the first time (seconds to tens of
+seconds, then loaded from the cache): the tests share a few models.
+"""
 
 from __future__ import annotations
+
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 pytest.importorskip("numba")
 
-from pipeline.classification.classify import Thresholds  # noqa: E402
-from pipeline.study.config import SolverConfig  # noqa: E402
-from pipeline.engines.numba_engine import BLOCK, _next_boundary, _window, kernels_cached, numba_engine, warm_up  # noqa: E402
-from pipeline.engines.registry import ObservationRequest, get_engine, numpy_engine  # noqa: E402
-from pipeline.engines.numpy_engine import Schedule  # noqa: E402
-from pipeline.models.legacy import Parameters, initial_state  # noqa: E402
-from pipeline.engines.observers import Recorder  # noqa: E402
-from pipeline.study.simulate import FEATURE_COLUMNS, run_batch  # noqa: E402
+from pipeline.engines import numba_codegen, windows  # noqa: E402
+from pipeline.engines import numba_engine as engine_module  # noqa: E402
+from pipeline.engines.numba_engine import kernel_module, kernels_cached, numba_engine, warm_up  # noqa: E402
+from pipeline.engines.request import ObservationRequest  # noqa: E402
+from pipeline.engines.schedule import Schedule  # noqa: E402
+from pipeline.engines.tableau import RK4, ButcherTableau  # noqa: E402
+from pipeline.models import get_model  # noqa: E402
 
-MODELS = ("cubic", "exact")
-REQUEST = ObservationRequest(n_windows=256, tail_fraction=0.1, settle_fraction=0.5, escape_radius=2.5)
-#: stable (the paper's case), limit cycle (the paper's), escaping, undamped
-CASES = {"lam": [1.0, 4.0, 15.0, 1.0], "mu": [0.1, 2.0, 0.1, 0.0]}
+REQUEST = ObservationRequest(n_windows=32, tail_fraction=0.2, settle_fraction=0.3, escape_radius=2.5)
 
 
-def assert_same_observations(ours: dict, reference: dict, rtol: float = 1e-9) -> None:
-    assert ours.keys() == reference.keys()
-    for name, expected in reference.items():
+def ziegler(variant="cubic"):
+    return get_model("ziegler", variant)
+
+
+def chain(n, variant="cubic"):
+    return get_model("chain", variant, n)
+
+
+# ------------------------------------------------------------------ the reference
+
+
+def reference(model, params, y0, schedule, request, tableau=RK4):
+    """The observations of one batch by plain numpy RK4 from model.derivative, every
+    lane stepped in lockstep to the batch's last step (a lane that escaped, finished
+    or decayed keeps its frozen state, which the observers go on seeing)."""
+    dof = model.n_dof
+    y = np.array(y0, dtype=np.float64)
+    n = y.shape[1]
+    schedule = schedule.for_batch(n)
+    dt, n_steps = schedule.dt.astype(float), schedule.n_steps.astype(np.int64)
+    last = int(n_steps.max())
+    w_count = request.n_windows
+    escape, decay = np.full(n, np.nan), np.full(n, np.nan)
+    stop = n_steps.copy()  # the last step each lane takes
+    envelope = np.zeros((w_count, n))
+    current = np.abs(y[:dof]).max(axis=0)  # NaN if any is, as np.maximum
+    window = np.zeros(n, dtype=np.int64)
+    floor = request.decay_ratio * current
+    hold = np.broadcast_to(np.asarray(request.decay_windows), (n,))
+    quiet = np.zeros(n, dtype=np.int64)
+    tail_first = windows.first_step_at(n_steps, 1.0 - request.tail_fraction)
+    settle_first = windows.first_step_at(n_steps, request.settle_fraction)
+    amplitude = np.zeros((dof, n))
+    count, first_time, last_time = np.zeros(n, dtype=np.int64), np.full(n, np.nan), np.full(n, np.nan)
+    lanes = np.arange(n)
+    with np.errstate(all="ignore"):
+        for k in range(1, last + 1):
+            new_window = windows.window_of(k, n_steps, w_count)
+            entering = new_window != window
+            envelope[window[entering], lanes[entering]] = current[entering]
+            if request.decay_ratio > 0:
+                quiet = np.where(entering, np.where(current <= floor, quiet + 1, 0), quiet)
+                decided = entering & (quiet >= hold) & (k < stop) & np.isnan(escape)
+                decay[decided] = dt[decided] * k
+                stop = np.where(decided, k, stop)
+            current = np.where(entering, 0.0, current)
+            window = new_window
+            running = np.isnan(escape) & (k <= stop)
+            slopes = []
+            for row in tableau.a:
+                stage = y.copy()
+                for a_ij, k_j in zip(row, slopes, strict=False):
+                    stage = stage + (a_ij * dt) * k_j
+                slopes.append(model.derivative(params, stage))
+            y_new = y + dt * sum(b_i * k_i for b_i, k_i in zip(tableau.b, slopes, strict=True))
+            inside = (np.abs(y_new[:dof]).max(axis=0) <= request.escape_radius) & np.isfinite(y_new[dof:].sum(axis=0))
+            escaping = running & ~inside
+            escape[escaping] = dt[escaping] * k
+            previous = y[0].copy()
+            y = np.where(running & inside, y_new, y)
+            magnitude = np.abs(y[:dof])
+            current = np.maximum(current, magnitude.max(axis=0))
+            amplitude = np.where(k >= tail_first, np.maximum(amplitude, magnitude), amplitude)
+            crossed = (k >= settle_first) & (previous < 0.0) & (y[0] >= 0.0)
+            when = np.minimum(dt * k, dt * n_steps) - dt * (1.0 - previous / (previous - y[0]))
+            first_time = np.where(crossed & (count == 0), when, first_time)
+            last_time = np.where(crossed, when, last_time)
+            count = count + crossed
+    envelope[window, lanes] = current
+    with np.errstate(invalid="ignore", divide="ignore"):
+        period = np.where(count >= 2, (last_time - first_time) / np.maximum(count - 1, 1), np.nan)
+    out = {"y": y, "escape_time": escape, "decay_time": decay, "envelope": envelope}
+    for i, name in enumerate(model.coordinate_names):
+        out[f"amplitude_{name}"] = amplitude[i]
+    out["period"] = period
+    out["crossings"] = count
+    return out
+
+
+def assert_same(ours: dict, expected: dict, rtol: float = 1e-9) -> None:
+    assert list(ours) == list(expected)
+    for name, want in expected.items():
         got = ours[name]
-        assert got.shape == expected.shape and got.dtype == expected.dtype, name
+        assert got.shape == want.shape, name
         if name == "crossings":
-            np.testing.assert_array_equal(got, expected, err_msg=name)
+            assert got.dtype == np.int64
+            np.testing.assert_array_equal(got, want, err_msg=name)
             continue
-        np.testing.assert_array_equal(np.isnan(got), np.isnan(expected), err_msg=f"{name}: NaN positions")
-        tolerance = 1e-12 if name == "escape_time" else rtol
-        np.testing.assert_allclose(got, expected, rtol=tolerance, atol=0.0, err_msg=name)
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=f"{name}: NaN positions")
+        np.testing.assert_allclose(got, want, rtol=rtol, atol=1e-300, err_msg=name)
 
 
-def both_engines(model: str, params: Parameters, y0: np.ndarray, schedule: Schedule, request=REQUEST):
-    return (
-        numba_engine(model, params, y0, schedule, request),
-        numpy_engine(model, params, y0, schedule, request),
-    )
+def batch(model, n, rng, lam_scale=1.0, amplitude=0.05, **values):
+    """A batch of n runs of ``model``: random loads below/near flutter, random damping
+    and a random initial state."""
+    params = model.batch(lam=lam_scale * rng.uniform(0.1, 1.0, n), mu=rng.uniform(0.05, 0.5, n), **values)
+    y0 = model.initial_state(n)
+    y0[: model.n_dof] = rng.uniform(-amplitude, amplitude, (model.n_dof, n))
+    y0[model.n_dof :] = rng.uniform(-amplitude, amplitude, (model.n_dof, n))
+    return params, y0
 
 
-def test_warm_up_compiles_both_models():
-    warm_up()
-    assert kernels_cached(("cubic", "exact"))  # on disk for this version of the source
-    assert not kernels_cached(("no such model",))
+# ------------------------------------------------------------ agreement with it
 
 
-@pytest.mark.parametrize("model", MODELS)
-def test_paper_cases_with_per_trajectory_steps_agree_with_numpy(model):
-    params = Parameters.batch(**CASES)
-    schedule = Schedule.from_step(120.0, np.array([0.02, 0.03, 0.015, 0.025]))
-    assert len(set(schedule.n_steps)) == 4
-    ours, reference = both_engines(model, params, initial_state(4, 0.01, 0.01), schedule)
-    assert_same_observations(ours, reference)
-    # the cases are what they claim: only lam = 15 escapes; the limit cycle oscillates
-    assert list(np.isfinite(ours["escape_time"])) == [False, False, True, False]
-    assert np.isfinite(ours["period"][[0, 1, 3]]).all() and ours["crossings"][1] >= 2
+@pytest.mark.parametrize(
+    ("model", "lam_scale"),
+    [(ziegler("cubic"), 3.0), (ziegler("exact"), 3.0), (chain(1), 3.0), (chain(2, "exact"), 3.0),
+     (chain(3, "exact"), 1.0), pytest.param(chain(7), 0.15, marks=pytest.mark.slow)],
+    ids=lambda v: getattr(v, "key", str(v)),
+)  # fmt: skip
+def test_engine_matches_the_reference_with_per_run_steps(model, lam_scale):
+    """Per-run dt and n_steps (sorted by the engine, not by us), a batch off the block
+    size; every observation equals the reference's."""
+    rng = np.random.default_rng(model.n_dof)
+    n = 9
+    params, y0 = batch(model, n, rng, lam_scale=lam_scale)
+    schedule = Schedule(dt=rng.uniform(0.05, 0.08, n), n_steps=rng.integers(600, 1200, n))
+    ours = numba_engine(model, params, y0, schedule, REQUEST)
+    assert_same(ours, reference(model, params, y0, schedule, REQUEST))
+    assert ours["y"].shape == (2 * model.n_dof, n) and ours["envelope"].shape == (REQUEST.n_windows, n)
+    assert np.isfinite(ours["period"]).any()  # the runs oscillate and are timed
 
 
-@pytest.mark.parametrize("n", [1, 7, 1000])
-def test_batch_sizes_off_the_block_size(n):
-    assert n % BLOCK != 0
-    rng = np.random.default_rng(n)
-    params = Parameters.batch(lam=rng.uniform(0.5, 8.0, n), mu=rng.uniform(0.0, 1.0, n))
-    schedule = Schedule.from_step(30.0, rng.uniform(0.01, 0.05, n))
-    ours, reference = both_engines("cubic", params, initial_state(n, 0.01, 0.01), schedule)
-    assert_same_observations(ours, reference)
-
-
-def test_observers_corner_cases_agree_with_numpy():
-    """More windows than steps, escapes in every part of the run (frozen states fill
-    the later windows and the tail), a whole run in the tail, a run that never
-    settles, gravity, and a non-finite start."""
+def test_escape_freezes_at_the_last_state_inside():
+    """Runs pushed far beyond flutter leave a small radius at different steps: each is
+    frozen at its last state inside, its escape time the end of the step that left,
+    and the observers go on seeing the frozen state; the others run on."""
+    model = ziegler("cubic")
     n = 12
-    rng = np.random.default_rng(5)
-    params = Parameters.batch(lam=rng.uniform(0.5, 20.0, n), mu=rng.uniform(0.0, 0.5, n), gamma=0.3)
-    y0 = initial_state(n, rng.uniform(-0.3, 0.3, n), rng.uniform(-0.3, 0.3, n), 0.2, -0.1)
-    y0[1, 3] = np.nan
-    schedule = Schedule(dt=rng.uniform(0.05, 0.2, n), n_steps=rng.integers(3, 200, n))
-    for model in MODELS:
-        for request in (
-            ObservationRequest(n_windows=16, tail_fraction=1.0, settle_fraction=0.0, escape_radius=0.5),
-            ObservationRequest(n_windows=7, tail_fraction=0.0, settle_fraction=0.9, escape_radius=1.0),
-        ):
-            ours, reference = both_engines(model, params, y0, schedule, request)
-            assert_same_observations(ours, reference)
-            assert np.isfinite(ours["escape_time"]).sum() >= 3
+    params = model.batch(lam=np.r_[np.full(8, 12.0), np.full(4, 1.0)], mu=0.1)
+    y0 = model.initial_state(n, q1_0=np.linspace(0.01, 0.2, n), q2_0=0.01)
+    y0[1, 3] = np.nan  # a non-finite start escapes at the first step
+    schedule = Schedule(dt=np.full(n, 0.05), n_steps=np.full(n, 300))
+    request = ObservationRequest(n_windows=16, tail_fraction=1.0, settle_fraction=0.0, escape_radius=0.6)
+    ours = numba_engine(model, params, y0, schedule, request)
+    assert_same(ours, reference(model, params, y0, schedule, request))
+    escaped = np.isfinite(ours["escape_time"])
+    assert escaped[:8].all() and not escaped[8:].any()
+    assert ours["escape_time"][3] == 0.05
+    assert len(set(ours["escape_time"][escaped])) >= 4
+    assert np.all(np.abs(ours["y"][:2, escaped & ~np.isnan(y0).any(axis=0)]) <= 0.6)
 
 
-def test_window_boundaries_follow_the_window_formula():
-    """The kernel finds each lane's next envelope window from _next_boundary instead
-    of dividing every step; it must agree with _window (the Envelope formula)."""
-    window, boundary = _window.py_func, _next_boundary.py_func
-    for n in range(1, 30):
-        for n_windows in range(1, 40):
-            windows = [window(step, n, n_windows) for step in range(1, n + 3)]
-            for w in set(windows) - {n_windows - 1}:
-                first_later = 1 + next(k for k, v in enumerate(windows) if v > w)
-                assert boundary(w, n, n_windows) == first_later, (n, n_windows, w)
-            assert boundary(n_windows - 1, n, n_windows) == np.inf
+def test_decayed_runs_stop_where_the_reference_stops_them():
+    model = ziegler("exact")
+    n = 40
+    rng = np.random.default_rng(11)
+    params = model.batch(lam=rng.uniform(0.2, 3.0, n), mu=rng.uniform(0.0, 3.0, n))
+    y0 = model.initial_state(n, q1_0=rng.uniform(-0.2, 0.2, n), q2_0=rng.uniform(-0.2, 0.2, n))
+    schedule = Schedule(dt=rng.uniform(0.04, 0.08, n), n_steps=rng.integers(800, 1500, n))
+    request = ObservationRequest(32, 0.1, 0.5, 2.5, decay_ratio=1e-3, decay_windows=rng.integers(1, 4, n))
+    ours = numba_engine(model, params, y0, schedule, request)
+    assert_same(ours, reference(model, params, y0, schedule, request))
+    decayed = np.isfinite(ours["decay_time"])
+    assert 5 <= decayed.sum() <= n - 5
+    assert np.unique(ours["decay_time"][decayed]).size > 3
 
 
-def test_results_do_not_depend_on_the_batch_they_are_in():
-    params = Parameters.batch(lam=np.linspace(0.5, 6.0, 40), mu=0.2)
-    schedule = Schedule.from_step(20.0, np.linspace(0.01, 0.05, 40))
-    y0 = initial_state(40, 0.01, 0.01)
-    whole = numba_engine("cubic", params, y0, schedule, REQUEST)
-    reverse = np.arange(40)[::-1]
-    flipped = numba_engine("cubic", params.take(reverse), y0[:, reverse], schedule.take(reverse), REQUEST)
+@pytest.mark.slow
+def test_chain_of_two_links_is_the_two_bar_column():
+    rng = np.random.default_rng(2)
+    for variant in ("cubic", "exact"):
+        params, y0 = batch(ziegler(variant), 20, rng, lam_scale=3.0)
+        values = {name: getattr(params, name) for name in ziegler(variant).parameter_names}
+        schedule = Schedule(dt=np.full(20, 0.03), n_steps=rng.integers(200, 500, 20))
+        two_bar = numba_engine(ziegler(variant), params, y0, schedule, REQUEST)
+        two_links = numba_engine(chain(2, variant), chain(2, variant).batch(**values), y0, schedule, REQUEST)
+        assert_same(two_links, two_bar, rtol=1e-11)
+
+
+def test_blocks_sliced_across_calls_and_batch_order_do_not_matter(monkeypatch):
+    """More lanes than a block, the wrapper calling the kernel one block at a time
+    (interrupt slices), and a reversed batch: the same results, bit for bit."""
+    model = ziegler("cubic")
+    n = 2 * engine_module.BLOCK + 5
+    rng = np.random.default_rng(3)
+    params, y0 = batch(model, n, rng, lam_scale=3.0)
+    schedule = Schedule(dt=rng.uniform(0.02, 0.05, n), n_steps=rng.integers(50, 150, n))
+    whole = numba_engine(model, params, y0, schedule, REQUEST)
+    monkeypatch.setattr(engine_module, "SLICE_SECONDS", 0.0)  # one block per call
+    calls = []
+    module = kernel_module(model)
+    kernel = module._integrate
+    monkeypatch.setattr(module, "_integrate", lambda *a: (calls.append(a[12:14]), kernel(*a)))
+    reverse = np.arange(n)[::-1]
+    flipped = numba_engine(model, params.take(reverse), y0[:, reverse], schedule.take(reverse), REQUEST)
+    assert calls == [(0, 1), (1, 2), (2, 3)]
     for name, values in whole.items():
         np.testing.assert_array_equal(flipped[name][..., reverse], values, err_msg=name)
 
 
-def test_recording_is_refused():
-    params = Parameters.batch(n=1)
+def test_the_single_rate_site_kernel_equals_the_per_stage_one(monkeypatch):
+    """Large N compiles the stages as one loop with one rate call; forced on for the
+    two-bar column it gives the per-stage kernel's results (and is another kernel)."""
+    model = ziegler("exact")
+    rng = np.random.default_rng(4)
+    params, y0 = batch(model, 20, rng, lam_scale=3.0)
+    schedule = Schedule(dt=rng.uniform(0.02, 0.05, 20), n_steps=rng.integers(100, 300, 20))
+    per_stage = numba_engine(model, params, y0, schedule, REQUEST)
+    default = kernel_module(model)
+    monkeypatch.setattr(numba_codegen, "SINGLE_SITE_MIN", 1)
+    assert kernel_module(model) is not default and "for stage in range(STAGES)" in numba_codegen.kernel_source(model)
+    assert_same(numba_engine(model, params, y0, schedule, REQUEST), per_stage, rtol=1e-12)
+
+
+# ------------------------------------------------------------ generated source
+
+
+def test_the_stage_code_comes_from_the_tableau():
+    """Zero a_ij are skipped, equal weights b grouped (RK4: two multiplies by dt/6 and
+    dt/3), and another tableau (the 3/8 rule) prints a different, valid kernel."""
+    source = numba_codegen.kernel_source(chain(3))
+    assert "0.0 * h" not in source
+    assert source.count("* h\n") == 3 + 2  # a10, a21, a32; then b = 1/6 and 1/3
+    assert f"g0 = {1 / 6!r} * h" in source and f"g1 = {1 / 3!r} * h" in source
+    assert "def ldl_solve" in source and "N_DOF = 3" in source
+    three_eighths = ButcherTableau(
+        "3/8", 4, ((), (1 / 3,), (-1 / 3, 1.0), (1.0, -1.0, 1.0)), (1 / 8, 3 / 8, 3 / 8, 1 / 8), (0, 1 / 3, 2 / 3, 1)
+    )
+    other = numba_codegen.kernel_source(ziegler(), three_eighths)
+    compile(other, "<3/8 kernel>", "exec")
+    assert other.count("* h\n") == 6 + 2 and "def ldl_solve" not in other
+
+
+def test_ldl_solve_solves_symmetric_systems():
+    import numba
+
+    for n in (3, 5, numba_codegen.LDL_UNROLL_MAX + 2):
+        namespace = {"numba": numba}
+        exec(numba_codegen.ldl_source(n) + "\n@numba.njit\ndef run(s, n):\n    ldl_solve(s, n)\n", namespace)
+        rng = np.random.default_rng(n)
+        a = rng.normal(size=(n, n))
+        m = a @ a.T + n * np.eye(n)
+        f = rng.normal(size=n)
+        scratch = np.zeros((n, n + 1))
+        scratch[:, :n] = np.triu(m)
+        scratch[:, n] = f
+        namespace["run"](scratch, n)
+        np.testing.assert_allclose(scratch[:, n], np.linalg.solve(m, f), rtol=1e-12)
+
+
+# ------------------------------------------------------------ cache and API
+
+
+def test_warm_up_then_kernels_cached_and_a_new_process_loads_them():
+    models = (ziegler("cubic"), chain(1))
+    warm_up(models)
+    assert kernels_cached(models)
+    assert kernel_module(models[0]) is kernel_module(models[0])
+    assert not kernels_cached(("cubic",))  # not a Model: unsure, so False
+    script = (
+        "import numpy as np\n"
+        "from pipeline.models import get_model\n"
+        "from pipeline.engines.numba_engine import kernel_module, kernels_cached, warm_up\n"
+        "m = get_model('ziegler', 'cubic')\n"
+        "assert kernels_cached([m])\n"
+        "warm_up([m])\n"
+        "stats = kernel_module(m)._integrate.stats\n"
+        "print(sum(stats.cache_hits.values()), sum(stats.cache_misses.values()))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    hits, misses = done.stdout.split()[-2:]
+    assert int(misses) == 0 and int(hits) >= 1
+
+
+def test_recording_and_wrong_shapes_are_refused():
+    model = ziegler()
+    params = model.batch(n=1)
+    schedule = Schedule.from_step(1.0, 0.1)
     with pytest.raises(ValueError, match="record"):
-        numba_engine("cubic", params, initial_state(1, 0.01, 0.01), Schedule.from_step(1.0, 0.1), REQUEST, Recorder())
+        numba_engine(model, params, model.initial_state(1), schedule, REQUEST, recorder=object())
+    with pytest.raises(ValueError, match="shape"):
+        numba_engine(chain(3), params, model.initial_state(1), schedule, REQUEST)
 
 
 def test_engine_lookup_finds_it():
+    from pipeline.engines.registry import get_engine
+
     assert get_engine("numba") is numba_engine
 
 
-@pytest.mark.parametrize("model", MODELS)
-def test_run_batch_labels_agree_with_the_numpy_engine(model):
-    params = Parameters.batch(lam=CASES["lam"] + [2.5], mu=CASES["mu"] + [0.05])
-    y0 = initial_state(len(params), 0.01, 0.01)
-    numba_solver = SolverConfig(model=model, t_end=400.0, t_max=1600.0, engine="numba")
-    ours = run_batch(params, y0, numba_solver, Thresholds())
-    reference = run_batch(params, y0, SolverConfig(**{**numba_solver.__dict__, "engine": "numpy"}), Thresholds())
-    assert list(ours["label"]) == list(reference["label"])
-    assert list(ours["label"]) == ["stable", "limit_cycle", "flutter", "neutral", "limit_cycle"]
-    for name in FEATURE_COLUMNS:
-        # growth rates near zero (limit cycles, ~1e-8 1/s) also get an absolute 1e-15 1/s
-        atol = 1e-15 if name == "growth_rate" else 0.0
-        np.testing.assert_allclose(ours[name], reference[name], rtol=1e-9, atol=atol, err_msg=name)
-    np.testing.assert_array_equal(ours["t_end_used"], reference["t_end_used"])
+@pytest.mark.parametrize("model", [ziegler("cubic"), ziegler("exact"), chain(3, "exact")], ids=lambda m: m.key)
+def test_agrees_with_the_numpy_engine(model):
+    from pipeline.engines.registry import get_engine
 
-
-def test_compaction_when_most_lanes_escape_early():
-    """Most lanes of a block escape within seconds and leave the active lanes; the
-    few long runs and every observation still equal the numpy engine's."""
-    n = 300
-    lam = np.where(np.arange(n) % 5 == 0, 1.0, 15.0)  # 1 in 5 stays inside
-    params = Parameters.batch(lam=lam, mu=0.1)
-    schedule = Schedule.from_step(60.0, 0.02)
-    ours, reference = both_engines("cubic", params, initial_state(n, 0.01, 0.01), schedule)
-    assert np.isfinite(ours["escape_time"]).sum() == n - n // 5
-    assert_same_observations(ours, reference)
-
-
-def test_decayed_runs_stop_at_the_same_step_in_both_engines():
-    """Strongly damped runs fall below decay_ratio x their start and stop, at
-    different steps (per-run dt, n_steps and hold windows); weakly damped and
-    unstable ones run on. Everything else must still agree."""
-    n = 300
-    rng = np.random.default_rng(11)
-    params = Parameters.batch(lam=rng.uniform(0.2, 6.0, n), mu=rng.uniform(0.0, 2.5, n))
-    y0 = initial_state(n, rng.uniform(-0.2, 0.2, n), rng.uniform(-0.2, 0.2, n))
-    schedule = Schedule(dt=rng.uniform(0.02, 0.06, n), n_steps=rng.integers(2000, 6000, n))
-    request = ObservationRequest(64, 0.1, 0.5, 2.5, decay_ratio=1e-6, decay_windows=rng.integers(1, 6, n))
-    for model in MODELS:
-        ours, reference = both_engines(model, params, y0, schedule, request)
-        assert_same_observations(ours, reference)
-        decayed = np.isfinite(reference["decay_time"])
-        assert 20 <= decayed.sum() <= n - 20
-        assert np.unique(reference["decay_time"][decayed]).size > 10
-        assert not np.any(decayed & np.isfinite(reference["escape_time"]))
+    rng = np.random.default_rng(7)
+    n = 30
+    params, y0 = batch(model, n, rng, lam_scale=3.0 if model.n_dof == 2 else 1.0)
+    schedule = Schedule(dt=rng.uniform(0.02, 0.05, n), n_steps=rng.integers(100, 400, n))
+    request = ObservationRequest(32, 0.2, 0.3, 1.0, decay_ratio=1e-2, decay_windows=2)
+    assert_same(
+        numba_engine(model, params, y0, schedule, request), get_engine("numpy")(model, params, y0, schedule, request)
+    )

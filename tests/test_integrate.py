@@ -20,12 +20,44 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from pipeline.engines.numpy_engine import Schedule, _Stepper, integrate, rk_step, weight_groups
-from pipeline.models.legacy import MODELS, Parameters, accelerations, cubic_energy, derivative, exact_energy, initial_state
+from pipeline.engines import numpy_engine
+from pipeline.engines.numpy_engine import Schedule, weight_groups
 from pipeline.engines.observers import Envelope, Recorder, TailMaximum, ZeroCrossings
 from pipeline.engines.tableau import RK4
+from pipeline.models import Parameters, get_model
 
 MODEL_NAMES = ("cubic", "exact")
+#: The two-bar column's variants by name (the tests name them as the configs do).
+MODELS = {variant: get_model("ziegler", variant) for variant in MODEL_NAMES}
+cubic_energy, exact_energy = MODELS["cubic"].energy, MODELS["exact"].energy
+
+
+def _model(variant):
+    return variant if not isinstance(variant, str) else get_model("ziegler", variant)
+
+
+def integrate(model, *args, **kwargs):
+    return numpy_engine.integrate(_model(model), *args, **kwargs)
+
+
+def rk_step(model, *args, **kwargs):
+    return numpy_engine.rk_step(_model(model), *args, **kwargs)
+
+
+def _Stepper(model, *args, **kwargs):  # noqa: N802 (the class under test)
+    return numpy_engine._Stepper(_model(model), *args, **kwargs)
+
+
+def initial_state(n, q1_0, q2_0, v1_0=0.0, v2_0=0.0):
+    return MODELS["cubic"].initial_state(n, q1_0=q1_0, q2_0=q2_0, v1_0=v1_0, v2_0=v2_0)
+
+
+def derivative(model, params, y):
+    return model.derivative(params, y)
+
+
+def accelerations(model, params, y):
+    return model.accelerations(params, y)
 
 
 def dop853(model: str, params: Parameters, y0: np.ndarray, t_end: float) -> np.ndarray:
@@ -80,7 +112,7 @@ def test_fourth_order_convergence_against_dop853(model: str, lam: float, mu: flo
     """Errors at t = 20 s for dt = 0.1, 0.05, 0.025 fall by ~16 per halving; the
     log-log slope is 4 (the diffrax test_ode_order style). A nonlinear initial state
     (0.3 rad) so that the cubic and exact models really differ."""
-    params = Parameters.batch(lam=lam, mu=mu)
+    params = MODELS["cubic"].batch(lam=lam, mu=mu)
     y0 = initial_state(1, 0.3, -0.2, 0.1, 0.0)
     t_end = 20.0
     reference = dop853(model, params, y0, t_end)
@@ -105,7 +137,7 @@ def test_conservative_energy_drift_is_small_and_high_order(model: str, energy) -
     exactly 1 - |R(i w dt)|^2 = (w dt)^6/72 - (w dt)^8/576), so O(dt^5) over a fixed
     time. The three step sizes run as one batch with per-trajectory steps."""
     steps = np.array([0.2, 0.1, 0.05])
-    params = Parameters.batch(n=3, lam=0.0, mu=0.0, gamma=0.0)
+    params = MODELS["cubic"].batch(n=3, lam=0.0, mu=0.0, gamma=0.0)
     y0 = initial_state(3, 0.5, -0.4, 0.3, -0.2)
     drift = EnergyDrift(energy, params)
     outcome = integrate(model, params, y0, Schedule.from_step(200.0, steps), [drift])
@@ -122,7 +154,7 @@ def test_conservative_energy_drift_with_stiffness_ratio_and_gravity(model: str, 
     """As above with c, kappa != 1 and (exact model, whose energy includes it) gravity."""
     gamma = 0.3 if model == "exact" else 0.0
     steps = np.array([0.1, 0.05, 0.025])
-    params = Parameters.batch(n=3, lam=0.0, mu=0.0, c=1.5, kappa=2.0, gamma=gamma)
+    params = MODELS["cubic"].batch(n=3, lam=0.0, mu=0.0, c=1.5, kappa=2.0, gamma=gamma)
     y0 = initial_state(3, 0.5, -0.4, 0.3, -0.2)
     drift = EnergyDrift(energy, params)
     integrate(model, params, y0, Schedule.from_step(200.0, steps), [drift])
@@ -148,7 +180,7 @@ def test_energy_loss_on_a_linear_mode_equals_the_rk4_stability_function() -> Non
     amplitude = 1e-4
     q0 = amplitude * shapes / np.abs(shapes).max(axis=0)
     y0 = np.vstack([q0, np.zeros((2, 2))])
-    params = Parameters.batch(n=2, lam=0.0, mu=0.0)
+    params = MODELS["cubic"].batch(n=2, lam=0.0, mu=0.0)
     dt, n_steps = 0.1, 1000
     outcome = integrate("cubic", params, y0, Schedule(np.full(2, dt), np.full(2, n_steps)))
     z = 1j * omega * dt
@@ -167,7 +199,7 @@ def test_vectorised_batch_equals_each_trajectory_alone(model: str) -> None:
     equals one-trajectory batches bitwise (array arithmetic is per element)."""
     rng = np.random.default_rng(2024)
     n = 64
-    params = Parameters.batch(
+    params = MODELS["cubic"].batch(
         lam=rng.uniform(0, 6, n),
         mu=rng.uniform(0, 2, n),
         c=rng.uniform(0.5, 3, n),
@@ -202,7 +234,7 @@ def test_vectorised_batch_equals_each_trajectory_alone(model: str) -> None:
 def test_escaping_trajectory_is_frozen_and_isolated(radius: float, t_end: float) -> None:
     """cubic, lam = 15, mu = 0.1 runs away (to non-finite values with no radius);
     ordinary neighbours are untouched and nothing warns."""
-    params = Parameters.batch(lam=[1.0, 15.0, 4.0, 2.0], mu=[0.1, 0.1, 2.0, 0.5])
+    params = MODELS["cubic"].batch(lam=[1.0, 15.0, 4.0, 2.0], mu=[0.1, 0.1, 2.0, 0.5])
     y0 = initial_state(4, 0.01, 0.01)
     dt = 0.02
     schedule = Schedule.from_step(np.full(4, t_end), np.full(4, dt))
@@ -233,7 +265,7 @@ def test_escaping_trajectory_is_frozen_and_isolated(radius: float, t_end: float)
 @pytest.mark.filterwarnings("error")
 @pytest.mark.parametrize("model", MODEL_NAMES)
 def test_non_finite_blow_up_from_huge_velocity_freezes_without_warnings(model: str) -> None:
-    params = Parameters.batch(lam=[1.0, 1.0])
+    params = MODELS["cubic"].batch(lam=[1.0, 1.0])
     y0 = initial_state(2, 0.01, 0.0, [1e200, 0.0], 0.0)
     schedule = Schedule.from_step(np.full(2, 1.0), np.full(2, 0.1))
     with warnings.catch_warnings():
@@ -245,9 +277,10 @@ def test_non_finite_blow_up_from_huge_velocity_freezes_without_warnings(model: s
     np.testing.assert_array_equal(outcome.y[:, 1], solo(model, params, y0, schedule, 1).y[:, 0])
 
 
-def test_unknown_model_raises_value_error() -> None:
-    with pytest.raises(ValueError, match="unknown model"):
-        integrate("linear", Parameters.batch(), initial_state(1, 0.01, 0.01), Schedule.from_step(1.0, 0.1))
+def test_a_state_of_the_wrong_size_raises_value_error() -> None:
+    chain = get_model("chain", "cubic", 3)
+    with pytest.raises(ValueError, match="6 rows"):
+        integrate(chain, chain.batch(), initial_state(1, 0.01, 0.01), Schedule.from_step(1.0, 0.1))
 
 
 # --- time-scale invariance ---------------------------------------------------------------------------
@@ -261,7 +294,7 @@ def test_time_scale_invariance(model: str) -> None:
     scales = np.array([1.0, 0.25, 4.0, 9.0])
     root = np.sqrt(scales)
     base = {"lam": 2.0, "mu": 0.3, "c": 1.3, "kappa": 1.5, "beta": 0.7, "gamma": 0.2}
-    params = Parameters.batch(
+    params = MODELS["cubic"].batch(
         lam=base["lam"],
         mu=base["mu"] * root,
         c=base["c"] * scales,
@@ -290,7 +323,7 @@ def test_per_trajectory_schedules_equal_each_run_alone(model: str) -> None:
     n_steps = np.array([300, 40, 100, 7, 150])
     schedule = Schedule(dt=dt, n_steps=n_steps)
     assert not schedule.uniform
-    params = Parameters.batch(
+    params = MODELS["cubic"].batch(
         lam=[1.0, 4.0, 2.5, 1.0, 3.0], mu=[0.1, 2.0, 0.5, 0.0, 0.3], kappa=[1.0, 1.0, 2.0, 1.0, 0.5]
     )
     y0 = initial_state(5, [0.2, -0.1, 0.3, 0.05, 0.1], [0.1, 0.2, -0.3, 0.0, 0.1], [0.0, 0.3, 0.1, 0.0, -0.2])
@@ -357,7 +390,7 @@ def test_lean_stepper_equals_the_plain_rk_step_to_rounding(seed: int, shared: bo
     rng = np.random.default_rng(seed)
     n = 16
     size = 1 if shared else n
-    params = Parameters.batch(
+    params = MODELS["cubic"].batch(
         n=n,
         lam=rng.uniform(0.0, 6.0, n),
         mu=rng.uniform(0.0, 2.0, size),
@@ -380,3 +413,13 @@ def test_lean_stepper_equals_the_plain_rk_step_to_rounding(seed: int, shared: bo
 def test_final_weights_are_grouped_by_value_in_stage_order() -> None:
     assert weight_groups(RK4.b) == [(1.0 / 6.0, [0, 3]), (1.0 / 3.0, [1, 2])]
     assert weight_groups((0.5, 0.0, 0.5)) == [(0.5, [0, 2])]
+
+
+def test_a_batch_whose_every_run_escapes_at_the_first_step_is_frozen_at_its_start() -> None:
+    """Started beyond the escape radius: every run escapes at step 1 and keeps its
+    initial state (the attack found the numpy engine failing on this)."""
+    model = MODELS["cubic"]
+    y0 = initial_state(2, 3.0, 0.0)
+    outcome = integrate(model, model.batch(n=2), y0, Schedule.from_step(1.0, 0.1), [Envelope(4)], escape_radius=2.5)
+    np.testing.assert_array_equal(outcome.y, y0)
+    np.testing.assert_allclose(outcome.escape_time, 0.1)

@@ -13,10 +13,25 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.engines.numpy_engine import Schedule, integrate
-from pipeline.analysis.linear import eigenvalues
-from pipeline.models.legacy import Parameters, initial_state
+from pipeline.analysis.linear import eigenvalues as _eigenvalues
+from pipeline.engines import numpy_engine
 from pipeline.engines.observers import Envelope, Recorder, TailMaximum, ZeroCrossings
+from pipeline.engines.schedule import Schedule
+from pipeline.models import Parameters, get_model
+
+ZIEGLER = get_model("ziegler")
+
+
+def integrate(model, *args, **kwargs):
+    return numpy_engine.integrate(get_model("ziegler", model), *args, **kwargs)
+
+
+def initial_state(n, q1_0, q2_0, v1_0=0.0, v2_0=0.0):
+    return get_model("ziegler").initial_state(n, q1_0=q1_0, q2_0=q2_0, v1_0=v1_0, v2_0=v2_0)
+
+
+def eigenvalues(params):
+    return _eigenvalues(get_model("ziegler"), params)
 
 
 def reference_windows(n_steps: int, n_windows: int) -> np.ndarray:
@@ -37,7 +52,7 @@ def run_with_recorder(schedule: Schedule, observers: list, model: str = "cubic")
     """A small batch of ordinary trajectories (growing, decaying, beating) with a
     stride-1 Recorder; returns recorded times (M, N) and states (M, 4, N)."""
     n = schedule.dt.size
-    params = Parameters.batch(lam=np.resize([1.0, 4.0, 2.5, 0.5], n), mu=np.resize([0.1, 2.0, 0.05, 0.0], n))
+    params = ZIEGLER.batch(lam=np.resize([1.0, 4.0, 2.5, 0.5], n), mu=np.resize([0.1, 2.0, 0.05, 0.0], n))
     y0 = initial_state(n, np.resize([0.2, 0.01, -0.1, 0.3], n), np.resize([0.1, 0.01, 0.2, -0.3], n))
     recorder = Recorder(stride=1)
     integrate(model, params, y0, schedule, [*observers, recorder])
@@ -76,7 +91,7 @@ def test_envelope_window_maxima_equal_recorded_maxima_per_trajectory_schedules()
 def test_envelope_first_window_holds_the_initial_state() -> None:
     """A decaying run whose largest amplitude is the initial one."""
     envelope = Envelope(4)
-    params = Parameters.batch(lam=0.5, mu=3.0)
+    params = ZIEGLER.batch(lam=0.5, mu=3.0)
     y0 = initial_state(1, 0.3, 0.0)
     integrate("cubic", params, y0, Schedule.from_step(20.0, 0.05), [envelope])
     assert envelope.result()["envelope"][0, 0] == 0.3
@@ -158,7 +173,7 @@ def model_md_frequencies(lam: float, c: float = 1.0) -> np.ndarray:
 
 @pytest.mark.parametrize("lam", [0.0, 1.0, 2.0])
 def test_linear_eigenvalues_match_model_md_frequencies(lam: float) -> None:
-    omega = np.sort(np.abs(eigenvalues(Parameters.batch(lam=lam, mu=0.0))[0].imag))
+    omega = np.sort(np.abs(eigenvalues(ZIEGLER.batch(lam=lam, mu=0.0))[0].imag))
     np.testing.assert_allclose(omega[::2], model_md_frequencies(lam), rtol=1e-12)
     np.testing.assert_allclose(omega[1::2], model_md_frequencies(lam), rtol=1e-12)
 
@@ -169,7 +184,7 @@ def test_zero_crossing_period_of_a_single_linear_mode_is_two_pi_over_omega() -> 
     the crossing period is 2 pi / w with w = |Im| of a pipeline.analysis.linear eigenvalue."""
     cases = []
     for lam in (0.0, 1.0):
-        params = Parameters.batch(lam=lam, mu=0.0)
+        params = ZIEGLER.batch(lam=lam, mu=0.0)
         omega_linear = np.unique(np.round(np.abs(eigenvalues(params)[0].imag), 12))
         m0 = np.array([[3.0, 1.0], [1.0, 1.0]])
         stiffness = np.array([[2.0, -1.0], [-1.0, 1.0]]) - lam * np.array([[1.0, -1.0], [0.0, 0.0]])
@@ -179,7 +194,7 @@ def test_zero_crossing_period_of_a_single_linear_mode_is_two_pi_over_omega() -> 
             assert np.min(np.abs(omega_linear - omega)) < 1e-10
             cases.append((lam, omega, shapes[:, k].real / np.abs(shapes[:, k].real).max()))
     n = len(cases)
-    params = Parameters.batch(lam=[lam for lam, _, _ in cases], mu=0.0)
+    params = ZIEGLER.batch(lam=[lam for lam, _, _ in cases], mu=0.0)
     y0 = np.vstack([1e-6 * np.array([shape for _, _, shape in cases]).T, np.zeros((2, n))])
     crossings = ZeroCrossings(fraction=0.5)
     integrate("cubic", params, y0, Schedule.from_step(np.full(n, 120.0), np.full(n, 0.02)), [crossings])
@@ -194,7 +209,7 @@ def test_zero_crossings_of_fewer_than_two_crossings_give_nan_period() -> None:
     crossings = ZeroCrossings()
     integrate(
         "cubic",
-        Parameters.batch(lam=0.0, mu=50.0),
+        ZIEGLER.batch(lam=0.0, mu=50.0),
         initial_state(1, 0.1, 0.1),
         Schedule.from_step(10.0, 0.01),
         [crossings],
@@ -221,7 +236,7 @@ def test_runs_leaving_the_batch_get_the_results_they_would_have_alone() -> None:
     equal that run integrated on its own (where nothing is compacted away)."""
     rng = np.random.default_rng(7)
     n = 40
-    params = Parameters.batch(lam=rng.uniform(0.5, 12.0, n), mu=rng.uniform(0.0, 1.0, n))
+    params = ZIEGLER.batch(lam=rng.uniform(0.5, 12.0, n), mu=rng.uniform(0.0, 1.0, n))
     y0 = initial_state(n, rng.uniform(-0.4, 0.4, n), rng.uniform(-0.4, 0.4, n))
     schedule = Schedule(dt=rng.uniform(0.02, 0.08, n), n_steps=rng.integers(50, 400, n))
     batch = _observe(params, y0, schedule, radius=1.0)
@@ -234,7 +249,7 @@ def test_runs_leaving_the_batch_get_the_results_they_would_have_alone() -> None:
 
 
 def test_recorder_keeps_an_escaped_run_at_its_frozen_state() -> None:
-    params = Parameters.batch(lam=[15.0, 1.0], mu=[0.1, 0.1])
+    params = ZIEGLER.batch(lam=[15.0, 1.0], mu=[0.1, 0.1])
     schedule = Schedule.from_step(np.full(2, 4.0), np.full(2, 0.02))
     recorder = Recorder(stride=3)
     outcome = integrate("cubic", params, initial_state(2, 0.01, 0.01), schedule, [recorder], escape_radius=1.0)
@@ -257,7 +272,7 @@ def test_a_run_decays_when_its_last_complete_windows_stay_below_the_floor(hold: 
     first window boundary (first step of window w) at which windows w - hold .. w - 1
     all peak at or below decay_ratio x the initial amplitude. The run stops there
     with the state of that step; a weakly damped neighbour runs to its end."""
-    params = Parameters.batch(lam=[0.5, 1.0], mu=[2.0, 0.02])
+    params = ZIEGLER.batch(lam=[0.5, 1.0], mu=[2.0, 0.02])
     y0 = initial_state(2, 0.2, -0.1)
     n_steps, n_windows, ratio = 4000, 80, 1e-6
     schedule = Schedule(np.full(2, 0.05), np.full(2, n_steps))

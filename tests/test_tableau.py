@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from pipeline.engines.numpy_engine import rk_step
-from pipeline.models.legacy import Parameters, initial_state
 from pipeline.engines.tableau import RK4, ButcherTableau
+from pipeline.models import get_model
 
 
 def _full_a(tableau: ButcherTableau) -> np.ndarray:
@@ -157,11 +157,12 @@ def test_rk_step_with_euler_tableau_is_one_euler_step() -> None:
     """With the one-stage tableau b = (1), rk_step is y + dt F(y) for the model's own
     right-hand side (checked here from the state rows: q' = v)."""
     euler = ButcherTableau(name="euler", order=1, a=((),), b=(1.0,), c=(0.0,))
-    params = Parameters.batch(lam=2.0, mu=0.3)
-    y = initial_state(1, 0.2, -0.1, 0.4, 0.3)
+    model = get_model("ziegler", "cubic")
+    params = model.batch(lam=2.0, mu=0.3)
+    y = model.initial_state(1, q1_0=0.2, q2_0=-0.1, v1_0=0.4, v2_0=0.3)
     dt = np.array([0.01])
-    rk4_y = rk_step("cubic", params, y, dt)
-    euler_y = rk_step("cubic", params, y, dt, euler)
+    rk4_y = rk_step(model, params, y, dt)
+    euler_y = rk_step(model, params, y, dt, euler)
     np.testing.assert_array_equal(euler_y[:2], y[:2] + dt * y[2:])
     # The two methods differ at O(dt^2) in the positions.
     assert np.max(np.abs(euler_y - rk4_y)) > 1e-7

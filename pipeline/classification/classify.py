@@ -97,8 +97,11 @@ class Thresholds:
             raise ValueError(f"resolve_factor must exceed 1, got {self.resolve_factor!r}")
 
 
-def classify(features: dict[str, np.ndarray], mu: np.ndarray, c: np.ndarray, thresholds: Thresholds) -> np.ndarray:
-    """One label per run (object array of ``Label`` values) from measured features.
+def classify(features: dict[str, np.ndarray], damping: np.ndarray, c: np.ndarray, thresholds: Thresholds) -> np.ndarray:
+    """One label per run (object array of ``Label`` values) from measured features,
+    the run's damping (any non-negative measure of it, 0 exactly when undamped: the
+    sum of the model's damping parameters) and its stiffness c (1/s^2, whose square
+    root is the rate scale of the tolerances).
 
     A trend of the envelope is *resolved* when the fitted envelope changes by at
     least ``resolve_factor`` over the settled part (|growth_rate| x settled_duration
@@ -106,7 +109,7 @@ def classify(features: dict[str, np.ndarray], mu: np.ndarray, c: np.ndarray, thr
     caller extends undetermined runs up to t_max. Rules, first match wins:
 
     1. escaped (left the escape radius or non-finite)                  -> flutter
-    2. undamped (mu = 0) with resolved growth, or an envelope beyond
+    2. undamped (damping = 0) with resolved growth, or an envelope beyond
        amplification_limit x its initial amplitude                     -> flutter
        (nothing can make an orbit attract without damping: the equilibrium
        fluttered and only the geometry bounds the motion)
@@ -118,7 +121,7 @@ def classify(features: dict[str, np.ndarray], mu: np.ndarray, c: np.ndarray, thr
        holding its envelope to cycle_drift over the settled part       -> limit_cycle
     7. anything else (still growing, or flat but not shown to attract) -> undetermined
     """
-    n = mu.shape[0]
+    n = damping.shape[0]
     labels = np.full(n, Label.UNDETERMINED, dtype=object)
     escaped = np.isfinite(features["escape_time"])
     growth = features["growth_rate"]
@@ -132,7 +135,7 @@ def classify(features: dict[str, np.ndarray], mu: np.ndarray, c: np.ndarray, thr
     flat = fitted & (np.abs(growth) / np.sqrt(c) <= thresholds.growth_tol)
     moved = (ratio >= thresholds.resolve_factor) | (ratio <= 1.0 / thresholds.resolve_factor)
     stationary = features["envelope_spread"] <= thresholds.stationarity_tol
-    damped = mu > 0
+    damped = damping > 0
 
     rules = [
         (escaped, Label.FLUTTER),

@@ -13,38 +13,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.engines.numpy_engine import Schedule
+from pipeline.engines.schedule import Schedule
+from pipeline.engines.windows import NEVER, first_step_at, next_boundary, window_of
+
+__all__ = ["NEVER", "Envelope", "Recorder", "TailMaximum", "ZeroCrossings", "window_of"]
 
 
 def _amplitude(y: np.ndarray) -> np.ndarray:
-    """max(|q1|, |q2|) per trajectory (rad): the envelope's amplitude measure."""
-    return np.maximum(np.abs(y[0]), np.abs(y[1]))
-
-
-#: "Never" for integer step counters (a step number no run reaches).
-NEVER = np.iinfo(np.int64).max
-
-
-def window_of(step: int, n_steps: np.ndarray, n_windows: int) -> np.ndarray:
-    """The envelope window that the state after step ``step`` (1-based) of an
-    ``n_steps``-step run belongs to: floor((step W - 1) / n_steps), at most W - 1
-    (engine_numba._window mirrors it)."""
-    return np.minimum((step * n_windows - 1) // n_steps, n_windows - 1)
-
-
-def next_boundary(window: np.ndarray, n_steps: np.ndarray, n_windows: int) -> np.ndarray:
-    """The first step whose window follows ``window``: the smallest step with
-    step W - 1 >= (window + 1) n_steps; NEVER from the last window."""
-    return np.where(window >= n_windows - 1, NEVER, ((window + 1) * n_steps + n_windows) // n_windows)
-
-
-def _first_step_at(schedule: Schedule, fraction: float) -> np.ndarray:
-    """Per trajectory, the first step (1-based) at or after ``fraction`` of the run."""
-    return np.maximum(np.ceil(fraction * schedule.n_steps).astype(np.int64), 1)
+    """max_i |q_i| per trajectory (rad) of the states y (2N, n): the envelope's measure."""
+    return np.abs(y[: y.shape[0] // 2]).max(axis=0)
 
 
 class Envelope:
-    """Running maximum of max(|q1|, |q2|) in ``n_windows`` equal windows of each run.
+    """Running maximum of max_i |q_i| in ``n_windows`` equal windows of each run.
 
     ``result()["envelope"]`` has shape (n_windows, N), rad; window 0 includes the
     initial state. The state at the end of step k (time k dt) belongs to window
@@ -127,7 +108,7 @@ class Envelope:
 
 
 class TailMaximum:
-    """max |q1| and max |q2| (rad) over the last ``fraction`` of each run."""
+    """max |q_i| (rad) of every coordinate over the last ``fraction`` of each run."""
 
     def __init__(self, fraction: float = 0.1):
         self.fraction = fraction
@@ -136,17 +117,18 @@ class TailMaximum:
         n = y0.shape[1]
         self.last_step = int(schedule.n_steps.max()) if n else 0
         self.lanes = np.arange(n)
-        self.first = _first_step_at(schedule, 1.0 - self.fraction)
+        self.first = first_step_at(schedule.n_steps, 1.0 - self.fraction)
         self.first_all = int(self.first.min()) if n else NEVER
         self._uniform = bool(np.all(self.first == self.first_all))
-        self.amplitude = np.zeros((2, n))  # of the batch
-        self.working = np.zeros((2, n))  # of the lanes still stepped
-        self._magnitude = np.empty((2, n))
+        self.dof = y0.shape[0] // 2
+        self.amplitude = np.zeros((self.dof, n))  # of the batch
+        self.working = np.zeros((self.dof, n))  # of the lanes still stepped
+        self._magnitude = np.empty((self.dof, n))
 
     def update(self, step: int, t: np.ndarray, y: np.ndarray, amplitude: np.ndarray | None = None) -> None:
         if step < self.first_all:
             return
-        np.abs(y[:2], out=self._magnitude)
+        np.abs(y[: self.dof], out=self._magnitude)
         if not self._uniform:
             self._magnitude *= step >= self.first  # zero before each run's own tail
         np.maximum(self.working, self._magnitude, out=self.working)
@@ -154,14 +136,15 @@ class TailMaximum:
     def leave(self, leaving: np.ndarray, from_step: int, frozen: np.ndarray) -> None:
         working = self.working[:, leaving]
         seen = np.maximum(from_step, self.first[leaving]) <= self.last_step  # frozen inside the tail
-        self.amplitude[:, self.lanes[leaving]] = np.where(seen, np.maximum(working, np.abs(frozen[:2])), working)
+        held = np.maximum(working, np.abs(frozen[: self.dof]))
+        self.amplitude[:, self.lanes[leaving]] = np.where(seen, held, working)
         kept = ~leaving
         self.lanes, self.first, self.working = self.lanes[kept], self.first[kept], self.working[:, kept]
         self._magnitude = np.empty_like(self.working)
 
     def result(self) -> dict[str, np.ndarray]:
         self.amplitude[:, self.lanes] = self.working
-        return {"amplitude_q1": self.amplitude[0], "amplitude_q2": self.amplitude[1]}
+        return {f"amplitude_q{i + 1}": self.amplitude[i] for i in range(self.dof)}
 
 
 class ZeroCrossings:
@@ -177,7 +160,7 @@ class ZeroCrossings:
     def start(self, y0: np.ndarray, schedule: Schedule) -> None:
         n = y0.shape[1]
         self.lanes = np.arange(n)
-        self.first = _first_step_at(schedule, self.fraction)
+        self.first = first_step_at(schedule.n_steps, self.fraction)
         self.first_all = int(self.first.min()) if n else NEVER
         self._uniform = bool(np.all(self.first == self.first_all))
         self._below, self._above = np.empty(n, bool), np.empty(n, bool)
@@ -229,7 +212,7 @@ class ZeroCrossings:
 
 
 class Recorder:
-    """The trajectory itself, every ``stride``-th step: ``t`` (M, N) s and ``y`` (M, 4, N).
+    """The trajectory itself, every ``stride``-th step: ``t`` (M, n) s and ``y`` (M, 2N, n).
 
     A run that escaped or finished stays at its last state (and a finished one at
     its end time) until the batch's last step. Meant for single runs and plots; a

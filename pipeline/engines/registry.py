@@ -3,7 +3,7 @@
 An engine integrates a batch and returns the raw observations that the features
 are computed from (``RAW_FEATURES`` plus the envelope); it is a function
 
-    engine(model_name, params, y0, schedule, request, recorder=None) -> dict
+    engine(model, params, y0, schedule, request, recorder=None) -> dict
 
 ``numpy`` is the reference (``pipeline.engines.numpy_engine`` with ``pipeline.engines.observers``);
 ``numba`` (``pipeline.engines.numba_engine``) fuses stepping and observing into one
@@ -13,43 +13,29 @@ compiled loop. ``auto`` takes numba when it can be imported, numpy otherwise.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.engines.numpy_engine import Schedule, integrate
-from pipeline.models.legacy import Parameters
+from pipeline.engines.numpy_engine import integrate
 from pipeline.engines.observers import Envelope, Recorder, TailMaximum, ZeroCrossings
+from pipeline.engines.request import ObservationRequest
+from pipeline.engines.schedule import Schedule
+from pipeline.models import Model, Parameters
 
-#: Observations every engine returns besides ``envelope`` (W, N) and the final ``y``.
-RAW_FEATURES: tuple[str, ...] = ("amplitude_q1", "amplitude_q2", "period", "crossings", "escape_time", "decay_time")
 
-
-@dataclass(frozen=True, eq=False)  # eq=False: a field may be an array (no elementwise ==)
-class ObservationRequest:
-    """What to measure: envelope windows per run, the trailing fraction whose maxima
-    are the amplitudes, the fraction of the run after which zero crossings count,
-    and the escape radius (rad).
-
-    Decay (off when ``decay_ratio`` is 0): a run whose last ``decay_windows`` (per
-    run, or one count for all) complete envelope windows all stayed at or below
-    decay_ratio x max(|q1(0)|, |q2(0)|) is stopped there, as an escape is, and its
-    ``decay_time`` (s) reported.
-    """
-
-    n_windows: int
-    tail_fraction: float
-    settle_fraction: float
-    escape_radius: float
-    decay_ratio: float = 0.0
-    decay_windows: np.ndarray | int = 1
+def raw_features(model: Model) -> tuple[str, ...]:
+    """Observations every engine returns besides ``envelope`` (W, n) and the final
+    ``y``: the tail amplitude of each coordinate (rad), period (s), crossings,
+    escape and decay times (s)."""
+    amplitudes = tuple(f"amplitude_{name}" for name in model.coordinate_names)
+    return amplitudes + ("period", "crossings", "escape_time", "decay_time")
 
 
 Engine = Callable[..., dict[str, np.ndarray]]
 
 
 def numpy_engine(
-    model_name: str,
+    model: Model,
     params: Parameters,
     y0: np.ndarray,
     schedule: Schedule,
@@ -62,7 +48,7 @@ def numpy_engine(
     tail = TailMaximum(request.tail_fraction)
     crossings = ZeroCrossings(request.settle_fraction)
     observers = [envelope, tail, crossings] + ([recorder] if recorder is not None else [])
-    outcome = integrate(model_name, params, y0, schedule, observers, escape_radius=request.escape_radius)
+    outcome = integrate(model, params, y0, schedule, observers, escape_radius=request.escape_radius)
     observed = {
         "y": outcome.y,
         "escape_time": outcome.escape_time,
@@ -77,7 +63,7 @@ def numpy_engine(
 def _numba_engine() -> Engine | None:
     try:
         from pipeline.engines.numba_engine import numba_engine
-    except ImportError:
+    except ImportError:  # numba not installed
         return None
     return numba_engine
 

@@ -1,0 +1,530 @@
+"""Source of the compiled engine's kernel, generated per model and tableau.
+
+``kernel_source(model)`` prints one Python module that numba compiles: the model's
+own lane code (``model.numba_source()``: ``lane_constants`` and ``rate``, printed by
+``pipeline.models.codegen`` from the Lagrangian; cached by the model), for N >= 3 an ``ldl_solve``
+(symmetric LDL^T of the mass matrix, per lane, in place) and the block kernel
+``_integrate`` with the model's sizes as compile-time constants (N_DOF, DIM = 2N,
+the number of per-run constants, the row of every field of the block work array).
+The Runge-Kutta stages are printed from the tableau data
+(``pipeline.engines.tableau``): a stage sums only its non-zero a_ij, and the final
+update groups equal weights b_i (``weight_groups``: RK4's (k0 + k3) dt/6 +
+(k1 + k2) dt/3). Nothing in this file knows the physics or the number of degrees
+of freedom; ``pipeline.engines.numba_engine`` loads the module through
+``pipeline.models.codecache`` (cached on disk, numba's machine-code cache beside it).
+
+The kernel (see ``numba_engine`` for the design): trajectories in blocks of
+``BLOCK`` lanes, each block's state, constants, stage slopes and observer
+accumulators in one (FIELDS, BLOCK) array; one loop over the lanes per stage and
+one for the update, escape test and observers, with selects instead of branches
+so that LLVM vectorises them across lanes. For large N (``SINGLE_SITE_MIN``) the
+stages share one lane loop calling rate once, which cuts the compile time about
+fourfold (rate is inlined once instead of once per stage).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+from pathlib import Path
+
+import numba
+
+from pipeline.engines import windows
+from pipeline.engines.numpy_engine import weight_groups
+from pipeline.engines.tableau import RK4, ButcherTableau
+
+#: numba fastmath flags of the kernel: fused multiply-adds, reassociation,
+#: reciprocals and approximate functions, but never 'nnan'/'ninf' (the escape test
+#: must see NaN and inf).
+FASTMATH = frozenset({"contract", "arcp", "reassoc", "nsz", "afn"})
+#: Up to this N the LDL^T solve is printed as straight-line code (every loop
+#: unrolled, values in registers); above it, loops (the straight code grows as N^3).
+#: Measured: unrolled is 1.6x (N = 10) and 2x (N = 20) faster than the loops, for
+#: +15 % compile time.
+LDL_UNROLL_MAX = 24
+#: From this N on, the stages share one lane loop with one (inlined) rate call, with
+#: the stage's rows looked up at run time, instead of one loop and one copy of rate
+#: per stage. That loop is not vectorised (N = 5: 3.5x slower), but from N ~ 10 the
+#: per-stage loops gain nothing (N = 10: 1.0 vs 1.1 M trajectory-steps/s) and
+#: compile about twice as long.
+SINGLE_SITE_MIN = 9
+#: Lanes once fewer than this fraction of the active ones would still step, the
+#: finished ones are moved behind the rest (compaction), unless only a few are left.
+REPACK_FRACTION = 0.5
+REPACK_MIN_LANES = 16
+
+
+def block_size(n_dof: int) -> int:
+    """Trajectories per block: the work array should stay near the L1/L2 caches."""
+    if n_dof <= 3:
+        return 128
+    if n_dof <= 10:
+        return 64
+    return 32
+
+
+@functools.cache
+def _sources_digest() -> str:
+    """Digest of this file and of the window arithmetic the kernels call (read once)."""
+    h = hashlib.sha256()
+    for path in (__file__, windows.__file__):
+        h.update(Path(path).read_bytes())
+    return h.hexdigest()
+
+
+def generator_digest(tableau: ButcherTableau = RK4) -> str:
+    """Digest of what a kernel is made from besides the model: this generator and its
+    settings (as they are now, so that a patched setting makes another kernel), the
+    window arithmetic it calls, the tableau and numba's version."""
+    settings = (sorted(FASTMATH), LDL_UNROLL_MAX, SINGLE_SITE_MIN, REPACK_FRACTION, REPACK_MIN_LANES)
+    blocks = [block_size(n) for n in range(1, 65)]
+    parts = [_sources_digest(), repr(tableau), numba.__version__, repr((settings, blocks))]
+    return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:16]
+
+
+class Layout:
+    """Rows of the block work array for N degrees of freedom, n_k constants and an
+    s-stage tableau."""
+
+    SCALARS = (
+        "DT", "N_STEPS", "T_END", "TAIL_FIRST", "SETTLE_FIRST", "ESCAPE", "COUNT", "FIRST_TIME", "LAST_TIME",
+        "CURRENT", "WINDOW", "BOUNDARY", "ORIGIN", "STOPPED", "FLOOR", "HOLD", "QUIET", "DECAY", "STOP",
+    )  # fmt: skip
+
+    def __init__(self, n_dof: int, n_constants: int, tableau: ButcherTableau):
+        self.n = n_dof
+        self.dim = 2 * n_dof
+        self.rows: dict[str, int] = {"STATE": 0}
+        row = self.dim
+        self.rows["KON"] = row
+        row += n_constants
+        for name in self.SCALARS:
+            self.rows[name] = row
+            row += 1
+        self.rows["AMP"] = row
+        row += n_dof
+        # Stage i >= 1 with non-zero a_ij: its state (q rows, then v rows: the rows
+        # rate reads; its v rows are also k_i's slope of q). Every stage: the
+        # accelerations (k_i's slope of v).
+        self.stage_state: list[int | None] = []
+        self.accel: list[int] = []
+        for i, a_row in enumerate(tableau.a):
+            if i and any(a_row):
+                self.stage_state.append(row)
+                row += self.dim
+            else:
+                self.stage_state.append(None)  # the stage is the state itself
+        for _ in tableau.a:
+            self.accel.append(row)
+            row += n_dof
+        self.fields = row
+
+    def slope_q(self, j: int, r: int) -> str:
+        """Row of k_j's slope of q_r (the stage's velocity)."""
+        base = self.stage_state[j]
+        return f"{(0 if base is None else base) + self.n + r}"
+
+    def slope_v(self, j: int, r: int) -> str:
+        return f"{self.accel[j] + r}"
+
+
+def _maximum_chain(terms: list[str]) -> str:
+    """max of the terms (NaN if any is) by nested _maximum calls."""
+    expr = terms[0]
+    for term in terms[1:]:
+        expr = f"_maximum({expr}, {term})"
+    return expr
+
+
+def ldl_source(n: int) -> str:
+    """``ldl_solve(scratch, n)``: M a = F for the symmetric M whose upper triangle is in
+    scratch[:, :n], F in scratch[:, n]; the solution replaces F. LDL^T without
+    pivoting (M is positive definite): elimination on the upper triangle with the
+    forward substitution fused, then back substitution, n^3/6 multiply-adds."""
+    if n <= LDL_UNROLL_MAX:
+        lines = ["@numba.njit(inline='always')", "def ldl_solve(scratch, n):"]
+        for i in range(n):
+            for j in range(i, n):
+                lines.append(f"    s{i}_{j} = scratch[{i}, {j}]")
+            lines.append(f"    f{i} = scratch[{i}, {n}]")
+        for k in range(n):
+            lines.append(f"    r{k} = 1.0 / s{k}_{k}")
+            for i in range(k + 1, n):
+                lines.append(f"    t = s{k}_{i} * r{k}")
+                for j in range(i, n):
+                    lines.append(f"    s{i}_{j} = s{i}_{j} - t * s{k}_{j}")
+                lines.append(f"    f{i} = f{i} - t * f{k}")
+        for i in reversed(range(n)):
+            terms = "".join(f" - s{i}_{j} * x{j}" for j in range(i + 1, n))
+            lines.append(f"    x{i} = (f{i}{terms}) * r{i}")
+            lines.append(f"    scratch[{i}, {n}] = x{i}")
+        lines.append("    return None")
+        return "\n".join(lines) + "\n"
+    return f"""@numba.njit(inline='always')
+def ldl_solve(scratch, n):
+    for k in range({n}):
+        r = 1.0 / scratch[k, k]
+        scratch[k, k] = r
+        for i in range(k + 1, {n}):
+            t = scratch[k, i] * r
+            for j in range(i, {n}):
+                scratch[i, j] -= t * scratch[k, j]
+            scratch[i, {n}] -= t * scratch[k, {n}]
+    for i in range({n} - 1, -1, -1):
+        x = scratch[i, {n}]
+        for j in range(i + 1, {n}):
+            x -= scratch[i, j] * scratch[j, {n}]
+        scratch[i, {n}] = x * scratch[i, i]
+    return None
+"""
+
+
+def _stage_state_lines(layout: Layout, tableau: ButcherTableau, i: int, indent: str) -> list[str]:
+    """Body lines (for one lane) of stage i's state y + sum_j (a_ij dt) k_j, non-zero
+    a_ij only, in j order; none when the stage is the state itself."""
+    n, rows = layout.n, layout.rows
+    terms = [(j, a) for j, a in enumerate(tableau.a[i]) if a]
+    src = layout.stage_state[i]
+    if not terms:
+        return []
+    out = [f"{indent}h = w[{rows['DT']}, lane]"]
+    for j, a in terms:
+        out.append(f"{indent}f{j} = {a!r} * h")
+    for r in range(layout.dim):
+        if r < n:
+            slopes = [f"f{j} * w[{layout.slope_q(j, r)}, lane]" for j, _ in terms]
+        else:
+            slopes = [f"f{j} * w[{layout.slope_v(j, r - n)}, lane]" for j, _ in terms]
+        out.append(f"{indent}w[{src + r}, lane] = w[{r}, lane] + {' + '.join(slopes)}")
+    return out
+
+
+def _stage_source(layout: Layout, tableau: ButcherTableau, scratch: str, single_site: bool) -> list[str]:
+    """The stages of one step. Either one lane loop per stage (its state, then rate
+    into its acceleration rows: rate inlined once per stage, every offset a constant),
+    or, with ``single_site``, a loop over the stages whose lane loop calls rate once
+    with the stage's rows looked up (a quarter of the code to compile, for the large
+    N where the solve's loops keep the lane loop scalar anyway)."""
+    kon = layout.rows["KON"]
+    sources = [0 if base is None else base for base in layout.stage_state]
+    if not single_site:
+        out = []
+        for i in range(tableau.stages):
+            out.append("            for lane in range(active):")
+            out += _stage_state_lines(layout, tableau, i, " " * 16)
+            out.append(f"                rate(w, lane, {sources[i]}, {layout.accel[i]}, {kon}, {scratch})")
+        return out
+    out = ["            for stage in range(STAGES):"]
+    first = True
+    for i in range(tableau.stages):
+        body = _stage_state_lines(layout, tableau, i, " " * 24)
+        if body:
+            out.append(f"                {'if' if first else 'elif'} stage == {i}:")
+            out.append("                    for lane in range(active):")
+            out += body
+            first = False
+    out.append("                src = STAGE_SOURCE[stage]")
+    out.append("                dst = STAGE_ACCELERATION[stage]")
+    out.append("                for lane in range(active):")
+    out.append(f"                    rate(w, lane, src, dst, {kon}, {scratch})")
+    return out
+
+
+def _update_lines(layout: Layout, tableau: ButcherTableau) -> list[str]:
+    """The lane loop after the stages: the new state from the grouped weights, the
+    escape test (freeze), and the observers on the (possibly frozen) state."""
+    n, dim, rows = layout.n, layout.dim, layout.rows
+    groups = weight_groups(tableau.b)
+    r_ = rows
+    out = [
+        "            alive = 0  # lanes that will still step after this one",
+        "            for lane in range(active):",
+        f"                h = w[{r_['DT']}, lane]",
+    ]
+    for g, (b, _) in enumerate(groups):
+        out.append(f"                g{g} = {b!r} * h")
+    for r in range(dim):
+        parts = []
+        for g, (_, members) in enumerate(groups):
+            slope = [f"w[{layout.slope_q(j, r) if r < n else layout.slope_v(j, r - n)}, lane]" for j in members]
+            total = slope[0] if len(slope) == 1 else "(" + " + ".join(slope) + ")"
+            parts.append(f"{total} * g{g}")
+        out.append(f"                n{r} = w[{r}, lane] + ({' + '.join(parts)})")
+    out += [
+        f"                stop = w[{r_['STOP']}, lane]",
+        f"                escape = w[{r_['ESCAPE']}, lane]",
+        "                running = (escape != escape) & (t_step <= stop)",
+        "                # max_i |q_i| <= radius is False for NaN; the sum of the velocities",
+        "                # is non-finite if any is.",
+        f"                inside = {_maximum_chain([f'abs(n{r})' for r in range(n)])} <= radius",
+        f"                vsum = {' + '.join(f'n{r}' for r in range(n, dim))}",
+        "                keep = running & inside & (abs(vsum) < np.inf)",
+        "                escape = h * t_step if (running and not keep) else escape",
+        "                alive += 1 if keep & (t_step < stop) else 0",
+        "                previous = w[0, lane]",
+    ]
+    for r in range(dim):
+        out.append(f"                x{r} = n{r} if keep else w[{r}, lane]")
+        out.append(f"                w[{r}, lane] = x{r}")
+    out.append(f"                w[{r_['ESCAPE']}, lane] = escape")
+    out.append("                # Observers see the (possibly frozen) state, as in the numpy engine.")
+    for r in range(n):
+        out.append(f"                a{r} = abs(x{r})")
+    out.append(
+        f"                w[{r_['CURRENT']}, lane] = _maximum(w[{r_['CURRENT']}, lane], "
+        f"{_maximum_chain([f'a{r}' for r in range(n)])})"
+    )
+    out.append(f"                in_tail = t_step >= w[{r_['TAIL_FIRST']}, lane]")
+    for r in range(n):
+        amp = r_["AMP"] + r
+        out.append(f"                m{r} = w[{amp}, lane]")
+        out.append(f"                w[{amp}, lane] = _maximum(m{r}, a{r}) if in_tail else m{r}")
+    out += [
+        "                # Upward zero crossing of q1, its time interpolated linearly within",
+        "                # the step (computed for every lane, kept where it happened).",
+        f"                crossed = (t_step >= w[{r_['SETTLE_FIRST']}, lane]) & (previous < 0.0) & (x0 >= 0.0)",
+        "                fraction = previous / (previous - x0)",
+        f"                when = min(h * t_step, w[{r_['T_END']}, lane]) - h * (1.0 - fraction)",
+        f"                count = w[{r_['COUNT']}, lane]",
+        f"                first_time = w[{r_['FIRST_TIME']}, lane]",
+        f"                last_time = w[{r_['LAST_TIME']}, lane]",
+        f"                w[{r_['FIRST_TIME']}, lane] = when if crossed & (count == 0.0) else first_time",
+        f"                w[{r_['LAST_TIME']}, lane] = when if crossed else last_time",
+        f"                w[{r_['COUNT']}, lane] = count + 1.0 if crossed else count",
+    ]
+    return out
+
+
+_TEMPLATE = '''"""Compiled engine kernel of model {key}, generated by pipeline.engines.numba_codegen: do not edit."""
+import math
+
+import numba
+import numpy as np
+
+from pipeline.engines import windows as _windows
+
+N_DOF = {n}
+DIM = {dim}
+N_CONSTANTS = {n_constants}
+N_PARAMETERS = {n_parameters}
+BLOCK = {block}
+FIELDS = {fields}
+STAGES = {stages}
+{stage_tables}
+{row_constants}
+REPACK_FRACTION = {repack_fraction!r}
+REPACK_MIN_LANES = {repack_min}
+MODEL_KEY = {key!r}
+
+# The window arithmetic the numpy observers use, compiled as it is (scalar code).
+window_of = numba.njit(inline="always")(_windows.window_of)
+next_boundary = numba.njit(inline="always")(_windows.next_boundary)
+
+
+@numba.njit(inline="always")
+def _maximum(a, b):
+    """np.maximum for two floats: the larger one, NaN if either is NaN."""
+    return a if (a >= b or a != a) else b
+
+
+# ---- the model's lane code (pipeline.models.codegen.numba_rate) ----
+{model_source}
+# ---- end of the model's lane code ----
+
+{ldl}
+
+@numba.njit(inline="always")
+def _repack(w, active, t_step):
+    """Move the lanes among the first ``active`` that will not step again (escaped,
+    or finished or decayed by step ``t_step``) behind those that will (which keep
+    their order); each done lane remembers ``t_step`` as its stopping step. Returns
+    the new number of active lanes."""
+    keep = 0
+    for lane in range(active):
+        done = (w[ESCAPE, lane] == w[ESCAPE, lane]) | (t_step >= w[STOP, lane])
+        if not done:
+            if lane != keep:
+                for field in range(FIELDS):
+                    w[field, keep], w[field, lane] = w[field, lane], w[field, keep]
+            keep += 1
+        else:
+            w[STOPPED, lane] = t_step
+    return keep
+
+
+@numba.njit(inline="never")
+def _enter_windows(w, active, step, start, position, envelope_out, n_windows, decay_ratio):
+    """Lanes entering a new envelope window at ``step`` store the finished one (rare:
+    n_windows times per run; a function of its own, not inlined, keeps the step loop
+    free of its code) and, with decay on, stop if their last HOLD complete windows
+    stayed at or below the floor (they take this step, then stop). Returns the next
+    step at which some lane enters a window."""
+    t_step = float(step)
+    next_event = np.inf
+    for lane in range(active):
+        if w[BOUNDARY, lane] == t_step:
+            steps = int(w[N_STEPS, lane])
+            envelope_out[int(w[WINDOW, lane]), position[start + int(w[ORIGIN, lane])]] = w[CURRENT, lane]
+            if decay_ratio > 0.0:
+                quiet = w[QUIET, lane] + 1.0 if w[CURRENT, lane] <= w[FLOOR, lane] else 0.0
+                w[QUIET, lane] = quiet
+                escape = w[ESCAPE, lane]
+                if quiet >= w[HOLD, lane] and t_step < w[STOP, lane] and escape != escape:
+                    w[DECAY, lane] = w[DT, lane] * t_step
+                    w[STOP, lane] = t_step
+            window = window_of(step, steps, n_windows)
+            w[WINDOW, lane] = window
+            w[CURRENT, lane] = 0.0
+            w[BOUNDARY, lane] = next_boundary(window, steps, n_windows)
+        next_event = min(next_event, w[BOUNDARY, lane])
+    return next_event
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={fastmath})
+def _integrate(
+    y0, prm, dt, n_steps, tail_first, settle_first, position, decay_windows, radius, decay_ratio,
+    n_windows, last_step, block_from, block_to,
+    y_out, escape_out, envelope_out, amplitude_out, count_out, first_out, last_out, decay_out,
+):
+    """Integrate and observe blocks block_from .. block_to - 1 of the batch ``y0``
+    (DIM, n) (inputs sorted by run length; input g goes to output position[g])."""
+    n = y0.shape[1]
+    w = np.empty((FIELDS, BLOCK))
+    scratch = np.empty(({scratch_shape}))
+    for block in range(block_from, block_to):
+        start = block * BLOCK
+        width = min(BLOCK, n - start)
+        block_last = 0
+        for lane in range(BLOCK):
+            g = start + lane if lane < width else start
+            steps = n_steps[g]
+            for r in range(DIM):
+                w[r, lane] = y0[r, g]
+            lane_constants(prm[:, g], w, lane, KON)
+            current = abs(y0[0, g])
+            for r in range(1, N_DOF):
+                current = _maximum(current, abs(y0[r, g]))
+            w[CURRENT, lane] = current  # window 0 holds the initial amplitude
+            w[DT, lane] = dt[g]
+            w[N_STEPS, lane] = steps
+            w[T_END, lane] = dt[g] * steps
+            w[TAIL_FIRST, lane] = tail_first[g]
+            w[SETTLE_FIRST, lane] = settle_first[g]
+            w[BOUNDARY, lane] = next_boundary(0, steps, n_windows)
+            w[FLOOR, lane] = decay_ratio * current
+            w[HOLD, lane] = decay_windows[g]
+            w[STOP, lane] = steps
+            w[ESCAPE, lane] = np.nan
+            for r in range(N_DOF):
+                w[AMP + r, lane] = 0.0
+            w[COUNT, lane] = 0.0
+            w[FIRST_TIME, lane] = np.nan
+            w[LAST_TIME, lane] = np.nan
+            w[WINDOW, lane] = 0.0
+            w[ORIGIN, lane] = lane
+            w[STOPPED, lane] = 0.0
+            w[QUIET, lane] = 0.0
+            w[DECAY, lane] = np.nan
+            if lane < width:
+                block_last = max(block_last, steps)
+        active = width  # lanes 0 .. active-1 are stepped; the others are done
+        next_event = np.inf  # the next step at which some lane enters a new window
+        for lane in range(active):
+            next_event = min(next_event, w[BOUNDARY, lane])
+
+        step = 0
+        while step < block_last:
+            step += 1
+            t_step = float(step)
+            if t_step == next_event:
+                next_event = _enter_windows(w, active, step, start, position, envelope_out, n_windows, decay_ratio)
+            # One step as one SIMD loop over the lanes per stage, then the update with
+            # escape test and observers (generated from the tableau).
+{stages_code}
+{update_code}
+            if alive == 0:
+                break
+            if alive < REPACK_FRACTION * active and active > REPACK_MIN_LANES:
+                # Compaction: lanes that escaped, finished or decayed leave the active
+                # lanes (moved behind them, order kept), so later steps cost only the rest.
+                active = _repack(w, active, t_step)
+                next_event = np.inf
+                for lane in range(active):
+                    next_event = min(next_event, w[BOUNDARY, lane])
+        for lane in range(active):
+            w[STOPPED, lane] = step
+
+        for lane in range(width):
+            g = start + int(w[ORIGIN, lane])  # input index (sorted order)
+            o = position[g]  # output index (batch order)
+            stopped = int(w[STOPPED, lane])
+            steps = int(w[N_STEPS, lane])
+            window = int(w[WINDOW, lane])
+            envelope_out[window, o] = w[CURRENT, lane]
+            # The numpy observers keep seeing this frozen state in the steps
+            # stopped+1 .. last_step of the batch: add it to the windows those fall in...
+            frozen = abs(w[0, lane])
+            for r in range(1, N_DOF):
+                frozen = _maximum(frozen, abs(w[r, lane]))
+            later = stopped + 1
+            while later <= last_step:
+                window = window_of(later, steps, n_windows)
+                envelope_out[window, o] = _maximum(envelope_out[window, o], frozen)
+                if window == n_windows - 1:
+                    break
+                later = next_boundary(window, steps, n_windows)
+            # ...and to the tail maxima if any of those steps is in the tail.
+            seen = max(stopped + 1, tail_first[g]) <= last_step
+            for r in range(N_DOF):
+                amplitude = w[AMP + r, lane]
+                amplitude_out[r, o] = _maximum(amplitude, abs(w[r, lane])) if seen else amplitude
+            for r in range(DIM):
+                y_out[r, o] = w[r, lane]
+            escape_out[o] = w[ESCAPE, lane]
+            decay_out[o] = w[DECAY, lane]
+            count_out[o] = int(w[COUNT, lane])
+            first_out[o] = w[FIRST_TIME, lane]
+            last_out[o] = w[LAST_TIME, lane]
+'''
+
+
+def kernel_source(model, tableau: ButcherTableau = RK4) -> str:
+    """The kernel module of ``model`` (see the module docstring)."""
+    model_source, n_constants = model.numba_source()
+    n = model.n_dof
+    layout = Layout(n, n_constants, tableau)
+    row_constants = "\n".join(f"{name} = {row}" for name, row in layout.rows.items())
+    if n >= 3:
+        scratch_shape, scratch_arg = f"{n}, {n + 1}, BLOCK", "scratch[:, :, lane]"
+        ldl = ldl_source(n)
+    else:
+        scratch_shape, scratch_arg = "1, 1, 1", "scratch[:, :, 0]"
+        ldl = ""
+    single_site = n >= SINGLE_SITE_MIN
+    stages_code = _stage_source(layout, tableau, scratch_arg, single_site)
+    stage_tables = (
+        f"STAGE_SOURCE = {tuple(0 if b is None else b for b in layout.stage_state)!r}\n"
+        f"STAGE_ACCELERATION = {tuple(layout.accel)!r}"
+    )
+    fastmath = "{" + ", ".join(repr(flag) for flag in sorted(FASTMATH)) + "}" if FASTMATH else "False"
+    return _TEMPLATE.format(
+        key=model.key,
+        n=n,
+        dim=layout.dim,
+        n_constants=n_constants,
+        n_parameters=len(model.parameter_names),
+        block=block_size(n),
+        fields=layout.fields,
+        stages=tableau.stages,
+        stage_tables=stage_tables,
+        row_constants=row_constants,
+        repack_fraction=REPACK_FRACTION,
+        repack_min=REPACK_MIN_LANES,
+        model_source=model_source,
+        ldl=ldl,
+        fastmath=fastmath,
+        scratch_shape=scratch_shape,
+        stages_code="\n".join(stages_code),
+        update_code="\n".join(_update_lines(layout, tableau)),
+    )
