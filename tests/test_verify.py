@@ -85,3 +85,44 @@ def test_whole_check_reproduces_the_ratio(tmp_path):
     assert report["simulation"]["ratio"] == pytest.approx(REFERENCE["ratio"], rel=5e-3)
     assert json.loads(out.read_text())["linear"]["ratio"] == pytest.approx(REFERENCE["ratio"], rel=1e-9)
     assert math.isclose(report["linear"]["lam_cr_sequence"][-1], REFERENCE["damped_limit"], rel_tol=1e-5)
+
+
+# ------------------------------------------------------------------ Beck
+
+
+def test_beck_references_and_tolerances():
+    from pipeline.study.verify import BECK_REFERENCE, BECK_TOLERANCE
+
+    assert BECK_REFERENCE["undamped"] == pytest.approx(20.05, abs=0.01)  # Beck 1952
+    assert BECK_REFERENCE["vanishing_damping"] == pytest.approx(10.94)
+    assert set(BECK_TOLERANCE) == {"undamped", "vanishing_damping", "simulation"}
+    assert BECK_TOLERANCE["undamped"] == 5e-3  # issue 12: within 0.5 %
+
+
+def test_beck_eigenvalue_parts_fail_when_off(monkeypatch, tmp_path, capsys):
+    """A coarse extrapolation (N = 2, 3) misses Beck's load by far more than 0.5 %:
+    the check reports it and the command exits with status 1."""
+    from pipeline import cli
+    from pipeline.analysis.beck import beck_study
+    from pipeline.study import verify
+
+    coarse = beck_study(table_n=(1, 2, 3), extrapolation_n=(2, 3))
+    monkeypatch.setattr(verify, "beck_study", lambda: coarse)
+    out = tmp_path / "beck.json"
+    assert cli.main(["verify", "beck", "--no-simulation", "--out", str(out)]) == 1
+    text = capsys.readouterr().out
+    assert "FAILED" in text and "simulation: skipped" in text
+    report = json.loads(out.read_text())
+    assert report["passed"] is False and report["simulation"] is None
+    assert report["relative_error"]["undamped"] > 5e-3
+
+
+@pytest.mark.slow
+def test_whole_beck_check(tmp_path):
+    from pipeline.study.verify import BECK_TOLERANCE, beck, beck_report_lines
+
+    report = beck(out=tmp_path / "beck.json")
+    assert report["passed"], report["relative_error"]
+    assert report["simulation"]["relative_error"] < BECK_TOLERANCE["simulation"]
+    assert report["linear"]["limits"]["undamped"]["n_links"] == [5, 10, 20, 40]
+    assert any("PASSED" in line for line in beck_report_lines(report))

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.analysis.linear import eigenvalues
-from pipeline.models.legacy import Parameters
+from pipeline.analysis.linear import eigenvalues, rate_scale
+from pipeline.models import Model, Parameters
 
 #: Share of the growth tolerance that the integration error may use up.
 ERROR_SHARE = 0.05
@@ -26,17 +26,19 @@ STABILITY_LIMIT = 0.5 * 2.785
 #: Modes decaying faster than this (Re s / sqrt(c) below minus it) die out in the
 #: transient and do not enter the measured growth rate, so only stability binds them.
 FAST_DECAY = 0.5
+#: Floor of the slowest rate in ``longest_period``, relative to sqrt(c) (two links).
+SLOWEST_RATE = 1e-3
 
 
-def auto_step(params: Parameters, growth_tol: float, s: np.ndarray | None = None) -> np.ndarray:
-    """The automatic time step per trajectory (N,), s.
+def auto_step(model: Model, params: Parameters, growth_tol: float, s: np.ndarray | None = None) -> np.ndarray:
+    """The automatic time step per trajectory (n,), s.
 
     ``growth_tol`` is the classifier's dimensionless tolerance on growth rate /
     sqrt(c); the integration error may use ERROR_SHARE of it. ``s``: the linear
-    eigenvalues (N, 4) when the caller has them already.
+    eigenvalues (n, 2N) of ``model`` when the caller has them already.
     """
-    s = eigenvalues(params) if s is None else s
-    scale = np.sqrt(params.c)
+    s = eigenvalues(model, params) if s is None else s
+    scale = rate_scale(model, params)
     lasting = s.real >= -FAST_DECAY * scale[:, None]
     slow = np.maximum(np.where(lasting, np.abs(s), 0.0).max(axis=1), scale)
     error_budget = ERROR_SHARE * growth_tol * scale
@@ -47,8 +49,14 @@ def auto_step(params: Parameters, growth_tol: float, s: np.ndarray | None = None
     return np.minimum.reduce([accurate, resolved, stable])
 
 
-def longest_period(params: Parameters, s: np.ndarray | None = None) -> np.ndarray:
-    """2 pi / min |s| over the linear eigenvalues (N,), s: the slowest time scale,
-    used to size the envelope groups. ``s`` as for ``auto_step``."""
-    slowest = np.abs(eigenvalues(params) if s is None else s).min(axis=1)
-    return 2.0 * np.pi / np.maximum(slowest, 1e-3 * np.sqrt(params.c))
+def longest_period(model: Model, params: Parameters, s: np.ndarray | None = None) -> np.ndarray:
+    """2 pi / min |s| over the linear eigenvalues (n,), s: the slowest time scale,
+    used to size the envelope groups. ``s`` as for ``auto_step``.
+
+    min |s| is floored at SLOWEST_RATE sqrt(c) (2 / N)^2 for N >= 2 links: the
+    fundamental of a lumped column of N links is slower than its joint rate sqrt(c)
+    by about N^2 (so the floor is that of the two-bar column, relative to its
+    fundamental, for every N)."""
+    slowest = np.abs(eigenvalues(model, params) if s is None else s).min(axis=1)
+    floor = SLOWEST_RATE * rate_scale(model, params) * min(1.0, (2.0 / model.n_dof) ** 2)
+    return 2.0 * np.pi / np.maximum(slowest, floor)

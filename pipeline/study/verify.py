@@ -1,6 +1,7 @@
-"""Reproduce Herrmann and Jong's damped-versus-undamped critical-load ratio.
+"""Reproduce classical results: Herrmann and Jong's ratio (two bars), Beck's column (the chain).
 
-Two independent ways:
+``herrmann_jong``: the damped-versus-undamped critical-load ratio of the two-bar
+column, two independent ways:
 
 * linear: lam_cr at mu = 0 (the Krein collision) and the limit of lam_cr(mu) along
   a decreasing sequence of mu (``pipeline.analysis.linear.vanishing_damping_load``);
@@ -11,6 +12,13 @@ Two independent ways:
   growth_rate^2, which is linear in lam, is fitted on the first growing points.
 
 The reference values are the closed forms of model.md: 7/2 - sqrt 2, 41/28, ratio.
+
+``beck``: the follower chain's load p_N = N^2 lam_N as N grows
+(``pipeline.analysis.beck``): its limit by Richardson extrapolation in 1/N against
+Beck's 20.05 EI/L^2, the same with vanishing joint damping against the value known
+for Beck's column with vanishing Kelvin-Voigt (internal) damping, 10.94, and the
+undamped onset of one chain (N = BECK_CHECK['simulated_n']) also from a simulated
+lam sweep, located as in the Herrmann-Jong check.
 """
 
 from __future__ import annotations
@@ -23,8 +31,9 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from pipeline.study.config import ConfigError, SweepConfig, config_from_dict
+from pipeline.analysis.beck import BECK_LOAD, beck_study
 from pipeline.analysis.linear import flutter_load, vanishing_damping_load
+from pipeline.study.config import ConfigError, SweepConfig, config_from_dict
 from pipeline.study.store import write_atomic_bytes
 from pipeline.study.sweep import run_sweep
 
@@ -110,12 +119,13 @@ def _relative(value: float, reference: float) -> float:
 def herrmann_jong(config_path: Path, out: Path | None = None, progress: bool = False) -> dict:
     """Run the check; returns the report (and writes it as JSON to ``out``)."""
     undamped_cfg, damped_cfg, tolerance = load_verify_config(config_path)
+    model = undamped_cfg.model.resolve()
     mu_sequence = [0.1 * 2.0**-k for k in range(6)]
     linear = {
-        "undamped": float(flutter_load(0.0)[0]),
-        "damped_limit": float(vanishing_damping_load()[0]),
+        "undamped": float(flutter_load(model, mu=0.0)[0]),
+        "damped_limit": float(vanishing_damping_load(model)[0]),
         "mu_sequence": mu_sequence,
-        "lam_cr_sequence": [float(v) for v in flutter_load(np.array(mu_sequence))],
+        "lam_cr_sequence": [float(v) for v in flutter_load(model, mu=np.array(mu_sequence))],
     }
     linear["ratio"] = linear["damped_limit"] / linear["undamped"]
     undamped = run_sweep(undamped_cfg, progress=progress)
@@ -125,7 +135,7 @@ def herrmann_jong(config_path: Path, out: Path | None = None, progress: bool = F
         "undamped": undamped_onset(undamped.frame),
         "damped": damped_crossing(damped.frame),
         "damped_mu": mu_small,
-        "damped_linear": float(flutter_load(mu_small)[0]),
+        "damped_linear": float(flutter_load(damped_cfg.model.resolve(), mu=mu_small)[0]),
     }
     simulation["ratio"] = simulation["damped"] / simulation["undamped"]
     errors = {
@@ -168,3 +178,127 @@ def report_lines(report: dict) -> list[str]:
         f"tolerances: linear {report['tolerance']['linear']:g}, simulation {report['tolerance']['simulation']:g}"
         f" -> {'PASSED' if report['passed'] else 'FAILED'}",
     ]
+
+
+# --------------------------------------------------------------------------- Beck
+
+#: The Beck check's settings (data, not literals in the code). The simulated sweep is
+#: a fixed lam grid around the onset of the chain of ``simulated_n`` links (like the
+#: Herrmann-Jong file's): small initial angles keep the first growing runs linear.
+BECK_CHECK: dict = {
+    "simulated_n": 5,
+    "grid": {"start": 0.596, "stop": 0.620, "num": 25},  # lam (p = 25 lam: 14.9 .. 15.5)
+    "initial_angle": 1.0e-14,  # rad, every link
+    "t_end": 1000.0,  # s
+    "dt": 0.05,  # s
+    "engine": "auto",
+}
+#: References: Beck (1952) for the undamped column; for vanishing Kelvin-Voigt
+#: (internal) damping the limit quoted in the literature on Ziegler's paradox
+#: (Bolotin and Zhinzher), 10.94 EI/L^2.
+BECK_REFERENCE: dict[str, float] = {"undamped": BECK_LOAD, "vanishing_damping": 10.94}
+#: Relative errors allowed: the limits against the references (issue 12: 0.5 %), and
+#: the simulated onset against the eigenvalue load of the same chain.
+BECK_TOLERANCE: dict[str, float] = {"undamped": 5e-3, "vanishing_damping": 5e-3, "simulation": 5e-3}
+
+
+def beck_simulated_onset(settings: dict | None = None) -> dict:
+    """The undamped flutter onset of the chain of settings['simulated_n'] links from a
+    simulated lam sweep (mu = eta = 0; ``undamped_onset`` on the measured growth
+    rates), with the eigenvalue load of the same chain for comparison."""
+    from pipeline.classification.classify import Thresholds
+    from pipeline.models import get_model
+    from pipeline.study.config import SolverConfig
+    from pipeline.study.simulate import run_batch
+
+    settings = {**BECK_CHECK, **(settings or {})}
+    n = int(settings["simulated_n"])
+    model = get_model("chain", "exact", n)
+    grid = settings["grid"]
+    lam = np.linspace(float(grid["start"]), float(grid["stop"]), int(grid["num"]))
+    params = model.batch(lam=lam, mu=0.0, eta=0.0)
+    y0 = model.initial_state(lam.size, **{f"q{i}_0": float(settings["initial_angle"]) for i in range(1, n + 1)})
+    t_end = float(settings["t_end"])
+    solver = SolverConfig(engine=settings["engine"], t_end=t_end, t_max=t_end, dt=float(settings["dt"]))
+    out = run_batch(model, params, y0, solver, Thresholds())
+    frame = pd.DataFrame({"lam": lam, **{k: out[k] for k in ("growth_rate", "settled_duration",
+                                                              "settled_amplitude", "escape_time")}})  # fmt: skip
+    onset = undamped_onset(frame)
+    linear = float(flutter_load(model, mu=0.0, eta=0.0)[0])
+    return {
+        "n_links": n,
+        "lam": onset,
+        "p": n * n * onset,
+        "lam_linear": linear,
+        "p_linear": n * n * linear,
+        "relative_error": _relative(onset, linear),
+        "grid": [float(lam[0]), float(lam[-1]), int(lam.size)],
+    }
+
+
+def beck(out: Path | None = None, simulate: bool = True, settings: dict | None = None) -> dict:
+    """Run the Beck check; returns the report (and writes it as JSON to ``out``).
+    ``simulate=False`` skips the simulated sweep (eigenvalue parts only)."""
+    study = beck_study()
+    limits = study["limits"]
+    errors = {
+        "undamped": _relative(limits["undamped"]["limit"], BECK_REFERENCE["undamped"]),
+        "vanishing_damping": _relative(limits["vanishing_damping"]["limit"], BECK_REFERENCE["vanishing_damping"]),
+    }
+    simulation = beck_simulated_onset(settings) if simulate else None
+    if simulation is not None:
+        errors["simulation"] = simulation["relative_error"]
+    passed = all(value <= BECK_TOLERANCE[key] for key, value in errors.items())
+    report = {
+        "linear": study,
+        "simulation": simulation,
+        "reference": BECK_REFERENCE,
+        "relative_error": errors,
+        "tolerance": BECK_TOLERANCE,
+        "passed": bool(passed),
+    }
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic_bytes(out, (json.dumps(report, indent=2) + "\n").encode())
+    return report
+
+
+def beck_report_lines(report: dict) -> list[str]:
+    """The Beck report as text lines for the terminal."""
+    lin = report["linear"]
+    und, van = lin["undamped"], lin["vanishing_damping"]
+    lines = [
+        "Beck's column as the limit of the follower chain: p_N = N^2 lam_N (EI/L^2)",
+        f"{'N':>4}{'p_N undamped':>16}{'p_0(N) mu->0':>16}{'ratio':>10}{'time (s)':>10}",
+    ]
+
+    def num(value: float | None, width: int, digits: int) -> str:
+        return f"{'-':>{width}}" if value is None else f"{value:{width}.{digits}f}"
+
+    for i, n in enumerate(und["n_links"]):
+        seconds = und["seconds"][i] + van["seconds"][i]
+        lines.append(f"{n:4d}{num(und['p'][i], 16, 6)}{num(van['p'][i], 16, 6)}{num(lin['ratio_by_n'][i], 10, 5)}"
+                     f"{seconds:10.2f}")  # fmt: skip
+    lim = lin["limits"]
+    ref, err, tol = report["reference"], report["relative_error"], report["tolerance"]
+    lines += [
+        f"limit N -> inf (Richardson in 1/N over N = {lim['undamped']['n_links']}):",
+        f"  undamped          {lim['undamped']['limit']:.5f} +- {lim['undamped']['error']:.1e}"
+        f"   Beck {ref['undamped']}: rel. error {err['undamped']:.1e}",
+        f"  vanishing damping {lim['vanishing_damping']['limit']:.5f} +- {lim['vanishing_damping']['error']:.1e}"
+        f"   literature {ref['vanishing_damping']}: rel. error {err['vanishing_damping']:.1e}",
+        f"  ratio             {lim['ratio']:.5f} +- {lim['ratio_error']:.1e}",
+    ]
+    orders = lin["observed_orders"]["undamped"]
+    if orders:
+        shown = ", ".join(f"{o['n_links']}: {o['order']:.2f}" for o in orders)
+        lines.append(f"observed order of p_N in 1/N (doubling N): {shown}")
+    sim = report["simulation"]
+    if sim is None:
+        lines.append("simulation: skipped")
+    else:
+        lines.append(f"simulated onset, N = {sim['n_links']}: p = {sim['p']:.5f} (eigenvalues {sim['p_linear']:.5f}),"
+                     f" rel. error {sim['relative_error']:.1e}")  # fmt: skip
+    shown = ", ".join(f"{k} {v:g}" for k, v in tol.items())
+    lines.append(f"tolerances: {shown} -> {'PASSED' if report['passed'] else 'FAILED'}")
+    return lines
