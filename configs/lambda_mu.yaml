@@ -6,18 +6,20 @@
 # mu = 0 row. Initial state: the paper's, both bars 0.01 rad off the vertical.
 study: lambda_mu
 description: "Stability map over follower load lam and damping mu (paper's column, cubic model)"
+model: {name: ziegler, variant: cubic}
 grid:
   lam: {start: 0.5, stop: 5.0, num: 91}
   mu: {start: 0.0, stop: 2.5, num: 51}
 parameters: {c: 1.0, kappa: 1.0, beta: 1.0, gamma: 0.0}
 initial: {q1_0: 0.01, q2_0: 0.01, v1_0: 0.0, v2_0: 0.0}
 solver:
-  model: cubic
   engine: auto
   t_end: 400
   t_max: 3200
   dt: auto
   escape_radius: 2.5
+classifier: {}  # the defaults of pipeline.classification.classify.Thresholds
+refine: {levels: 0}
 # Threads, not processes: the numba kernel runs without the GIL, and a study of a few
 # seconds would spend more on starting worker processes than it gains (measured for
 # the whole command: 1.9 s with threads, 2.0 s sequential, 3.4 s with two loky

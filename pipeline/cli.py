@@ -35,28 +35,198 @@ def _print_json(data: dict) -> None:
     print(json.dumps({key: _json_value(value) for key, value in data.items()}, indent=2))
 
 
+# --------------------------------------------------------------------------- models
+# The model is chosen with --model NAME (ziegler | chain), --variant cubic|exact and
+# --n-links N. --model cubic / --model exact, the flag's old meaning, still works as
+# the legacy spelling of --variant (no model is called cubic or exact).
+def _model_choices() -> tuple[str, ...]:
+    from pipeline.models import REGISTRY, VARIANTS
+
+    return (*REGISTRY, *VARIANTS)
+
+
+def add_model_choice(parser: argparse.ArgumentParser, defaults: bool = True) -> None:
+    """--model, --variant and --n-links. With ``defaults`` the help names the
+    defaults of a point (ziegler, cubic, the model's links); otherwise the sweep file's."""
+    from pipeline.models import DEFAULT_MODEL, REGISTRY, VARIANTS
+
+    links = ", ".join(
+        f"{name}: {low}" if low == high else f"{name}: {low}..{high}, default {d.default_n_links}"
+        for name, d in REGISTRY.items()
+        for low, high in [d.n_links_range]
+    )
+    given = "the sweep file's" if not defaults else None
+    parser.add_argument(
+        "--model",
+        choices=_model_choices(),
+        default=None,
+        metavar="NAME",
+        help=f"{' | '.join(REGISTRY)} (default {given or DEFAULT_MODEL}); "
+        + "; ".join(f"{n}: {d.description}" for n, d in REGISTRY.items())
+        + "; --model cubic | exact is the legacy spelling of --variant",
+    )
+    parser.add_argument(
+        "--variant",
+        choices=VARIANTS,
+        default=None,
+        help=f"cubic (third-order truncation, the paper's eq. 13) or exact (default {given or 'cubic'})",
+    )
+    default_links = given or "the model's"
+    parser.add_argument(
+        "--n-links", type=int, default=None, metavar="N", help=f"links of the model ({links}; default {default_links})"
+    )
+
+
+def model_section(args: argparse.Namespace, command: str) -> dict[str, object]:
+    """The ``model:`` section (name, variant, n_links; None: not given) of the flags."""
+    from pipeline.models import VARIANTS
+
+    name, variant = args.model, args.variant
+    if name in VARIANTS:  # the legacy --model cubic|exact
+        if variant is not None and variant != name:
+            raise UsageError(
+                f"pipeline {command}: error: --model {name} (the legacy spelling of --variant) conflicts with "
+                f"--variant {variant}; allowed: one of them"
+            )
+        name, variant = None, name
+    return {"name": name, "variant": variant, "n_links": args.n_links}
+
+
+def _all_parameters() -> dict[str, tuple[object, tuple[str, ...]]]:
+    """Every parameter name of the registered models: (its spec, the models having it)."""
+    from pipeline.models import REGISTRY
+
+    found: dict[str, tuple[object, tuple[str, ...]]] = {}
+    for model_name, definition in REGISTRY.items():
+        for spec in definition.parameters:
+            first, owners = found.get(spec.name, (spec, ()))
+            found[spec.name] = (first, (*owners, model_name))
+    return found
+
+
+def _parse_assignment(text: str, command: str) -> tuple[str, object]:
+    import yaml
+
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise UsageError(f"pipeline {command}: error: --set {text!r}; allowed: NAME=VALUE, e.g. --set q3_0=0.02")
+    try:
+        parsed = yaml.safe_load(value)
+    except yaml.YAMLError:
+        parsed = value
+    return name.strip(), parsed
+
+
+def _is_initial(name: str) -> bool:
+    import re
+
+    return re.fullmatch(r"[qv]\d+_0", name) is not None
+
+
 # --------------------------------------------------------------------------- simulate
 def _add_model_flags(parser: argparse.ArgumentParser) -> None:
-    from pipeline.models.legacy import PAPER_PARAMETERS
+    """The two-bar (ziegler) parameter flags with its defaults and --model cubic|exact
+    (the variant), as the hopf command reads them."""
+    from pipeline.models import get_model
 
-    for name in ("lam", "mu", "c", "kappa", "beta", "gamma"):
+    model = get_model("ziegler")
+    for spec in model.parameters:
+        unit = f" [{spec.unit}]" if spec.unit else ""
         parser.add_argument(
-            f"--{name}",
+            f"--{spec.name}",
             type=float,
-            default=PAPER_PARAMETERS[name],
-            help=f"{name} (default {PAPER_PARAMETERS[name]})",
+            default=spec.default,
+            help=f"{spec.description}{unit} (default {spec.default:g})",
         )
-    parser.add_argument("--model", choices=("cubic", "exact"), default="cubic")
+    parser.add_argument("--model", choices=("cubic", "exact"), default="cubic", help="variant (default cubic)")
+
+
+def _add_point_flags(parser: argparse.ArgumentParser) -> None:
+    """simulate's model flags: --model/--variant/--n-links, one flag per parameter of
+    any registered model (default: the chosen model's), --q0/--v0 and --set."""
+    from pipeline.models import REGISTRY
+
+    add_model_choice(parser)
+    for name, (spec, owners) in _all_parameters().items():
+        unit = f" [{spec.unit}]" if spec.unit else ""
+        only = "" if len(owners) == len(REGISTRY) else f"; {', '.join(owners)} only"
+        parser.add_argument(
+            f"--{name.replace('_', '-')}",
+            dest=name,
+            type=float,
+            default=None,
+            metavar=name.upper(),
+            help=f"{spec.description}{unit} (default {spec.default:g}{only})",
+        )
+    parser.add_argument(
+        "--q0",
+        nargs="+",
+        type=float,
+        default=None,
+        metavar="Q",
+        help="initial angles q1(0)..qN(0) [rad]: N values, or one for every link (default 0.01 each)",
+    )
+    parser.add_argument(
+        "--v0",
+        nargs="+",
+        type=float,
+        default=None,
+        metavar="V",
+        help="initial rates q1'(0)..qN'(0) [rad/s]: N values, or one for every link (default 0 each)",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="any parameter or initial value of the model, e.g. --set q3_0=0.05 (repeatable)",
+    )
+
+
+def _links_of(section: dict[str, object]) -> int:
+    """The number of links the flags choose (the model's default when not given)."""
+    from pipeline.models import DEFAULT_MODEL, REGISTRY
+
+    if section["n_links"] is not None:
+        return int(section["n_links"])  # type: ignore[arg-type]
+    return REGISTRY[section["name"] or DEFAULT_MODEL].default_n_links  # type: ignore[index]
+
+
+def point_inputs(args: argparse.Namespace) -> tuple[dict, dict, dict]:
+    """(model section, parameters, initial values) of simulate's flags; None: not given."""
+    section = model_section(args, "simulate")
+    parameters: dict[str, object] = {name: getattr(args, name) for name in _all_parameters()}
+    parameters = {name: value for name, value in parameters.items() if value is not None}
+    initial: dict[str, object] = {}
+    n_links = _links_of(section)
+    for flag, letter in (("q0", "q"), ("v0", "v")):
+        given = getattr(args, flag)
+        if given is None:
+            continue
+        if len(given) not in (1, n_links):
+            raise UsageError(
+                f"pipeline simulate: error: --{flag} takes {n_links} values (one per link) or one for all, "
+                f"got {len(given)}"
+            )
+        values = given * n_links if len(given) == 1 else given
+        initial.update({f"{letter}{i}_0": value for i, value in enumerate(values, start=1)})
+    for text in args.set:
+        name, value = _parse_assignment(text, "simulate")
+        target = initial if _is_initial(name) else parameters
+        if name in target:
+            raise UsageError(f"pipeline simulate: error: {name} given twice (--set {text}); allowed: each value once")
+        target[name] = value
+    return section, parameters, initial
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from pipeline.study.single import simulate_point
 
+    section, parameters, initial = point_inputs(args)
     summary, written = simulate_point(
-        {name: getattr(args, name) for name in ("lam", "mu", "c", "kappa", "beta", "gamma")},
-        {"q1_0": args.q0[0], "q2_0": args.q0[1], "v1_0": args.v0[0], "v2_0": args.v0[1]},
+        parameters,
+        initial,
         solver={
-            "model": args.model,
             "t_end": args.t_end,
             "t_max": args.t_max,
             "dt": args.dt,
@@ -64,17 +234,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             "engine": "numpy",
         },
         out_dir=Path(args.out),
+        model=section,
     )
     if args.json:
         _print_json(summary)
     else:
         print(
-            f"{summary['model']} model, lam = {summary['lam']:g}, mu = {summary['mu']:g}, c = {summary['c']:g}: "
-            f"{summary['label']}"
+            f"{summary['model_name']} model ({summary['model']}, {summary['n_links']} links), "
+            f"lam = {summary['lam']:g}, mu = {summary['mu']:g}, c = {summary['c']:g}: {summary['label']}"
         )
+        amplitudes = [key for key in summary if key.startswith("amplitude_")]
         for key in (
-            "amplitude_q1",
-            "amplitude_q2",
+            *amplitudes,
             "growth_rate",
             "period",
             "escape_time",
@@ -91,39 +262,85 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- boundary
 def cmd_boundary(args: argparse.Namespace) -> int:
+    """Critical loads (flutter or divergence) from the eigenvalues, per model and per
+    number of links (--n-links 2 5 10: one block of rows per N; p = N^2 lam)."""
     import numpy as np
 
-    from pipeline.analysis.linear import flutter_load, vanishing_damping_load
+    from pipeline.analysis.linear import critical_load, vanishing_damping_estimate
+    from pipeline.models import DEFAULT_MODEL, get_model
 
-    try:
-        arrays = np.broadcast_arrays(
-            *(np.asarray(getattr(args, k), float) for k in ("mu", "c", "kappa", "beta", "gamma"))
-        )
-    except ValueError as err:
-        raise UsageError("pipeline boundary: error: list arguments must have equal lengths or length 1") from err
-    mu, c, kappa, beta, gamma = arrays
-    for name, values, low, strict in (
-        ("mu", mu, 0.0, False),
-        ("c", c, 0.0, True),
-        ("kappa", kappa, 0.0, True),
-        ("beta", beta, 0.0, False),
-    ):
-        bad = ~np.isfinite(values) | ((values <= low) if strict else (values < low))
-        if bad.any():
-            rule = f"> {low:g}" if strict else f">= {low:g}"
-            raise UsageError(f"pipeline boundary: error: --{name} {values[bad][0]:g}; allowed: finite values {rule}")
-    if args.limit:
-        result = {"beta": beta.tolist(), "lam_0": vanishing_damping_load(c, kappa, beta, gamma).tolist()}
-        axis, key = "beta", "lam_0"
-    else:
-        result = {"mu": mu.tolist(), "lam_cr": flutter_load(mu, c, kappa, beta, gamma).tolist()}
-        axis, key = "mu", "lam_cr"
+    section = model_section(args, "boundary")
+
+    def model_of(n_links):
+        try:
+            return get_model(section["name"] or DEFAULT_MODEL, section["variant"] or "cubic", n_links)
+        except ValueError as err:
+            raise UsageError(f"pipeline boundary: error: {err}") from err
+
+    def checked(model, given: dict) -> dict:
+        unknown = sorted(set(given) - set(model.parameter_names))
+        if unknown:
+            raise UsageError(
+                f"pipeline boundary: error: --{unknown[0].replace('_', '-')} is not a parameter of {model.key}; "
+                f"allowed: {', '.join(n for n in model.parameter_names if n != 'lam')}"
+            )
+        out = {}
+        for name, values in given.items():
+            spec, array = model.spec(name), np.asarray(values, dtype=float)
+            bad = [v for v in np.atleast_1d(array) if not spec.admits(float(v))]
+            if bad:
+                raise UsageError(
+                    f"pipeline boundary: error: --{name.replace('_', '-')} {bad[0]:g}; allowed: {spec.allowed()}"
+                )
+            out[name] = array
+        return out
+
+    given = {name: value for name, value in vars(args).items() if name.startswith("param_") and value is not None}
+    given = {name[len("param_") :]: value for name, value in given.items()}
+    links = args.n_links or [None]
+    rows: dict[str, list] = {}
+    axis_names: list[str] = []
+    for n_links in links:
+        model = model_of(n_links)
+        values = checked(model, given)
+        if not args.limit:
+            values.setdefault("mu", np.array(0.0))
+        try:
+            arrays = dict(zip(values, np.broadcast_arrays(*values.values()), strict=True)) if values else {}
+        except ValueError as err:
+            raise UsageError("pipeline boundary: error: list arguments must have equal lengths or length 1") from err
+        shown = [name for name in model.parameter_names if name in arrays] or (["beta"] if args.limit else ["mu"])
+        axis_names = axis_names or shown
+        if args.limit:
+            lam, error = vanishing_damping_estimate(model, **arrays)
+            kind = np.where(np.isfinite(lam), "flutter", "none")
+            key = "lam_0"
+        else:
+            lam, kind = critical_load(model, **arrays)
+            error = None
+            key = "lam_cr"
+        points = model.batch(lam=0.0, **arrays)
+        scale = model.n_dof**2
+        columns = {"n_links": [model.n_dof] * len(lam)}
+        columns.update({name: getattr(points, name).tolist() for name in shown})
+        columns[key] = lam.tolist()
+        columns["p_0" if args.limit else "p_cr"] = (scale * lam).tolist()
+        if error is not None:
+            columns["error"] = error.tolist()
+        columns["kind"] = [str(k) for k in kind]
+        for name, column in columns.items():
+            rows.setdefault(name, []).extend(column)
     if args.json:
-        print(json.dumps({k: [_json_value(v) for v in vs] for k, vs in result.items()}))
+        print(json.dumps({k: [_json_value(v) for v in vs] for k, vs in rows.items()}))
     else:
-        print(f"{axis:>10} {key:>12}")
-        for a, b in zip(result[axis], result[key], strict=True):
-            print(f"{a:10.6g} {b:12.9f}")
+        key = "lam_0" if args.limit else "lam_cr"
+        p_key = "p_0" if args.limit else "p_cr"
+        header = [f"{'N':>4}", *(f"{name:>10}" for name in axis_names), f"{key:>14}", f"{p_key:>14}", f"{'kind':>11}"]
+        print(" ".join(header))
+        for i in range(len(rows[key])):
+            cells = [f"{rows['n_links'][i]:4d}", *(f"{rows[name][i]:10.6g}" for name in axis_names)]
+            cells += [f"{rows[key][i]:14.9f}", f"{rows[p_key][i]:14.9f}", f"{rows['kind'][i]:>11}"]
+            print(" ".join(cells))
     return EXIT_OK
 
 
@@ -138,23 +355,51 @@ SWEEP_OVERRIDES = {
     "t_max": "solver.t_max",
     "dt": "solver.dt",
     "engine": "solver.engine",
-    "model": "solver.model",
 }
+
+
+def sweep_overrides(args: argparse.Namespace) -> dict[str, object]:
+    """The dotted-key config overrides of sweep's flags (None: not given): the
+    SWEEP_OVERRIDES flags, --model/--variant/--n-links as model.*, and each --set
+    KEY=VALUE (a dotted key such as solver.t_end, or a bare parameter / initial value
+    name for parameters.NAME / initial.NAME; VALUE is read as YAML)."""
+    overrides: dict[str, object] = {key: getattr(args, flag) for flag, key in SWEEP_OVERRIDES.items()}
+    overrides.update({f"model.{key}": value for key, value in model_section(args, "sweep").items()})
+    for text in args.set:
+        key, value = _parse_assignment(text, "sweep")
+        if "." not in key:
+            key = f"{'initial' if _is_initial(key) else 'parameters'}.{key}"
+        if overrides.get(key) is not None:
+            raise UsageError(f"pipeline sweep: error: {key} given twice (--set {text}); allowed: each key once")
+        overrides[key] = value
+    return overrides
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from pipeline.study.config import load_config
+    from pipeline.study.store import OutputPathError, check_output
     from pipeline.study.sweep import run_sweep
 
-    overrides = {key: getattr(args, flag) for flag, key in SWEEP_OVERRIDES.items()}
-    config = load_config(args.config, overrides)
-    outcome = run_sweep(config, force=args.force, progress=False if args.quiet else None)
+    config = load_config(args.config, sweep_overrides(args))
+    try:  # every output path is checked before any work
+        check_output(config.output, "results", force=args.force, inputs=(args.config,))
+        if args.metrics:
+            check_output(args.metrics, "metrics", force=args.force, inputs=(args.config, config.output))
+        outcome = run_sweep(config, force=args.force, progress=False if args.quiet else None)
+    except OutputPathError as err:
+        raise UsageError(f"pipeline sweep: error: {err}") from None
     counts = ", ".join(f"{label} {count}" for label, count in outcome.label_counts().items() if count)
-    print(
-        f"wrote {outcome.path}: {len(outcome.frame)} runs in {outcome.seconds:.1f} s "
-        f"({outcome.runs_per_second:.1f} runs/s; {outcome.computed_chunks} chunks computed, "
-        f"{outcome.cached_chunks} cached)"
-    )
+    if outcome.computed_chunks == 0 and outcome.cached_chunks > 0:
+        print(
+            f"wrote {outcome.path}: {len(outcome.frame)} runs, all from the cache "
+            f"({outcome.cached_chunks} chunks, nothing computed; --force recomputes) in {outcome.seconds:.1f} s"
+        )
+    else:
+        print(
+            f"wrote {outcome.path}: {len(outcome.frame)} runs in {outcome.seconds:.1f} s "
+            f"({outcome.runs_per_second:.1f} runs/s; {outcome.computed_chunks} chunks computed, "
+            f"{outcome.cached_chunks} cached)"
+        )
     print(f"labels: {counts}")
     if args.metrics:
         from pipeline.study.store import write_atomic_bytes
@@ -168,35 +413,61 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- plot
 def cmd_plot(args: argparse.Namespace) -> int:
     from pipeline.report.charts import write_charts
+    from pipeline.study.store import ResultsError
 
     results = Path(args.results)
-    if not results.exists():
+    if not results.is_file():
         raise UsageError(f"pipeline plot: error: {results}: no such results file")
     folder = Path(args.figures_dir) if args.figures_dir else None
-    for path in write_charts(results, out=Path(args.out) if args.out else None, fmt=args.format, folder=folder):
+    try:
+        written = write_charts(results, out=Path(args.out) if args.out else None, fmt=args.format, folder=folder)
+    except (ResultsError, ValueError) as err:  # the charts' own refusals are one line too
+        raise UsageError(f"pipeline plot: error: {' '.join(str(err).split())}") from None
+    for path in written:
         print(f"wrote {path}")
     return EXIT_OK
 
 
 # --------------------------------------------------------------------------- verify
 def cmd_verify(args: argparse.Namespace) -> int:
-    from pipeline.study.verify import herrmann_jong, report_lines
+    if args.check == "beck":
+        from pipeline.study.verify import beck, beck_report_lines
 
-    report = herrmann_jong(Path(args.config), out=Path(args.out))
+        report = beck(out=Path(args.out or "results/beck.json"), simulate=not args.no_simulation)
+        lines = beck_report_lines(report)
+    else:
+        from pipeline.study.verify import herrmann_jong, report_lines
+
+        report = herrmann_jong(Path(args.config), out=Path(args.out or "results/herrmann_jong.json"))
+        lines = report_lines(report)
     if args.json:
         print(json.dumps(report, indent=2))
     else:
-        print("\n".join(report_lines(report)))
+        print("\n".join(lines))
     return EXIT_OK if report["passed"] else EXIT_FAILED
 
 
 # --------------------------------------------------------------------------- hopf
 def cmd_hopf(args: argparse.Namespace) -> int:
     from pipeline.analysis.hopf import hopf_point
+    from pipeline.models import DEFAULT_MODEL, get_model
 
+    section = model_section(args, "hopf")
     try:
-        point = hopf_point(args.mu, c=args.c, kappa=args.kappa, beta=args.beta, gamma=args.gamma, model=args.model)
+        model = get_model(section["name"] or DEFAULT_MODEL, section["variant"] or "cubic", section["n_links"])
     except ValueError as err:
+        raise UsageError(f"pipeline hopf: error: {err}") from err
+    fixed = {name[len("param_") :]: value for name, value in vars(args).items()
+             if name.startswith("param_") and value is not None}  # fmt: skip
+    unknown = sorted(set(fixed) - set(model.parameter_names))
+    if unknown:
+        raise UsageError(
+            f"pipeline hopf: error: --{unknown[0].replace('_', '-')} is not a parameter of {model.key}; "
+            f"allowed: {', '.join(n for n in model.parameter_names if n != 'lam')}"
+        )
+    try:
+        point = hopf_point(model, method=args.method, **fixed)
+    except (ValueError, TypeError) as err:
         raise UsageError(f"pipeline hopf: error: {err}") from err
     data = point.to_dict()
     if args.json:
@@ -225,9 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("simulate", help="one parameter point: summary, figure and trajectory")
-    _add_model_flags(p)
-    p.add_argument("--q0", nargs=2, type=float, default=(0.01, 0.01), metavar=("Q1", "Q2"), help="rad")
-    p.add_argument("--v0", nargs=2, type=float, default=(0.0, 0.0), metavar=("V1", "V2"), help="rad/s")
+    _add_point_flags(p)
     p.add_argument("--t-end", type=float, default=400.0, help="s (default 400)")
     p.add_argument("--t-max", type=float, default=None, help="s (default 4 x t-end)")
     p.add_argument("--dt", default="auto", help="s, or auto (default)")
@@ -236,12 +505,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(handler=cmd_simulate)
 
-    p = sub.add_parser("boundary", help="linear flutter load lam_cr(mu), or lam_0(beta) with --limit")
-    p.add_argument("--mu", nargs="+", type=float, default=[0.0])
-    for name, default in (("c", 1.0), ("kappa", 1.0), ("beta", 1.0), ("gamma", 0.0)):
-        p.add_argument(f"--{name}", nargs="+", type=float, default=[default])
-    p.add_argument("--limit", action="store_true", help="vanishing-damping limit lam_0 = lim lam_cr as mu -> 0")
-    p.add_argument("--json", action="store_true")
+    p = sub.add_parser(
+        "boundary",
+        help="critical load lam_cr (p_cr = N^2 lam_cr) from the eigenvalues, or the vanishing-damping limit lam_0",
+    )
+    p.add_argument("--model", choices=_model_choices(), default=None, metavar="NAME",
+                   help="ziegler (default) | chain; --model cubic | exact: the legacy --variant")  # fmt: skip
+    p.add_argument("--variant", choices=("cubic", "exact"), default=None, help="same linearisation (default cubic)")
+    p.add_argument("--n-links", nargs="+", type=int, default=None, metavar="N",
+                   help="links (chain: 1..40, several for a convergence table: p = N^2 lam)")  # fmt: skip
+    for name, (spec, owners) in _all_parameters().items():
+        if name == "lam":
+            continue
+        only = "" if len(owners) > 1 else f"; {', '.join(owners)} only"
+        default = "0" if name == "mu" else f"{spec.default:g}"
+        p.add_argument(f"--{name.replace('_', '-')}", dest=f"param_{name}", nargs="+", type=float, default=None,
+                       metavar=name.upper(), help=f"{spec.description} (default {default}{only}; "
+                       "with --limit the damping values give the direction)")  # fmt: skip
+    p.add_argument(
+        "--limit", action="store_true",
+        help="vanishing-damping limit lam_0 = lim lam_cr as the damping (default direction mu) -> 0",
+    )  # fmt: skip
+    p.add_argument("--json", action="store_true", help="columns as one JSON object")
     p.set_defaults(handler=cmd_boundary)
 
     p = sub.add_parser("sweep", help="run a YAML sweep into a Parquet table")
@@ -249,13 +534,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output Parquet path")
     p.add_argument("--n-jobs", type=int, default=None)
     p.add_argument("--chunk-size", type=int, default=None)
-    p.add_argument("--backend", default=None, help="loky | threads | sequential | dask")
+    p.add_argument("--backend", default=None, help="loky | threads | sequential | dask (default: the file's, or loky)")
     p.add_argument("--scheduler", default=None, help="dask scheduler address (with --backend dask)")
-    p.add_argument("--engine", default=None, help="auto | numpy | numba")
-    p.add_argument("--model", default=None, help="cubic | exact")
-    p.add_argument("--t-end", type=float, default=None)
-    p.add_argument("--t-max", type=float, default=None)
-    p.add_argument("--dt", default=None, help="s, or auto")
+    p.add_argument("--engine", default=None, help="auto | numpy | numba (default: the file's, or auto)")
+    add_model_choice(p, defaults=False)
+    p.add_argument("--t-end", type=float, default=None, help="s (default: the file's, or 400)")
+    p.add_argument("--t-max", type=float, default=None, help="s (default: the file's, or 4 x t-end)")
+    p.add_argument("--dt", default=None, help="s, or auto (default: the file's, or auto)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override any config key, e.g. --set solver.escape_radius=3 or --set mu=0.3 "
+        "(a bare parameter / initial value name: parameters.NAME / initial.NAME; repeatable)",
+    )
     p.add_argument("--force", action="store_true", help="recompute cached chunks")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--metrics", default=None, help="also write label counts as JSON here (for DVC)")
@@ -268,15 +561,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--figures-dir", default=None, help="folder for the charts (default: figures/ beside the file)")
     p.set_defaults(handler=cmd_plot)
 
-    p = sub.add_parser("verify", help="reproduce a classical result")
-    p.add_argument("check", choices=("herrmann-jong",))
-    p.add_argument("--config", default="configs/herrmann_jong.yaml")
-    p.add_argument("--out", default="results/herrmann_jong.json")
+    p = sub.add_parser("verify", help="reproduce a classical result: herrmann-jong (two bars) or beck (the chain)")
+    p.add_argument("check", choices=("herrmann-jong", "beck"))
+    p.add_argument("--config", default="configs/herrmann_jong.yaml", help="herrmann-jong's sweeps")
+    p.add_argument("--out", default=None, help="JSON report (default results/herrmann_jong.json or results/beck.json)")
+    p.add_argument("--no-simulation", action="store_true", help="beck: the eigenvalue parts only")
     p.add_argument("--json", action="store_true")
     p.set_defaults(handler=cmd_verify)
 
-    p = sub.add_parser("hopf", help="Hopf bifurcation at the flutter boundary")
-    _add_model_flags(p)
+    p = sub.add_parser("hopf", help="Hopf bifurcation at the flutter boundary (first Lyapunov coefficient)")
+    add_model_choice(p)
+    for name, (spec, owners) in _all_parameters().items():
+        if name == "lam":
+            continue
+        only = "" if len(owners) > 1 else f"; {', '.join(owners)} only"
+        p.add_argument(f"--{name.replace('_', '-')}", dest=f"param_{name}", type=float, default=None,
+                       metavar=name.upper(), help=f"{spec.description} (default {spec.default:g}{only})")  # fmt: skip
+    p.add_argument("--method", choices=("analytic", "numeric"), default="analytic",
+                   help="derivatives from the generated Taylor pieces (default) or finite differences")  # fmt: skip
     p.add_argument("--json", action="store_true")
     p.set_defaults(handler=cmd_hopf)
 

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 import yaml
 
-from pipeline.cli import main
+from pipeline.cli import UsageError, main
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_simulate_json_summary_and_files(tmp_path, capsys):
@@ -57,6 +60,9 @@ def test_sweep_runs_a_config_and_reports(tmp_path, capsys, smoke_dict):
     out = capsys.readouterr().out
     assert "runs/s" in out and "labels:" in out and "limit_cycle 1" in out
     assert (tmp_path / "tiny.parquet").exists()
+    assert main(["sweep", str(path), "--quiet"]) == 0
+    again = capsys.readouterr().out
+    assert "all from the cache" in again and "runs/s" not in again and "limit_cycle 1" in again
 
 
 @pytest.mark.parametrize(
@@ -118,3 +124,126 @@ def test_hopf_json(capsys):
 def test_hopf_without_damping_is_a_usage_error(capsys):
     assert main(["hopf", "--mu", "0"]) == 2
     assert "\n" not in capsys.readouterr().err.strip()
+
+
+# --- models on the command line ----------------------------------------------------------
+
+
+def _parse(argv):
+    from pipeline.cli import build_parser
+
+    return build_parser().parse_args(argv)
+
+
+def test_model_flags_and_the_legacy_variant_spelling():
+    from pipeline.cli import model_section, point_inputs, sweep_overrides
+
+    args = _parse(["simulate", "--model", "chain", "--n-links", "3", "--variant", "exact"])
+    assert model_section(args, "simulate") == {"name": "chain", "variant": "exact", "n_links": 3}
+    args = _parse(["simulate", "--model", "exact"])  # the old meaning of --model
+    assert model_section(args, "simulate") == {"name": None, "variant": "exact", "n_links": None}
+    args = _parse(["simulate", "--model", "chain", "--n-links", "3", "--q0", "0.1", "--set", "v3_0=0.05",
+                   "--tip-mass", "0.5", "--set", "eta=1e-2"])  # fmt: skip
+    section, parameters, initial = point_inputs(args)
+    assert section == {"name": "chain", "variant": None, "n_links": 3}
+    assert parameters == {"tip_mass": 0.5, "eta": "1e-2"}  # numeric strings are the config's to read
+    assert initial == {"q1_0": 0.1, "q2_0": 0.1, "q3_0": 0.1, "v3_0": 0.05}
+    with pytest.raises(UsageError, match="q3_0 given twice"):
+        point_inputs(_parse(["simulate", "--model", "chain", "--q0", "0.1", "--set", "q3_0=0.05"]))
+    args = _parse(["sweep", "x.yaml", "--model", "chain", "--set", "mu=0.3", "--set", "q3_0=0.1",
+                   "--set", "solver.escape_radius=3", "--set", "grid.lam={values: [0.5, 1]}"])  # fmt: skip
+    overrides = {k: v for k, v in sweep_overrides(args).items() if v is not None}
+    assert overrides == {
+        "model.name": "chain",
+        "parameters.mu": 0.3,
+        "initial.q3_0": 0.1,
+        "solver.escape_radius": 3,
+        "grid.lam": {"values": [0.5, 1]},
+    }
+    assert {k: v for k, v in sweep_overrides(_parse(["sweep", "x.yaml", "--model", "cubic"])).items() if v} == {
+        "model.variant": "cubic"
+    }
+
+
+@pytest.mark.parametrize(
+    ("argv", "needles"),
+    [
+        (["simulate", "--model", "exact", "--variant", "cubic"], ("legacy spelling of --variant",)),
+        (["simulate", "--eta", "0.1"], ("parameters.eta", "a parameter of model chain", "allowed")),
+        (["simulate", "--q0", "0.1", "0.2", "0.3"], ("--q0 takes 2 values",)),
+        (["simulate", "--model", "chain", "--n-links", "41"], ("model.n_links", "from 1 to 40")),
+        (["simulate", "--set", "q3_0=0.1"], ("initial.q3_0", "model ziegler has 2 links")),
+        (["simulate", "--set", "mu"], ("NAME=VALUE",)),
+        (["simulate", "--variant", "quintic"], ("cubic", "exact")),
+        (["sweep", str(ROOT / "configs" / "smoke.yaml"), "--n-links", "3"], ("model.n_links", "from override")),
+    ],
+)
+def test_bad_model_input_is_one_line(capsys, tmp_path, argv, needles):
+    assert main([*argv, "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err, err
+    for needle in needles:
+        assert needle in err, (needle, err)
+    assert not (tmp_path / "out").exists()
+
+
+def test_simulate_a_chain_point(tmp_path, capsys):
+    argv = ["simulate", "--model", "chain", "--n-links", "3", "--lam", "0.3", "--set", "q3_0=0.02",
+            "--t-end", "60", "--t-max", "60", "--json", "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert (summary["model_name"], summary["model"], summary["n_links"]) == ("chain", "cubic", 3)
+    assert summary["q3_0"] == 0.02 and summary["q1_0"] == 0.01 and "amplitude_q3" in summary
+    (parquet,) = tmp_path.glob("*.parquet")
+    assert parquet.stem == "chain3-cubic_lam0.3_q3_0-0.02"
+    trajectory = pd.read_parquet(parquet)
+    assert list(trajectory.columns) == ["t", "q1", "q2", "q3", "v1", "v2", "v3"]
+    assert trajectory["q3"].iloc[0] == 0.02
+
+
+def test_simulate_names_its_files_after_every_non_default_value(tmp_path, capsys):
+    for q0 in (["0.01", "0.01"], ["0.02", "0.01"]):
+        argv = ["simulate", "--lam", "1", "--q0", *q0, "--t-end", "20", "--t-max", "20", "--out", str(tmp_path)]
+        assert main(argv) == 0
+    capsys.readouterr()
+    stems = sorted(p.stem for p in tmp_path.glob("*.parquet"))
+    assert stems == ["ziegler-cubic_lam1", "ziegler-cubic_lam1_q1_0-0.02"]
+
+
+def test_sweep_with_a_model_override(tmp_path, capsys, smoke_dict):
+    """--model chain --n-links 2 runs the lumped two-link chain, which is the ziegler
+    column: the same labels as the file's own model."""
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(smoke_dict))
+    assert main(["sweep", str(path), "--quiet"]) == 0
+    ziegler = pd.read_parquet(tmp_path / "tiny.parquet")
+    out = tmp_path / "chain.parquet"
+    assert main(["sweep", str(path), "--quiet", "--model", "chain", "--n-links", "2", "--out", str(out)]) == 0
+    capsys.readouterr()
+    from pipeline.study.store import read_results, results_model
+
+    chain, config = read_results(out)
+    assert results_model(config).key == "chain2-cubic" and "eta" in chain.columns
+    assert list(chain["label"]) == list(ziegler["label"])
+
+
+@pytest.mark.parametrize(
+    "content", [b"", b"PAR1garbage", "plain", "trajectory"], ids=["empty", "corrupt", "plain-parquet", "trajectory"]
+)
+def test_plot_of_a_file_that_is_not_a_results_table_is_one_line(content, tmp_path, capsys):
+    import pandas as pd
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = tmp_path / "x.parquet"
+    if content == "plain":
+        pd.DataFrame({"a": [1.0]}).to_parquet(path)
+    elif content == "trajectory":  # pipeline metadata of another kind (as simulate writes)
+        table = pa.table({"t": [0.0]}).replace_schema_metadata({b"pipeline": b'{"summary": {}}'})
+        pq.write_table(table, path)
+    else:
+        path.write_bytes(content)
+    assert main(["plot", str(path), "--figures-dir", str(tmp_path / "fig")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("pipeline plot: error:") and err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "fig").exists()

@@ -16,11 +16,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pipeline.classification.classify import Thresholds
+from pipeline.models import get_model
 from pipeline.study.config import (
     AXIS_NAMES,
     MAX_POINTS,
     ConfigError,
+    ModelChoice,
     SweepConfig,
+    axis_names,
     config_from_dict,
     load_config,
 )
@@ -337,6 +340,7 @@ def test_smoke_config_loads() -> None:
 
 KEYS = st.sampled_from(
     ["grid", "solver", "run", "classifier", "parameters", "initial", "refine", "study", "output", "values"]
+    + ["model", "name", "variant", "n_links", "chain", "eta", "q3_0"]
     + list(AXIS_NAMES)
     + ["start", "stop", "num", "scale", "t_end", "t_max", "dt", "n_jobs", "backend", "scheduler", "levels"]
 )
@@ -345,7 +349,7 @@ SCALARS = (
     | st.booleans()
     | st.integers(-(10**6), 10**6)
     | st.floats(allow_nan=True, allow_infinity=True)
-    | st.sampled_from(["auto", "log", "linear", "1e-3", "nan", "dask", "", "x\ny", "tcp://h:1"])
+    | st.sampled_from(["auto", "log", "linear", "1e-3", "nan", "dask", "", "x\ny", "tcp://h:1", "chain", "exact"])
     | st.text(max_size=8)
 )
 TREES = st.recursive(
@@ -358,6 +362,7 @@ TREES = st.recursive(
 VALID = {
     "study": "full",
     "description": "every section",
+    "model": {"name": "ziegler", "variant": "cubic", "n_links": 2},
     "grid": {
         "lam": {"start": 0.5, "stop": 5.0, "num": 3},
         "mu": {"start": 0.01, "stop": 2.5, "num": 2, "scale": "log"},
@@ -365,7 +370,6 @@ VALID = {
     "parameters": {"c": 1.0, "kappa": 1.0},
     "initial": {"q1_0": 0.01, "v2_0": 0},
     "solver": {
-        "model": "cubic",
         "engine": "auto",
         "t_end": 400,
         "t_max": 1600,
@@ -435,3 +439,172 @@ def test_default_study_comes_from_the_file_name(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"study: bad study name 'my study' \(from the file name"):
         load_config(bad)
     assert load_config(bad, {"study": "mine"}).output == Path("results") / "my study.parquet"
+
+
+# --- the model section ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("model", "key", "fragments"),
+    [
+        ({"name": "beck"}, "model.name", ("unknown value 'beck'", "allowed: ziegler, chain")),
+        ({"name": "chian"}, "model.name", ("did you mean 'chain'?",)),
+        ({"variant": "quintic"}, "model.variant", ("allowed: cubic, exact",)),
+        ({"name": "chain", "n_links": 41}, "model.n_links", ("<= 40, got 41", "an integer from 1 to 40")),
+        ({"name": "chain", "n_links": 0}, "model.n_links", (">= 1, got 0", "an integer from 1 to 40")),
+        ({"name": "chain", "n_links": 2.5}, "model.n_links", ("must be an integer",)),
+        ({"n_links": 3}, "model.n_links", ("<= 2, got 3", "allowed: 2 (model ziegler has a fixed number of links)")),
+        ({"links": 3}, "model.links", ("did you mean 'n_links'?", "name, variant, n_links")),
+        ("chain", "model", ("must be a mapping", "name, variant, n_links")),
+    ],
+)
+def test_bad_model_section(model: object, key: str, fragments: tuple[str, ...]) -> None:
+    assert_message(error_for(base(model=model)), key, *fragments)
+
+
+def test_a_chain_parameter_with_ziegler_names_the_key_and_the_allowed_names() -> None:
+    err = error_for(base(parameters={"eta": 0.1}))
+    assert_message(err, "parameters.eta", "a parameter of model chain", "allowed: lam, mu, c, kappa, beta, gamma")
+    err = error_for(base(grid={"tip_mass": {"values": [0.1, 1.0]}}))
+    assert_message(err, "grid.tip_mass", "a parameter of model chain", "allowed: lam, mu, c, kappa, beta, gamma")
+    err = error_for(base(initial={"q3_0": 0.1}))
+    assert_message(err, "initial.q3_0", "model ziegler has 2 links", "allowed: q1_0, q2_0, v1_0, v2_0")
+    err = error_for(base(model={"name": "chain", "n_links": 3}, initial={"q4_0": 0.1}))
+    assert_message(err, "initial.q4_0", "model chain has 3 links", "q3_0", "v3_0")
+
+
+def test_chain_parameters_are_range_checked_from_the_model() -> None:
+    chain = {"name": "chain", "n_links": 3}
+    assert_message(error_for(base(model=chain, parameters={"eta": -0.1})), "parameters.eta", "a finite number >= 0")
+    err = error_for(base(model=chain, grid={"tip_mass": {"values": [0.5, -1]}}))
+    assert_message(err, "grid.tip_mass.values[1]", ">= 0")
+
+
+def test_chain_axes_over_an_initial_coordinate_and_any_parameter() -> None:
+    cfg = config_from_dict(
+        {
+            "model": {"name": "chain", "n_links": 3, "variant": "exact"},
+            "grid": {"q3_0": {"values": [0.01, 0.1]}, "eta": {"start": 0, "stop": 0.2, "num": 3}},
+            "parameters": {"tip_mass": 0.25},
+            "initial": {"v2_0": 0.5},
+        }
+    )
+    model = get_model("chain", "exact", 3)
+    assert cfg.model == ModelChoice("chain", "exact", 3) and cfg.model.resolve() is model
+    assert [a.name for a in cfg.axes] == ["q3_0", "eta"] and cfg.axes[1].values == (0.0, 0.1, 0.2)
+    assert set(cfg.fixed) == set(axis_names(model)) - {"q3_0", "eta"}
+    assert cfg.fixed["tip_mass"] == 0.25 and cfg.fixed["v2_0"] == 0.5 and cfg.fixed["q2_0"] == 0.01
+    assert cfg.fixed["tip_inertia"] == 0.0 and cfg.fixed["v3_0"] == 0.0
+    resolved = cfg.to_dict()
+    assert resolved["model"] == {"name": "chain", "variant": "exact", "n_links": 3}
+    assert list(resolved)[:3] == ["study", "description", "model"]
+    assert list(resolved["parameters"]) == [n for n in model.parameter_names if n != "eta"]
+    assert list(resolved["initial"]) == [n for n in model.initial_names if n != "q3_0"]
+    again = config_from_dict(yaml.safe_load(cfg.to_yaml()))
+    assert again == cfg and again.fingerprint() == cfg.fingerprint()
+
+
+def test_model_defaults() -> None:
+    cfg = config_from_dict(base())
+    assert cfg.model == ModelChoice("ziegler", "cubic", 2) and cfg.model.resolve().key == get_model().key
+    chain = config_from_dict(base(model={"name": "chain"}))
+    assert chain.model == ModelChoice("chain", "cubic", 5) and ModelChoice("chain").n_links == 5
+    assert set(chain.fixed) == set(axis_names(get_model("chain", n_links=5))) - {"lam", "mu"}
+    assert config_from_dict(base(model={"name": None, "variant": None})).model == cfg.model
+    assert pickle.loads(pickle.dumps(chain)) == chain
+
+
+def test_the_model_enters_the_fingerprint() -> None:
+    prints = {
+        config_from_dict(base(model=model)).fingerprint()
+        for model in ({}, {"variant": "exact"}, {"name": "chain"}, {"name": "chain", "n_links": 3})
+    }
+    assert len(prints) == 4
+    assert config_from_dict(base()).fingerprint() == config_from_dict(base(model={"n_links": 2})).fingerprint()
+
+
+def test_legacy_solver_model_is_the_variant() -> None:
+    legacy = config_from_dict(base(solver={"t_end": 100, "model": "exact"}))
+    assert legacy.model == ModelChoice("ziegler", "exact", 2) and not hasattr(legacy.solver, "model")
+    same = config_from_dict(base(model={"variant": "exact"}, solver={"t_end": 100, "model": "exact"}))
+    assert same == legacy and same.fingerprint() == legacy.fingerprint()
+    assert legacy.fingerprint() == config_from_dict(base(model={"variant": "exact"})).fingerprint()
+    assert "model" not in legacy.to_dict()["solver"] and legacy.to_dict()["model"]["variant"] == "exact"
+    err = error_for(base(model={"variant": "cubic"}, solver={"model": "exact"}))
+    assert_message(err, "solver.model", "'exact' conflicts with model.variant 'cubic'", "legacy spelling")
+    # an override of either spelling replaces the file's other one
+    assert legacy.with_overrides({"model.variant": "cubic"}).model.variant == "cubic"
+    modern = config_from_dict(base(model={"variant": "exact"}))
+    assert modern.with_overrides({"solver.model": "cubic"}).model.variant == "cubic"
+
+
+def test_range_axes_hold_the_values_as_written() -> None:
+    cfg = config_from_dict(base(grid={"mu": {"start": 0.0, "stop": 2.5, "num": 51}}))
+    values = np.array(cfg.axes[0].values)
+    assert 0.15 in cfg.axes[0].values and 0.35 in cfg.axes[0].values and (values == 0.15).sum() == 1
+    np.testing.assert_allclose(values, np.linspace(0.0, 2.5, 51), rtol=1e-15, atol=1e-16)
+    log = config_from_dict(base(grid={"beta": {"start": 0.01, "stop": 100, "num": 5, "scale": "log"}}))
+    assert log.axes[0].values == (0.01, 0.1, 1.0, 10.0, 100.0)
+
+
+SHIPPED = sorted(p for p in (ROOT / "configs").glob("*.yaml") if p.name != "herrmann_jong.yaml")
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_every_shipped_config_loads_to_its_own_values(path: Path) -> None:
+    """The file's axes and fixed values, resolved as written (numpy's grids to 1e-14)."""
+    raw = yaml.safe_load(path.read_text())
+    cfg = load_config(path)
+    model = cfg.model.resolve()
+    section = raw.get("model", {})
+    variant = section.get("variant", raw.get("solver", {}).get("model", "cubic"))
+    assert (cfg.model.name, cfg.model.variant) == (section.get("name", "ziegler"), variant)
+    for axis, (name, spec) in zip(cfg.axes, raw["grid"].items(), strict=True):
+        assert axis.name == name
+        if "values" in spec:
+            expected = np.array(spec["values"], float)
+        else:
+            make = np.geomspace if spec.get("scale") == "log" else np.linspace
+            expected = make(float(spec["start"]), float(spec["stop"]), spec["num"])
+        np.testing.assert_allclose(axis.values, expected, rtol=1e-14, atol=0)
+    given = {**raw.get("parameters", {}), **raw.get("initial", {})}
+    defaults = {**model.defaults, **model.initial_defaults}
+    for name, value in cfg.fixed.items():
+        assert value == float(given.get(name, defaults[name])), name
+
+
+def test_a_model_of_ones_own_is_registered_from_the_config(tmp_path, monkeypatch):
+    """model.module: the sweep imports and registers the user's model (docs/adding_a_model.md)."""
+    import shutil
+    from pathlib import Path
+
+    from pipeline.models import REGISTRY, unregister_model
+    from pipeline.study.config import config_from_dict
+
+    shutil.copy(Path(__file__).parent / "models_example" / "pendulum.py", tmp_path / "my_pendulum.py")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    try:
+        config = config_from_dict(
+            {"model": {"name": "pendulum", "variant": "exact", "module": "my_pendulum"},
+             "grid": {"lam": {"values": [0.5, 1.0]}, "alpha": {"values": [0.2]}},
+             "output": str(tmp_path / "p.parquet")}  # fmt: skip
+        )
+        assert "pendulum" in REGISTRY
+        model = config.model.resolve()
+        assert model.key == "pendulum-exact" and {"alpha", "lam"} <= set(config.to_dict()["grid"])
+        assert config.to_dict()["model"]["module"] == "my_pendulum"
+    finally:
+        unregister_model("pendulum")
+
+
+@pytest.mark.parametrize(
+    ("module", "problem"),
+    [("no_such_module_here", "cannot register"), ("not a name", "not a module name"), (3, "not a module name")],
+)
+def test_a_bad_model_module_is_one_line(module, problem, tmp_path):
+    from pipeline.study.config import ConfigError, config_from_dict
+
+    with pytest.raises(ConfigError, match=f"model.module: {problem}") as error:
+        config_from_dict({"model": {"name": "ziegler", "module": module}, "grid": {"lam": {"values": [1.0]}},
+                          "output": str(tmp_path / "x.parquet")})  # fmt: skip
+    assert "\n" not in str(error.value)

@@ -7,18 +7,51 @@ import numpy as np
 import pytest
 from conftest import dop853
 
+from pipeline.analysis import linear
+from pipeline.analysis.timestep import auto_step as _auto_step
 from pipeline.classification.classify import Thresholds
+from pipeline.models import get_model
+from pipeline.study import simulate
 from pipeline.study.config import SolverConfig
-from pipeline.analysis.linear import flutter_load, spectral_abscissa
-from pipeline.models.legacy import Parameters, initial_state
-from pipeline.study.simulate import FEATURE_COLUMNS, record_trajectory, run_batch, step_sizes
-from pipeline.analysis.timestep import auto_step
+from pipeline.study.simulate import step_sizes as _step_sizes
 
-SOLVER = SolverConfig(model="cubic", t_end=400.0, t_max=1600.0, dt=None, escape_radius=2.5, engine="numpy")
+CUBIC = get_model("ziegler", "cubic")
+FEATURE_COLUMNS = simulate.feature_columns(CUBIC)
+
+
+def run_batch(*args, **kwargs):
+    return simulate.run_batch(CUBIC, *args, **kwargs)
+
+
+def record_trajectory(*args, **kwargs):
+    return simulate.record_trajectory(CUBIC, *args, **kwargs)
+
+
+def step_sizes(*args, **kwargs):
+    return _step_sizes(CUBIC, *args, **kwargs)
+
+
+def auto_step(*args, **kwargs):
+    return _auto_step(CUBIC, *args, **kwargs)
+
+
+def flutter_load(mu):
+    return linear.flutter_load(CUBIC, mu=mu)
+
+
+def spectral_abscissa(params):
+    return linear.spectral_abscissa(CUBIC, params)
+
+
+def initial_state(n, q1_0, q2_0, v1_0=0.0, v2_0=0.0):
+    return CUBIC.initial_state(n, q1_0=q1_0, q2_0=q2_0, v1_0=v1_0, v2_0=v2_0)
+
+
+SOLVER = SolverConfig(t_end=400.0, t_max=1600.0, dt=None, escape_radius=2.5, engine="numpy")
 
 
 def test_paper_cases_decay_and_settle_on_a_limit_cycle():
-    params = Parameters.batch(lam=[1.0, 4.0], mu=[0.1, 2.0])
+    params = CUBIC.batch(lam=[1.0, 4.0], mu=[0.1, 2.0])
     out = run_batch(params, initial_state(2, 0.01, 0.01), SOLVER, Thresholds())
     assert list(out["label"]) == ["stable", "limit_cycle"]
     # lam = 1, mu = 0.1 decays at the rate of the least damped linear mode
@@ -33,7 +66,7 @@ def test_paper_cases_decay_and_settle_on_a_limit_cycle():
 
 
 def test_every_column_is_returned_with_its_length():
-    params = Parameters.batch(lam=[1.0, 2.0, 15.0], mu=0.1)
+    params = CUBIC.batch(lam=[1.0, 2.0, 15.0], mu=0.1)
     out = run_batch(params, initial_state(3, 0.01, 0.01), SOLVER, Thresholds())
     for name in (*FEATURE_COLUMNS, "label", "t_end_used", "dt", "linear_abscissa"):
         assert out[name].shape == (3,), name
@@ -42,7 +75,7 @@ def test_every_column_is_returned_with_its_length():
 def test_undecided_runs_are_extended_up_to_t_max():
     """lam = 1.4, mu = 0.1 decays so slowly (abscissa -1.4e-3 1/s) that 400 s cannot
     resolve it; doubling to 1600 s can."""
-    params = Parameters.batch(lam=[1.0, 1.4], mu=0.1)
+    params = CUBIC.batch(lam=[1.0, 1.4], mu=0.1)
     out = run_batch(params, initial_state(2, 0.01, 0.01), SOLVER, Thresholds())
     assert out["t_end_used"][0] == pytest.approx(400.0)
     assert out["t_end_used"][1] == pytest.approx(1600.0)
@@ -52,7 +85,7 @@ def test_undecided_runs_are_extended_up_to_t_max():
 def test_runs_still_undecided_at_t_max_are_undetermined():
     lam = flutter_load(0.1)[0] + 0.005  # practically on the boundary
     out = run_batch(
-        Parameters.batch(lam=lam, mu=0.1),
+        CUBIC.batch(lam=lam, mu=0.1),
         initial_state(1, 0.01, 0.01),
         SolverConfig(**{**SOLVER.__dict__, "t_max": 800.0}),
         Thresholds(),
@@ -66,7 +99,7 @@ def test_labels_agree_with_linear_theory_away_from_the_boundary():
     mu = rng.uniform(0.2, 2.0, 40)
     lam_cr = flutter_load(mu)
     offset = rng.choice([-1.0, 1.0], 40) * rng.uniform(0.3, 0.8, 40)
-    params = Parameters.batch(lam=np.clip(lam_cr + offset, 0.1, None), mu=mu)
+    params = CUBIC.batch(lam=np.clip(lam_cr + offset, 0.1, None), mu=mu)
     out = run_batch(params, initial_state(40, 0.01, 0.01), SOLVER, Thresholds())
     linear_stable = spectral_abscissa(params) < 0
     simulated_stable = out["label"] == "stable"
@@ -77,7 +110,7 @@ def test_labels_agree_with_linear_theory_away_from_the_boundary():
 @pytest.mark.parametrize("mu", [0.02, 0.5])
 def test_small_amplitude_growth_rate_is_the_spectral_abscissa_near_the_boundary(mu):
     lam = flutter_load(mu)[0] + np.array([-0.05, -0.01, 0.01, 0.05])
-    params = Parameters.batch(lam=lam, mu=mu)
+    params = CUBIC.batch(lam=lam, mu=mu)
     solver = SolverConfig(**{**SOLVER.__dict__, "t_end": 3000.0, "t_max": 3000.0})
     out = run_batch(params, initial_state(4, 1e-6, 1e-6), solver, Thresholds())
     abscissa = spectral_abscissa(params)
@@ -87,7 +120,7 @@ def test_small_amplitude_growth_rate_is_the_spectral_abscissa_near_the_boundary(
 def test_auto_step_keeps_the_growth_rate_within_tolerance_when_halved():
     """dt: auto must already be fine enough: halving it moves the measured growth
     rate by far less than the classifier's tolerance."""
-    params = Parameters.batch(lam=[1.0, 1.6, 4.0, 2.0], mu=[0.1, 0.5, 2.0, 1.0], c=[1.0, 1.0, 1.0, 4.0])
+    params = CUBIC.batch(lam=[1.0, 1.6, 4.0, 2.0], mu=[0.1, 0.5, 2.0, 1.0], c=[1.0, 1.0, 1.0, 4.0])
     thresholds = Thresholds()
     dt = auto_step(params, thresholds.growth_tol)
     y0 = initial_state(4, 0.01, 0.01)
@@ -105,12 +138,12 @@ def test_auto_step_keeps_the_growth_rate_within_tolerance_when_halved():
 
 
 def test_configured_step_is_used_as_given():
-    params = Parameters.batch(lam=[1.0, 2.0], mu=0.1)
+    params = CUBIC.batch(lam=[1.0, 2.0], mu=0.1)
     assert np.all(step_sizes(params, SolverConfig(dt=0.05), Thresholds()) == 0.05)
 
 
 def test_recorded_trajectory_matches_dop853():
-    params = Parameters.batch(lam=4.0, mu=2.0)
+    params = CUBIC.batch(lam=4.0, mu=2.0)
     t, y = record_trajectory(params, initial_state(1, 0.01, 0.01), SOLVER, 50.0, 0.01)
     assert t[0] == 0 and t[-1] == pytest.approx(50.0)
     ref = dop853("cubic", params, [0.01, 0.01, 0, 0], 50.0, t_eval=t)
@@ -124,7 +157,7 @@ def test_stopping_decayed_runs_changes_no_label(monkeypatch):
     import pipeline.study.simulate as simulate
 
     lam, mu = np.meshgrid(np.linspace(0.5, 5.0, 16), np.linspace(0.0, 2.5, 10))
-    params = Parameters.batch(lam=lam.ravel(), mu=mu.ravel())
+    params = CUBIC.batch(lam=lam.ravel(), mu=mu.ravel())
     y0 = initial_state(len(params), 0.01, 0.01)
     solver = SolverConfig(**{**SOLVER.__dict__, "engine": "auto", "t_end": 200.0, "t_max": 400.0})
     stopped = run_batch(params, y0, solver, Thresholds())

@@ -102,3 +102,42 @@ def test_refined_sweep_fills_every_cell_and_agrees_with_the_full_grid(tmp_path):
     assert (refined["linear_abscissa"] == full["linear_abscissa"]).all()
     again = run_sweep(refined_config, progress=False)
     assert again.computed_chunks == 0
+
+
+def test_a_chain_sweep_over_an_initial_coordinate(tmp_path):
+    """Any model, any axis: the 3-link chain over lam and q3_0; the table follows the
+    model and the file gives the model back."""
+    from pipeline.study.store import columns_for, results_model
+
+    data = {
+        "model": {"name": "chain", "n_links": 3},
+        "grid": {"lam": {"values": [0.1, 1.5]}, "q3_0": {"values": [0.01, 0.05]}},
+        "parameters": {"mu": 0.5},
+        "solver": {"t_end": 400, "t_max": 1600, "engine": "numpy"},
+        "run": {"chunk_size": 2, "backend": "sequential"},
+        "output": str(tmp_path / "chain.parquet"),
+    }
+    config = config_from_dict(data)
+    outcome = run_sweep(config, progress=False)
+    frame, stored = read_results(outcome.path)
+    model = results_model(stored)
+    assert model.key == "chain3-cubic" and list(frame.columns) == list(columns_for(model))
+    assert list(frame["q3_0"]) == [0.01, 0.05, 0.01, 0.05] and (frame["q2_0"] == 0.01).all()
+    assert (frame["amplitude_q3"] >= 0).all() and set(frame["model"]) == {"cubic"}
+    low, high = frame[frame.lam == 0.1], frame[frame.lam == 1.5]
+    assert (low["label"] == "stable").all() and (low["linear_label"] == "stable").all()
+    assert (high["linear_label"] == "flutter").all() and (high["label"] != "stable").all()
+
+
+def test_cache_key_follows_the_model(smoke_dict):
+    base = _config(smoke_dict)
+    keys = {
+        cache_directory(base.with_overrides(overrides))
+        for overrides in (
+            {},
+            {"model.variant": "exact"},
+            {"model.name": "chain", "model.n_links": 2},
+            {"model.name": "chain", "model.n_links": 3},
+        )  # fmt: skip
+    }
+    assert len(keys) == 4

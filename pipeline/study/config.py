@@ -8,6 +8,18 @@ line naming the file, the dotted key and what would have been allowed::
 
     configs/lm.yaml: grid.mu.start: must be > 0 for a log scale, got 0.0; allowed: a finite number > 0
 
+The model is chosen in a top-level ``model:`` section (``name``: ziegler | chain,
+``variant``: cubic | exact, ``n_links``; all optional, defaults ziegler, cubic and the
+model's own number of links); the legacy ``solver.model: cubic | exact`` is still read
+as the variant. Grid axes and fixed values (``parameters:``, ``initial:``) may be any
+parameter or initial coordinate of that model; their names, defaults and ranges come
+from the model's metadata (``pipeline.models``), nothing is hard-coded here.
+
+Grid coordinates are stored as written: the interior points of a ``{start, stop,
+num}`` axis are rounded to 15 significant digits (the endpoints are kept exactly), so
+``linspace(0, 2.5, 51)`` holds 0.15, not 0.15000000000000002, and
+``frame[frame.mu == 0.15]`` selects its row. The change is below 1e-15 relative.
+
 Units: times in s, angles in rad, the model parameters as in ``shared/model.md``.
 Numbers may be given as YAML ints, floats or numeric strings (PyYAML reads ``1e-3``
 as a string), never as booleans, and must be finite. Nothing is written.
@@ -17,6 +29,7 @@ from __future__ import annotations
 
 import difflib
 import hashlib
+import importlib
 import json
 import math
 import numbers
@@ -31,26 +44,29 @@ import numpy as np
 import yaml
 
 from pipeline.classification.classify import Thresholds
-from pipeline.models.legacy import INITIAL_NAMES, MODELS, PAPER_INITIAL, PAPER_PARAMETERS, PARAMETER_NAMES
+from pipeline.models import DEFAULT_MODEL, REGISTRY, VARIANTS, Model, get_model, register_model
 
-#: Every name that can be a grid axis or a fixed value: model parameters, then initial values.
-AXIS_NAMES: tuple[str, ...] = PARAMETER_NAMES + INITIAL_NAMES
+
+def axis_names(model: Model) -> tuple[str, ...]:
+    """Every name that can be a grid axis or a fixed value of ``model``: its
+    parameters, then its initial values (q1_0..qN_0, v1_0..vN_0)."""
+    return model.parameter_names + model.initial_names
+
+
+#: The axis names of the default model (ziegler: lam mu c kappa beta gamma q1_0 q2_0 v1_0 v2_0).
+AXIS_NAMES: tuple[str, ...] = axis_names(get_model(DEFAULT_MODEL))
 #: Largest grid accepted (points); the result table of a bigger one would not fit in memory.
 MAX_POINTS = 20_000_000
+#: Significant digits the interior points of a range axis are rounded to (see the docstring).
+AXIS_DIGITS = 15
 
-#: Lower bound of each grid/fixed value as (bound, inclusive); names not listed: any finite real.
-VALUE_BOUNDS: dict[str, tuple[float, bool]] = {
-    "mu": (0.0, True),  # damping 1/s
-    "c": (0.0, False),  # stiffness 1/s^2
-    "kappa": (0.0, False),  # stiffness ratio
-    "beta": (0.0, True),  # damping ratio
-}
 _POSITIVE = (0.0, False)
 
 #: Top-level keys of a sweep file, in the order ``to_dict`` writes them.
 TOP_KEYS: tuple[str, ...] = (
     "study",
     "description",
+    "model",
     "grid",
     "parameters",
     "initial",
@@ -67,18 +83,21 @@ AXIS_FORMS = "{start, stop, num} with optional scale (linear|log), or {values: [
 #: Axis scales: numpy.linspace, numpy.geomspace, or an explicit list.
 SCALES: tuple[str, ...] = ("linear", "log", "values")
 
-MODEL_NAMES: tuple[str, ...] = tuple(MODELS)
+#: Keys of the ``model`` section.
+MODEL_KEYS: tuple[str, ...] = ("name", "variant", "n_links", "module")
+DEFAULT_VARIANT = "cubic"
 ENGINES: tuple[str, ...] = ("auto", "numpy", "numba")
 BACKENDS: tuple[str, ...] = ("loky", "threads", "sequential", "dask")
 #: Defaults of ``solver``; t_max defaults to T_MAX_FACTOR * t_end, dt "auto" means None.
 SOLVER_DEFAULTS: dict[str, Any] = {
-    "model": "cubic",
     "engine": "auto",
     "t_end": 400.0,
     "t_max": None,
     "dt": "auto",
     "escape_radius": 2.5,
 }
+#: Keys of ``solver``: its settings, and the legacy ``model`` (the variant, now ``model.variant``).
+SOLVER_KEYS: tuple[str, ...] = ("model", *SOLVER_DEFAULTS)
 T_MAX_FACTOR = 4.0
 RUN_DEFAULTS: dict[str, Any] = {"chunk_size": 1024, "n_jobs": 1, "backend": "loky", "scheduler": None}
 REFINE_DEFAULTS: dict[str, Any] = {"levels": 0}
@@ -136,7 +155,7 @@ class FixedValues(Mapping[str, float]):
 
 @dataclass(frozen=True)
 class Axis:
-    """One grid axis: ``name`` (one of AXIS_NAMES), its resolved finite ``values`` (at
+    """One grid axis: ``name`` (an axis name of the model), its resolved finite ``values`` (at
     least one) and how they were made, ``scale`` "linear" | "log" | "values"."""
 
     name: str
@@ -161,10 +180,43 @@ class Axis:
 
 
 @dataclass(frozen=True)
-class SolverConfig:
-    """Integration settings.
+class ModelChoice:
+    """Which model a study runs: ``name`` (a key of ``pipeline.models.REGISTRY``:
+    "ziegler" or "chain"), ``variant`` ("cubic": the third-order truncation, the
+    paper's eq. 13 for ziegler; "exact"), ``n_links`` (None: the model's default,
+    filled in on construction) and ``module``: the importable module that states a
+    model of one's own (docs/adding_a_model.md), registered when the choice is
+    resolved, in this process or a worker's. Hashable and picklable; ``resolve()``
+    gives the Model."""
 
-    model          "cubic" (the paper's eq. 13) or "exact" (see pipeline.models.legacy.MODELS)
+    name: str = DEFAULT_MODEL
+    variant: str = DEFAULT_VARIANT
+    n_links: int | None = None
+    module: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.module is not None:
+            register_model(importlib.import_module(self.module))
+        if self.n_links is None and self.name in REGISTRY:
+            object.__setattr__(self, "n_links", REGISTRY[self.name].default_n_links)
+
+    def resolve(self) -> Model:
+        """The Model (``pipeline.models.get_model``; cached per process)."""
+        if self.module is not None and self.name not in REGISTRY:
+            register_model(importlib.import_module(self.module))
+        return get_model(self.name, self.variant, self.n_links)
+
+    def to_dict(self) -> dict[str, Any]:
+        section: dict[str, Any] = {"name": self.name, "variant": self.variant, "n_links": self.n_links}
+        if self.module is not None:
+            section["module"] = self.module
+        return section
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """Integration settings (the model is chosen in ``SweepConfig.model``).
+
     engine         "auto", "numpy" or "numba"
     t_end          s, > 0: every run is integrated this long
     t_max          s, >= t_end: undecided runs are extended up to here
@@ -172,7 +224,6 @@ class SolverConfig:
     escape_radius  rad, > 0: leaving it is divergent flutter
     """
 
-    model: str = SOLVER_DEFAULTS["model"]
     engine: str = SOLVER_DEFAULTS["engine"]
     t_end: float = SOLVER_DEFAULTS["t_end"]
     t_max: float = T_MAX_FACTOR * SOLVER_DEFAULTS["t_end"]
@@ -208,15 +259,17 @@ class RefineConfig:
 
 @dataclass(frozen=True)
 class SweepConfig:
-    """A validated sweep: grid axes, fixed values and every setting, resolved.
+    """A validated sweep: the model, grid axes, fixed values and every setting, resolved.
 
-    ``fixed`` maps every name of AXIS_NAMES that is not an axis to its value.
-    ``source`` is the YAML file it came from (None when built from a dict).
+    ``fixed`` maps every axis name of the model (``axis_names(model.resolve())``) that
+    is not an axis to its value. ``source`` is the YAML file it came from (None when
+    built from a dict).
     """
 
     source: Path | None
     study: str
     description: str
+    model: ModelChoice
     axes: tuple[Axis, ...]
     fixed: Mapping[str, float]
     solver: SolverConfig
@@ -239,12 +292,14 @@ class SweepConfig:
         """The resolved configuration as plain data; loading it gives the same config."""
         solver = asdict(self.solver)
         solver["dt"] = "auto" if self.solver.dt is None else self.solver.dt
+        model = self.model.resolve()
         return {
             "study": self.study,
             "description": self.description,
+            "model": self.model.to_dict(),
             "grid": {axis.name: axis.spec() for axis in self.axes},
-            "parameters": {name: value for name, value in self.fixed.items() if name in PARAMETER_NAMES},
-            "initial": {name: value for name, value in self.fixed.items() if name in INITIAL_NAMES},
+            "parameters": {name: self.fixed[name] for name in model.parameter_names if name in self.fixed},
+            "initial": {name: self.fixed[name] for name in model.initial_names if name in self.fixed},
             "solver": solver,
             "classifier": asdict(self.classifier),
             "run": asdict(self.run),
@@ -256,10 +311,12 @@ class SweepConfig:
         return yaml.safe_dump(self.to_dict(), sort_keys=False)
 
     def fingerprint(self) -> str:
-        """SHA-256 (hex) of what determines the numbers: axes, fixed values, solver,
-        classifier and refinement; not run settings, output, description or source."""
+        """SHA-256 (hex) of what determines the numbers: the model, axes, fixed values,
+        solver, classifier and refinement; not run settings, output, description or
+        source. (The model's generated code enters the sweep's cache key separately.)"""
         resolved = self.to_dict()
         payload = {
+            "model": resolved["model"],
             "axes": [{"name": a.name, "scale": a.scale, "values": list(a.values)} for a in self.axes],
             "fixed": dict(self.fixed),
             **{key: resolved[key] for key in ("solver", "classifier", "refine")},
@@ -354,26 +411,38 @@ def _merge_overrides(data: Mapping, overrides: Mapping[str, object] | None) -> t
             node[part] = node = dict(child)
         node[parts[-1]] = value
         applied[dotted] = value
+    # The variant has two spellings (model.variant and the legacy solver.model): an
+    # override of either replaces whatever the file gave in the other one.
+    for given, other in (("model.variant", "solver.model"), ("solver.model", "model.variant")):
+        if given in applied and other not in applied:
+            section, key = other.split(".")
+            if isinstance(merged.get(section), Mapping) and key in merged[section]:
+                merged[section] = {k: v for k, v in merged[section].items() if k != key}
     return merged, applied
 
 
 def _parse(raw: Mapping[str, Any], label: str, path: Path | None) -> SweepConfig:
     _known_keys("", raw, TOP_KEYS)
-    grid = _section(raw, "grid", AXIS_NAMES, "axis names")
+    solver_raw = _section(raw, "solver", SOLVER_KEYS)
+    choice = _model_choice(_section(raw, "model", MODEL_KEYS), solver_raw)
+    model = choice.resolve()
+    names = axis_names(model)
+    hint = _other_model_hint(model)
+    grid = _section(raw, "grid", names, "axis names", hint)
     if not grid:
-        raise _Problem("grid", "no grid axes given", f"a mapping of axis names ({', '.join(AXIS_NAMES)}) to specs")
-    fixed = {**PAPER_PARAMETERS, **PAPER_INITIAL}
-    for section, names in (("parameters", PARAMETER_NAMES), ("initial", INITIAL_NAMES)):
-        for name, value in _section(raw, section, names, "names").items():
+        raise _Problem("grid", "no grid axes given", f"a mapping of axis names ({', '.join(names)}) to specs")
+    fixed = {**model.defaults, **model.initial_defaults}
+    for section, allowed in (("parameters", model.parameter_names), ("initial", model.initial_names)):
+        for name, value in _section(raw, section, allowed, "names", hint).items():
             if name in grid:
                 raise _Problem(
                     f"{section}.{name}",
                     f"{name} is also a grid axis (grid.{name})",
                     "each name either in grid or fixed, not both",
                 )
-            fixed[name] = _number(f"{section}.{name}", value, VALUE_BOUNDS.get(name))
-    axes = _axes(grid)
-    solver = _solver(_section(raw, "solver", tuple(SOLVER_DEFAULTS)))
+            fixed[name] = _number(f"{section}.{name}", value, _bound(model, name))
+    axes = _axes(grid, model)
+    solver = _solver(solver_raw)
     classifier = _thresholds(_section(raw, "classifier", tuple(f.name for f in fields(Thresholds))))
     run = _run(_section(raw, "run", tuple(RUN_DEFAULTS)))
     refine = _refine(_section(raw, "refine", tuple(REFINE_DEFAULTS)), axes)
@@ -401,8 +470,9 @@ def _parse(raw: Mapping[str, Any], label: str, path: Path | None) -> SweepConfig
         source=path,
         study=study,
         description=description,
+        model=choice,
         axes=axes,
-        fixed=FixedValues({name: fixed[name] for name in AXIS_NAMES if name not in grid}),
+        fixed=FixedValues({name: fixed[name] for name in names if name not in grid}),
         solver=solver,
         classifier=classifier,
         run=run,
@@ -411,9 +481,90 @@ def _parse(raw: Mapping[str, Any], label: str, path: Path | None) -> SweepConfig
     )
 
 
-def _axes(grid: Mapping[str, Any]) -> tuple[Axis, ...]:
+def _model_choice(given: Mapping[str, Any], solver: Mapping[str, Any]) -> ModelChoice:
+    """The ``model`` section, with the legacy ``solver.model`` as the variant; a
+    ``module`` is imported and registered first (its model's name is then allowed)."""
+    module = given.get("module")
+    if module is not None:
+        if not isinstance(module, str) or not re.fullmatch(r"[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*", module):
+            raise _Problem("model.module", f"not a module name: {_show(module)}", "a dotted Python module name")
+        try:
+            register_model(importlib.import_module(module))
+        except Exception as error:  # any failure of a user's module is a config error
+            reason = " ".join(f"{type(error).__name__}: {error}".split())[:200]
+            raise _Problem(
+                "model.module", f"cannot register {module!r} ({reason})",
+                "an importable module stating a model (docs/adding_a_model.md), on PYTHONPATH",
+            ) from None  # fmt: skip
+    name = given.get("name")
+    name = DEFAULT_MODEL if name is None else _choice("model.name", name, tuple(REGISTRY))
+    variant = given.get("variant")
+    if variant is not None:
+        variant = _choice("model.variant", variant, VARIANTS)
+    legacy = solver.get("model")
+    if legacy is not None:
+        legacy = _choice("solver.model", legacy, VARIANTS)
+        if variant is not None and legacy != variant:
+            raise _Problem(
+                "solver.model",
+                f"{legacy!r} conflicts with model.variant {variant!r}",
+                "one variant: model.variant (solver.model is its legacy spelling), or both the same",
+            )
+        variant = legacy
+    definition = REGISTRY[name]
+    low, high = definition.n_links_range
+    n_links = given.get("n_links")
+    if n_links is None:
+        n_links = definition.default_n_links
+    else:
+        if low == high:
+            allowed = f"{low} (model {name} has a fixed number of links)"
+        else:
+            allowed = f"an integer from {low} to {high} (model {name})"
+        n_links = _integer("model.n_links", n_links, low, allowed)
+        if n_links > high:
+            raise _Problem("model.n_links", f"must be <= {high}, got {n_links}", allowed)
+    return ModelChoice(name, variant or DEFAULT_VARIANT, n_links, module)
+
+
+def _bound(model: Model, name: str) -> tuple[float, bool] | None:
+    """The lower bound (value, inclusive) of a parameter of ``model``; None for initial values."""
+    if name not in model.parameter_names:
+        return None
+    spec = model.spec(name)
+    return None if spec.lower is None else (float(spec.lower), bool(spec.lower_inclusive))
+
+
+_INITIAL_PATTERN = re.compile(r"[qv](\d+)_0")
+
+
+def _other_model_hint(model: Model) -> Callable[[str], str]:
+    """A function naming where an unknown axis name belongs, if anywhere: a parameter
+    of another registered model, or an initial value of a longer chain."""
+
+    def hint(key: str) -> str:
+        match = _INITIAL_PATTERN.fullmatch(key)
+        if match and int(match[1]) > model.n_links:
+            high = model.definition.n_links_range[1]
+            links = [name for name, d in REGISTRY.items() if d.n_links_range[1] >= int(match[1])]
+            if high >= int(match[1]):
+                remedy = "set model.n_links"
+            elif links:
+                remedy = f"model {' or '.join(links)} takes more"
+            else:
+                remedy = f"no model has {match[1]} links"
+            return f" (model {model.name} has {model.n_links} link{'s' * (model.n_links != 1)}; {remedy})"
+        owners = [name for name, d in REGISTRY.items() if name != model.name and key in {p.name for p in d.parameters}]
+        if owners:
+            return f" (a parameter of model {', '.join(owners)}, not of {model.name}; set model.name)"
+        return ""
+
+    return hint
+
+
+def _axes(grid: Mapping[str, Any], model: Model) -> tuple[Axis, ...]:
     """All axes; sizes are checked against MAX_POINTS before any range is materialised."""
-    plans = [_axis_plan(name, spec) for name, spec in grid.items()]
+    plans = [_axis_plan(name, spec, _bound(model, name)) for name, spec in grid.items()]
     sizes = [num for num, _ in plans]
     total = math.prod(sizes)
     if total > MAX_POINTS:
@@ -426,10 +577,10 @@ def _axes(grid: Mapping[str, Any]) -> tuple[Axis, ...]:
     return tuple(make() for _, make in plans)
 
 
-def _axis_plan(name: str, spec: object) -> tuple[int, Callable[[], Axis]]:
-    """Validate one axis spec; returns its length and a function that builds it."""
+def _axis_plan(name: str, spec: object, bound: tuple[float, bool] | None) -> tuple[int, Callable[[], Axis]]:
+    """Validate one axis spec (``bound``: the lower bound of its values); returns its
+    length and a function that builds it."""
     key = f"grid.{name}"
-    bound = VALUE_BOUNDS.get(name)
     if not isinstance(spec, Mapping):
         raise _Problem(key, f"must be a mapping, got {_show(spec)}", AXIS_FORMS)
     _known_keys(key, spec, AXIS_KEYS)
@@ -464,12 +615,16 @@ def _axis_plan(name: str, spec: object) -> tuple[int, Callable[[], Axis]]:
 
 
 def _resolve(key: str, scale: str, start: float, stop: float, num: int) -> tuple[float, ...]:
-    """numpy.linspace or numpy.geomspace, checked finite and kept within the endpoints."""
+    """numpy.linspace or numpy.geomspace, checked finite and kept within the endpoints;
+    the endpoints exactly as given, the interior rounded to AXIS_DIGITS significant
+    digits (so that a decimal step gives the decimals a user would type)."""
     with np.errstate(all="ignore"):
         grid = np.linspace(start, stop, num) if scale == "linear" else np.geomspace(start, stop, num)
     if not np.all(np.isfinite(grid)):
         raise _Problem(key, f"the {scale} grid from {start!r} to {stop!r} overflows", "a finite span")
-    grid = np.clip(grid, min(start, stop), max(start, stop))  # guard against rounding past them
+    values = [float(f"{v:.{AXIS_DIGITS}g}") for v in grid.tolist()]
+    values[0], values[-1] = start, (stop if num > 1 else start)
+    grid = np.clip(values, min(start, stop), max(start, stop))  # guard against rounding past them
     return tuple(float(v) for v in grid)
 
 
@@ -484,7 +639,6 @@ def _solver(given: Mapping[str, Any]) -> SolverConfig:
     if not (isinstance(dt, str) and dt.strip() == "auto"):
         dt = _number("solver.dt", dt, _POSITIVE, "'auto' or a finite number > 0")
     return SolverConfig(
-        model=_choice("solver.model", s["model"], MODEL_NAMES),
         engine=_choice("solver.engine", s["engine"], ENGINES),
         t_end=t_end,
         t_max=t_max,
@@ -603,22 +757,31 @@ def _choice(key: str, value: object, options: tuple[str, ...]) -> str:
     raise _Problem(key, f"unknown value {_show(value)}{_did_you_mean(value, options)}", ", ".join(options))
 
 
-def _section(raw: Mapping[str, Any], name: str, allowed: tuple[str, ...], what: str = "keys") -> dict[str, Any]:
+def _section(
+    raw: Mapping[str, Any],
+    name: str,
+    allowed: tuple[str, ...],
+    what: str = "keys",
+    hint: Callable[[str], str] | None = None,
+) -> dict[str, Any]:
     """The mapping under top-level ``name`` ({} when absent or empty), keys checked."""
     value = raw.get(name)
     if value is None:
         return {}
     if not isinstance(value, Mapping):
         raise _Problem(name, f"must be a mapping, got {_show(value)}", f"a mapping with {what} {', '.join(allowed)}")
-    _known_keys(name, value, allowed)
+    _known_keys(name, value, allowed, hint)
     return dict(value)
 
 
-def _known_keys(path: str, mapping: Mapping, allowed: tuple[str, ...]) -> None:
+def _known_keys(
+    path: str, mapping: Mapping, allowed: tuple[str, ...], hint: Callable[[str], str] | None = None
+) -> None:
     for key in mapping:
         if key not in allowed:
             where = f"{path}.{key}" if path else str(key)
-            raise _Problem(where, f"unknown key {key!r}{_did_you_mean(key, allowed)}", ", ".join(allowed))
+            extra = hint(key) if hint is not None and isinstance(key, str) else ""
+            raise _Problem(where, f"unknown key {key!r}{extra or _did_you_mean(key, allowed)}", ", ".join(allowed))
 
 
 def _did_you_mean(word: object, options: tuple[str, ...]) -> str:
@@ -680,10 +843,12 @@ __all__ = [
     "Axis",
     "ConfigError",
     "FixedValues",
+    "ModelChoice",
     "RefineConfig",
     "RunConfig",
     "SolverConfig",
     "SweepConfig",
+    "axis_names",
     "config_from_dict",
     "load_config",
 ]

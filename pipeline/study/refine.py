@@ -17,13 +17,16 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from pipeline.study.config import SweepConfig
-from pipeline.study.grid import batch_inputs, grid_values
 from pipeline.analysis.linear import linear_label, spectral_abscissa
-from pipeline.study.store import COLUMNS
+from pipeline.study.config import SweepConfig, axis_names
+from pipeline.study.grid import Chunk, batch_inputs, grid_values
+from pipeline.study.store import columns_for
 
-#: Columns that an inferred row takes from its grid point rather than from a corner.
-OWN_COLUMNS = ("point", "lam", "mu", "c", "kappa", "beta", "gamma", "q1_0", "q2_0", "v1_0", "v2_0")
+
+def own_columns(model) -> tuple[str, ...]:
+    """Columns that an inferred row takes from its grid point rather than from a
+    corner: the point index, every parameter and initial value of ``model``."""
+    return ("point", *axis_names(model))
 
 
 def lattice(n: int, spacing: int) -> np.ndarray:
@@ -91,19 +94,21 @@ def refined_frame(config: SweepConfig, runner) -> pd.DataFrame:
     runner.bar.update(inferred_points.size)
     if inferred_points.size == 0:
         return ran.sort_index().reset_index(drop=True)
+    model = config.model.resolve()
     copies = ran.loc[source.ravel()[inferred_points]].reset_index(drop=True)
     values = grid_values(config, points=inferred_points)
-    for name in OWN_COLUMNS:
+    for name in own_columns(model):
         copies[name] = values[name]
-    params, _ = batch_inputs(values)
-    copies["linear_abscissa"] = spectral_abscissa(params)
-    copies["linear_label"] = pd.Categorical(linear_label(params), categories=ran["linear_label"].cat.categories)
+    params, _ = batch_inputs(model, values)
+    abscissa = spectral_abscissa(model, params)
+    copies["linear_abscissa"] = abscissa
+    copies["linear_label"] = pd.Categorical(
+        linear_label(model, params, abscissa), categories=ran["linear_label"].cat.categories
+    )
     copies["inferred"] = True
     frame = pd.concat([ran.reset_index(drop=True), copies], ignore_index=True)
-    return frame.sort_values("point").reset_index(drop=True)[list(COLUMNS)]
+    return frame.sort_values("point").reset_index(drop=True)[list(columns_for(model))]
 
 
 def _chunk(prefix: str, points: np.ndarray):
-    from pipeline.study.sweep import Chunk
-
     return Chunk(f"{prefix}-{int(points[0]):010d}-{int(points[-1]):010d}-{points.size}", points)

@@ -11,15 +11,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.classification.classify import Label, Thresholds, classify
-from pipeline.study.config import SolverConfig
-from pipeline.engines.registry import RAW_FEATURES, ObservationRequest, get_engine
-from pipeline.classification.features import GROUP_PERIODS, fit_envelope
-from pipeline.engines.numpy_engine import Schedule
 from pipeline.analysis.linear import eigenvalues, spectral_abscissa
-from pipeline.models.legacy import Parameters
-from pipeline.engines.observers import Recorder, window_of
 from pipeline.analysis.timestep import auto_step, longest_period
+from pipeline.classification.classify import Label, Thresholds, classify
+from pipeline.classification.features import GROUP_PERIODS, fit_envelope
+from pipeline.engines.observers import Recorder
+from pipeline.engines.registry import get_engine, raw_features
+from pipeline.engines.request import ObservationRequest
+from pipeline.engines.schedule import Schedule
+from pipeline.engines.windows import window_of
+from pipeline.models import Model, Parameters
+from pipeline.study.config import SolverConfig
 
 #: Windows of the recorded envelope per run.
 ENVELOPE_WINDOWS = 256
@@ -31,10 +33,8 @@ AMPLITUDE_TAIL = 0.1
 #: stretch and the run is labelled stable exactly as if it had run to the end.
 DECAY_HOLD_PERIODS = 1.5 * GROUP_PERIODS
 
-#: Feature columns produced for every run, with units (see README).
-FEATURE_COLUMNS: tuple[str, ...] = (
-    "amplitude_q1",
-    "amplitude_q2",
+#: Feature columns produced for every run besides the amplitudes (see README).
+ENVELOPE_COLUMNS: tuple[str, ...] = (
     "growth_rate",
     "period",
     "escape_time",
@@ -48,17 +48,33 @@ FEATURE_COLUMNS: tuple[str, ...] = (
 )
 
 
+def feature_columns(model: Model) -> tuple[str, ...]:
+    """The feature columns of a run of ``model``: the tail amplitude of each
+    coordinate (rad), then ENVELOPE_COLUMNS."""
+    return tuple(f"amplitude_{name}" for name in model.coordinate_names) + ENVELOPE_COLUMNS
+
+
+def damping_measure(model: Model, params: Parameters) -> np.ndarray:
+    """The sum of the model's damping parameters per run (0 exactly when undamped)."""
+    total = np.zeros(len(params))
+    for spec in model.parameters:
+        if spec.damping:
+            total = total + np.abs(getattr(params, spec.name))
+    return total
+
+
 def step_sizes(
-    params: Parameters, solver: SolverConfig, thresholds: Thresholds, s: np.ndarray | None = None
+    model: Model, params: Parameters, solver: SolverConfig, thresholds: Thresholds, s: np.ndarray | None = None
 ) -> np.ndarray:
     """The time step of every run (N,), s: the configured one, or ``auto_step``
     (``s``: the linear eigenvalues, if already computed)."""
     if solver.dt is None:
-        return auto_step(params, thresholds.growth_tol, s)
+        return auto_step(model, params, thresholds.growth_tol, s)
     return np.full(len(params), float(solver.dt))
 
 
 def _run_once(
+    model: Model,
     params: Parameters,
     y0: np.ndarray,
     schedule: Schedule,
@@ -72,8 +88,8 @@ def _run_once(
     request = ObservationRequest(
         n_windows, AMPLITUDE_TAIL, thresholds.settle_fraction, solver.escape_radius, thresholds.decay_ratio, hold
     )
-    observed = get_engine(solver.engine)(solver.model, params, y0, schedule, request)
-    features = {name: observed[name] for name in RAW_FEATURES}
+    observed = get_engine(solver.engine)(model, params, y0, schedule, request)
+    features = {name: observed[name] for name in raw_features(model)}
     measured = np.where(np.isfinite(features["period"]), features["period"], 0.0)
     # A run that escaped or decayed is frozen: only the windows before carry information
     # (for a decayed run, the complete ones, all quiet at the end).
@@ -93,6 +109,7 @@ def _run_once(
 
 
 def run_batch(
+    model: Model,
     params: Parameters,
     y0: np.ndarray,
     solver: SolverConfig,
@@ -100,14 +117,16 @@ def run_batch(
 ) -> dict[str, np.ndarray]:
     """Integrate, measure and classify every run of the batch.
 
-    Returns columns of length N: the FEATURE_COLUMNS, ``label`` (str), ``t_end_used``
+    Returns columns of length n: ``feature_columns(model)``, ``label`` (str), ``t_end_used``
     (s), ``dt`` (s) and ``linear_abscissa`` (1/s, the spectral abscissa at q = 0 for
     reference; the label never uses it).
     """
     n = len(params)
-    s = eigenvalues(params)  # once: the step, the slowest period and the abscissa use them
-    dt = step_sizes(params, solver, thresholds, s)
-    slow_period = longest_period(params, s)
+    s = eigenvalues(model, params)  # once: the step, the slowest period and the abscissa use them
+    dt = step_sizes(model, params, solver, thresholds, s)
+    slow_period = longest_period(model, params, s)
+    damping = damping_measure(model, params)
+    names = feature_columns(model)
     columns: dict[str, np.ndarray] = {}
     labels = np.full(n, Label.UNDETERMINED, dtype=object)
     t_end_used = np.full(n, float(solver.t_end))
@@ -116,12 +135,12 @@ def run_batch(
     while todo.size:
         sub = params.take(todo)
         schedule = Schedule.from_step(t_end, dt[todo])
-        features = _run_once(sub, y0[:, todo], schedule, solver, thresholds, slow_period[todo])
-        for name in FEATURE_COLUMNS:
+        features = _run_once(model, sub, y0[:, todo], schedule, solver, thresholds, slow_period[todo])
+        for name in names:
             if name not in columns:
                 columns[name] = np.zeros(n, dtype=features[name].dtype)
             columns[name][todo] = features[name]
-        labels[todo] = classify(features, sub.mu, sub.c, thresholds)
+        labels[todo] = classify(features, damping[todo], sub.c, thresholds)
         t_end_used[todo] = schedule.t_end
         if t_end >= solver.t_max:
             break
@@ -130,7 +149,7 @@ def run_batch(
     columns["label"] = np.array([str(label) for label in labels], dtype=object)
     columns["t_end_used"] = t_end_used
     columns["dt"] = dt
-    columns["linear_abscissa"] = spectral_abscissa(params, s)
+    columns["linear_abscissa"] = spectral_abscissa(model, params, s)
     return columns
 
 
@@ -139,12 +158,12 @@ RECORD_POINTS = 20_000
 
 
 def record_trajectory(
-    params: Parameters, y0: np.ndarray, solver: SolverConfig, t_end: float, dt: float
+    model: Model, params: Parameters, y0: np.ndarray, solver: SolverConfig, t_end: float, dt: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The decimated trajectory of ONE run: times (M,) s and states (M, 4)."""
+    """The decimated trajectory of ONE run: times (M,) s and states (M, 2N)."""
     schedule = Schedule.from_step(t_end, dt)
     recorder = Recorder(max(1, int(np.ceil(schedule.n_steps[0] / RECORD_POINTS))))
     request = ObservationRequest(1, AMPLITUDE_TAIL, 0.5, solver.escape_radius)
-    get_engine("numpy")(solver.model, params, y0, schedule, request, recorder)
+    get_engine("numpy")(model, params, y0, schedule, request, recorder)
     recorded = recorder.result()
     return recorded["t"][:, 0], recorded["y"][:, :, 0]

@@ -3,8 +3,9 @@
 Chunks are independent batches of grid points. They run through joblib (``loky``
 processes by default, ``threads`` in this process, ``sequential`` in-process, or
 ``dask`` on a distributed cluster through joblib's dask backend). Every finished chunk is kept in a cache
-directory keyed by the config's fingerprint, the engine and a digest of the code,
-so an interrupted sweep resumes where it stopped and a repeated one costs nothing.
+directory keyed by the config's fingerprint (the model included), the engine, a
+digest of the numeric code and the model's own code digest (its Lagrangian and the
+code generator), so an interrupted sweep resumes where it stopped and a repeated one costs nothing.
 Each trajectory's numbers depend on its own inputs only: results are identical
 whatever n_jobs, chunk size or backend.
 """
@@ -26,12 +27,20 @@ import joblib
 import numpy as np
 
 from pipeline import __version__
-from pipeline.study.config import SweepConfig
-from pipeline.engines.registry import resolve_engine
-from pipeline.study.grid import batch_inputs, chunk_ranges, grid_values
 from pipeline.analysis.linear import linear_label
+from pipeline.engines.registry import resolve_engine
+from pipeline.study.config import SweepConfig
+from pipeline.study.grid import Chunk, batch_inputs, grid_chunks, grid_values
 from pipeline.study.simulate import run_batch
-from pipeline.study.store import CHUNK_SUFFIX, COLUMNS, read_chunks, write_chunk, write_results
+from pipeline.study.store import (
+    CHUNK_SUFFIX,
+    OutputPathError,
+    check_output,
+    columns_for,
+    read_chunks,
+    write_chunk,
+    write_results,
+)
 
 if TYPE_CHECKING:  # not imported at run time: worker processes import this module
     import pandas as pd
@@ -73,13 +82,14 @@ class SweepOutcome:
 
 def chunk_columns(config: SweepConfig, points: np.ndarray) -> dict[str, np.ndarray]:
     """Run the grid points with flat indices ``points`` and return every results column."""
+    model = config.model.resolve()
     values = grid_values(config, points=points)
-    params, y0 = batch_inputs(values)
+    params, y0 = batch_inputs(model, values)
     solver = replace(config.solver, engine=resolve_engine(config.solver.engine))
-    columns = run_batch(params, y0, solver, config.classifier)
+    columns = run_batch(model, params, y0, solver, config.classifier)
     columns.update(values)
-    columns["model"] = np.full(points.size, config.solver.model, dtype=object)
-    columns["linear_label"] = linear_label(params, columns["linear_abscissa"])
+    columns["model"] = np.full(points.size, model.variant, dtype=object)
+    columns["linear_label"] = linear_label(model, params, columns["linear_abscissa"])
     columns["inferred"] = np.zeros(points.size, dtype=bool)
     return columns
 
@@ -116,27 +126,13 @@ def code_digest() -> str:
 
 
 def cache_directory(config: SweepConfig) -> Path:
-    """Where the finished chunks of this config live (beside the output file)."""
-    key = hashlib.sha256(
-        f"{config.fingerprint()}|{resolve_engine(config.solver.engine)}|{code_digest()}".encode()
-    ).hexdigest()[:20]
+    """Where the finished chunks of this config live (beside the output file). The
+    key: the config's fingerprint (model, axes, fixed values, solver, classifier,
+    refinement), the engine, the numeric code and the model's generated-code digest."""
+    model = config.model.resolve()
+    parts = (config.fingerprint(), resolve_engine(config.solver.engine), code_digest(), model.key, model.code_digest)
+    key = hashlib.sha256("|".join(parts).encode()).hexdigest()[:20]
     return config.output.parent / CACHE_FOLDER / f"{config.output.stem}-{key}"
-
-
-@dataclass(frozen=True)
-class Chunk:
-    """A named batch of grid points; the name is its cache file's stem."""
-
-    name: str
-    points: np.ndarray
-
-
-def grid_chunks(n_points: int, chunk_size: int, prefix: str = "chunk") -> list[Chunk]:
-    """The grid (or a list of its points) cut into chunks of at most ``chunk_size``."""
-    return [
-        Chunk(f"{prefix}-{a:010d}-{b:010d}", np.arange(a, b, dtype=np.int64))
-        for a, b in chunk_ranges(n_points, chunk_size)
-    ]
 
 
 def _compute(config: SweepConfig, chunk: Chunk, path: Path | None) -> tuple[Chunk, dict[str, np.ndarray] | None]:
@@ -147,7 +143,7 @@ def _compute(config: SweepConfig, chunk: Chunk, path: Path | None) -> tuple[Chun
     columns = chunk_columns(config, chunk.points)
     if path is None:
         return chunk, columns
-    write_chunk(path, columns)
+    write_chunk(path, columns, config.model.resolve())
     return chunk, None
 
 
@@ -203,7 +199,7 @@ class ChunkRunner:
         self.bar.update(sum(chunk.points.size for chunk in chunks) - sum(chunk.points.size for chunk in pending))
         if pending:
             self._compute(pending)
-        return read_chunks([self.path(chunk) for chunk in chunks])
+        return read_chunks([self.path(chunk) for chunk in chunks], self.config.model.resolve())
 
     def _compute(self, pending: list[Chunk]) -> None:
         config = self.config
@@ -212,7 +208,7 @@ class ChunkRunner:
         if resolve_engine(config.solver.engine) == "numba":
             from pipeline.engines.numba_engine import kernels_cached, warm_up
 
-            models = (config.solver.model,)
+            models = (config.model.resolve(),)
             # Compile (or load) the kernel here when this process runs it, or when it
             # is not compiled yet: worker processes then load the cache instead of all
             # compiling at once. Otherwise they load it themselves (0.4 s saved).
@@ -228,7 +224,7 @@ class ChunkRunner:
     def _store(self, results) -> None:
         for chunk, columns in results:
             if columns is not None:
-                write_chunk(self.path(chunk), columns)
+                write_chunk(self.path(chunk), columns, self.config.model.resolve())
             self.computed += 1
             self.bar.update(chunk.points.size)
             self.bar.set_postfix_str(f"chunks {self.computed + self.cached}")
@@ -255,11 +251,15 @@ def run_sweep(
     from pipeline.study.refine import refined_frame
 
     began = time.perf_counter()
+    check_output(config.output, "results", force=force)  # before any work
     directory = cache_directory(config)
     if force and directory.exists():
         for stale in directory.glob(f"*{CHUNK_SUFFIX}"):
             stale.unlink()
-    directory.mkdir(parents=True, exist_ok=True)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputPathError(f"{config.output}: cannot make its chunk cache {directory} ({err.strerror})") from None
     show = sys.stderr.isatty() if progress is None else progress
     with tqdm(total=config.n_points, unit="run", disable=not show, file=sys.stderr, smoothing=0.1) as bar:
         runner = ChunkRunner(config, directory, bar, on_chunk)
@@ -267,6 +267,6 @@ def run_sweep(
             frame = refined_frame(config, runner)
         else:
             frame = runner.run(grid_chunks(config.n_points, config.run.chunk_size))
-    frame = frame[list(COLUMNS)]
+    frame = frame[list(columns_for(config.model.resolve()))]
     path = write_results(frame, config.output, config.to_dict())
     return SweepOutcome(frame, path, time.perf_counter() - began, runner.computed, runner.cached)
