@@ -5,10 +5,12 @@ numpy baseline hold on a shared, noisy machine even when the absolute numbers mo
 Per-core figures are taken with the process pinned to one core.
 
 1. kernel: trajectory-steps per second of each engine on the standard workload
-   (4096 trajectories, cubic model, lam = linspace(0.5, 5, 4096), mu = 0.5, c = 1,
-   q0 = (0.01, 0.01), dt = 0.01, 20000 steps), beside a plain numpy RK4 written the
-   obvious way (a fresh array for every operation) and beside scipy's solve_ivp
-   (RK45 and DOP853) looping over a subset of the trajectories;
+   (4096 trajectories, ziegler cubic model, lam = linspace(0.5, 5, 4096), mu = 0.5,
+   c = 1, q0 = (0.01, 0.01), dt = 0.01, 20000 steps), beside a plain numpy RK4 of
+   model.md's two-bar equations written the obvious way (a fresh array for every
+   operation: the baseline) and beside scipy's solve_ivp (RK45 and DOP853) looping
+   over a subset of the trajectories; then the chain's throughput against its
+   number of links (``chain_throughput``) and the fitted exponent of its step cost;
 2. scaling: the default study (at 256 x 256) at n_jobs 1 and 2;
 3. memory: peak resident memory of a 10^6-point sweep (short runs: the memory of a
    sweep does not grow with the number of steps);
@@ -29,13 +31,15 @@ import time
 from collections.abc import Callable
 from contextlib import contextmanager
 from datetime import date
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.engines.registry import ObservationRequest, get_engine, resolve_engine
-from pipeline.engines.numpy_engine import Schedule
-from pipeline.models.legacy import MODELS, Parameters, derivative, initial_state
+from pipeline.engines.registry import get_engine, resolve_engine
+from pipeline.engines.request import ObservationRequest
+from pipeline.engines.schedule import Schedule
+from pipeline.models import Model, Parameters, get_model
 
 #: The standard workload of the kernel benchmark, and its --quick variant.
 WORKLOAD = {"trajectories": 4096, "steps": 20000, "dt": 0.01, "mu": 0.5, "lam": (0.5, 5.0)}
@@ -53,6 +57,10 @@ SCALING_ROUNDS = {"full": 3, "quick": 1}
 MEMORY_SWEEP = {"full": (1000, 1000), "quick": (100, 100)}
 MEMORY_T_END = {"full": 10.0, "quick": 2.0}
 DEFAULT_STUDY = Path("configs/lambda_mu.yaml")
+#: Links of the chain throughput runs, and their trajectory-steps budget per run
+#: (trajectories x steps; fewer steps for longer chains keep each run about a second).
+CHAIN_LINKS = {"full": (2, 3, 5, 10, 20), "quick": (2, 3)}
+CHAIN_WORK = {"full": (1024, 2_000_000), "quick": (64, 20_000)}
 #: (lam points, mu points, refinement levels) of the scaling and refinement runs.
 REFINE_GRID = {"full": (256, 256, 4), "quick": (33, 17, 2)}
 
@@ -71,21 +79,45 @@ def pinned_to_one_core():
         os.sched_setaffinity(0, previous)
 
 
+#: The model of the standard workload.
+STANDARD_MODEL = ("ziegler", "cubic")
+
+
+def _standard_model() -> Model:
+    return get_model(*STANDARD_MODEL)
+
+
 def _workload(quick: bool) -> tuple[Parameters, np.ndarray, int]:
     n = QUICK["trajectories"] if quick else WORKLOAD["trajectories"]
     steps = QUICK["steps"] if quick else WORKLOAD["steps"]
-    params = Parameters.batch(lam=np.linspace(*WORKLOAD["lam"], n), mu=WORKLOAD["mu"], c=1.0)
-    return params, initial_state(n, 0.01, 0.01), steps
+    model = _standard_model()
+    params = model.batch(lam=np.linspace(*WORKLOAD["lam"], n), mu=WORKLOAD["mu"], c=1.0)
+    return params, model.initial_state(n), steps
+
+
+def model_md_cubic_derivative(params: Parameters, y: np.ndarray) -> np.ndarray:
+    """dy/dt of the paper's cubic two-bar model (eq. 13) as model.md prints it, the
+    obvious numpy way: the baseline's right-hand side (independent of the generated
+    code, which the tests hold equal to it). Gravity as the cubic variant has it,
+    sin q truncated at third order (model.md prints g(q) = q)."""
+    q1, q2, v1, v2 = y
+    d = q1 - q2
+    m12 = 1.0 - d * d / 2.0
+    lam, mu, c, kappa, beta, gamma = params.lam, params.mu, params.c, params.kappa, params.beta, params.gamma
+    r1 = (lam * c * (d - d**3 / 6.0) - d * v2**2 - mu * ((1 + beta) * v1 - beta * v2)
+          - c * ((1 + kappa) * q1 - kappa * q2) + 3.0 * gamma * (q1 - q1**3 / 6.0))  # fmt: skip
+    r2 = d * v1**2 - mu * beta * (v2 - v1) - c * kappa * (q2 - q1) + gamma * (q2 - q2**3 / 6.0)
+    det = 3.0 - m12 * m12
+    return np.stack([v1, v2, (r1 - m12 * r2) / det, (3.0 * r2 - m12 * r1) / det])
 
 
 def plain_numpy_rk4(params: Parameters, y: np.ndarray, dt: float, steps: int) -> np.ndarray:
     """The baseline: RK4 the obvious way, a fresh array for every operation."""
-    model = MODELS["cubic"]
     for _ in range(steps):
-        k1 = derivative(model, params, y)
-        k2 = derivative(model, params, y + 0.5 * dt * k1)
-        k3 = derivative(model, params, y + 0.5 * dt * k2)
-        k4 = derivative(model, params, y + dt * k3)
+        k1 = model_md_cubic_derivative(params, y)
+        k2 = model_md_cubic_derivative(params, y + 0.5 * dt * k1)
+        k3 = model_md_cubic_derivative(params, y + 0.5 * dt * k2)
+        k4 = model_md_cubic_derivative(params, y + dt * k3)
         y = y + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     return y
 
@@ -106,6 +138,7 @@ def kernel_throughput(quick: bool = False) -> dict[str, float]:
     from scipy.integrate import solve_ivp
 
     params, y0, steps = _workload(quick)
+    model = _standard_model()
     n = len(params)
     dt = WORKLOAD["dt"]
     schedule = Schedule.from_step(steps * dt, dt).for_batch(n)
@@ -116,7 +149,7 @@ def kernel_throughput(quick: bool = False) -> dict[str, float]:
         for i in range(subset):
             one = params.take([i])
             solve_ivp(
-                lambda _t, y, one=one: derivative(MODELS["cubic"], one, y.reshape(4, 1)).ravel(),
+                lambda _t, y, one=one: model.derivative(one, y.reshape(4, 1)).ravel(),
                 (0.0, steps * dt),
                 y0[:, i],
                 method=method,
@@ -124,13 +157,13 @@ def kernel_throughput(quick: bool = False) -> dict[str, float]:
 
     runs: dict[str, tuple[int, Callable[[], object]]] = {
         "baseline_numpy_plain": (n * steps, lambda: plain_numpy_rk4(params, y0, dt, steps)),
-        "engine_numpy": (n * steps, lambda: get_engine("numpy")("cubic", params, y0, schedule, request)),
+        "engine_numpy": (n * steps, lambda: get_engine("numpy")(model, params, y0, schedule, request)),
     }
     if resolve_engine("auto") == "numba":
         from pipeline.engines.numba_engine import warm_up
 
-        warm_up(("cubic",))
-        runs["engine_numba"] = (n * steps, lambda: get_engine("numba")("cubic", params, y0, schedule, request))
+        warm_up((model,))
+        runs["engine_numba"] = (n * steps, lambda: get_engine("numba")(model, params, y0, schedule, request))
     for method in ("RK45", "DOP853"):
         runs[f"solve_ivp_{method}"] = (subset * steps, lambda method=method: solve_ivp_loop(method))
     best = dict.fromkeys(runs, np.inf)
@@ -146,8 +179,8 @@ def _sweep_seconds(
 ) -> tuple[float, int]:
     """Seconds and points of the default study at REFINE_GRID resolution (``half``
     0 or 1: only the lower or upper half of its mu rows)."""
-    from pipeline.study.config import load_config
     from pipeline.engines.registry import resolve_engine
+    from pipeline.study.config import load_config
     from pipeline.study.sweep import run_sweep
 
     lam_num, mu_num, _ = REFINE_GRID["quick" if quick else "full"]
@@ -166,7 +199,7 @@ def _sweep_seconds(
     if resolve_engine("auto") == "numba":
         from pipeline.engines.numba_engine import warm_up
 
-        warm_up(("cubic",))  # a worker process loads the kernel before it is timed
+        warm_up((_standard_model(),))  # a worker process loads the kernel before it is timed
     if quick:
         overrides["solver.t_end"] = 100
     config = load_config(config_path, overrides)
@@ -182,8 +215,9 @@ def _kernel_task() -> float:
     schedule = Schedule.from_step(CEILING_T_END, WORKLOAD["dt"]).for_batch(len(params))
     request = ObservationRequest(256, 0.1, 0.5, 2.5)
     engine = get_engine("auto")
-    engine("cubic", params, y0, schedule, request)  # load the kernel first
-    return min(_timed(lambda: engine("cubic", params, y0, schedule, request)) for _ in range(CEILING_REPEATS))
+    model = _standard_model()
+    engine(model, params, y0, schedule, request)  # load the kernel first
+    return min(_timed(lambda: engine(model, params, y0, schedule, request)) for _ in range(CEILING_REPEATS))
 
 
 def parallel_ceiling() -> float:
@@ -309,6 +343,40 @@ def refinement(quick: bool = False) -> dict[str, float]:
     return figures
 
 
+def chain_throughput(quick: bool = False) -> dict[str, float]:
+    """Trajectory-steps per second per core of the fastest engine on the chain of
+    N links (CHAIN_LINKS), the lumped Beck column at lam = 0.5 / N^2 of Beck's load
+    scale (stable, nothing escapes), and the exponent of the per-step cost in N
+    fitted over the runs (log cost against log N). Each model's kernel is loaded
+    or compiled before it is timed."""
+    key = "quick" if quick else "full"
+    trajectories, budget = CHAIN_WORK[key]
+    engine_name = resolve_engine("auto")
+    engine = get_engine(engine_name)
+    figures: dict[str, float] = {}
+    links, costs = [], []
+    for n_links in CHAIN_LINKS[key]:
+        model = get_model("chain", "cubic", n_links)
+        steps = max(100, budget // (trajectories * n_links))
+        params = model.batch(n=trajectories, lam=np.linspace(0.2, 0.8, trajectories) * 20.05 / n_links**2, mu=0.5)
+        y0 = model.initial_state(trajectories)
+        dt = 0.2 / n_links  # resolves the fastest linear mode of the lumped column
+        schedule = Schedule.from_step(steps * dt, dt).for_batch(trajectories)
+        request = ObservationRequest(64, 0.1, 0.5, 10.0)
+        small = Schedule.from_step(10 * dt, dt).for_batch(trajectories)
+        engine(model, params, y0, small, request)  # compile or load first
+        with pinned_to_one_core():
+            run = partial(engine, model, params, y0, schedule, request)
+            seconds = min(_timed(run) for _ in range(2))
+        rate = trajectories * steps / seconds
+        figures[f"chain{n_links}_{engine_name}_traj_steps_per_s"] = rate
+        links.append(n_links)
+        costs.append(1.0 / rate)
+    if len(links) >= 2:
+        figures["chain_step_cost_exponent"] = float(np.polyfit(np.log(links), np.log(costs), 1)[0])
+    return figures
+
+
 def run_benchmarks(quick: bool = False) -> dict:
     """Every figure with its unit, plus the ratios to the baseline and the machine."""
     kernel = kernel_throughput(quick)
@@ -336,6 +404,7 @@ def run_benchmarks(quick: bool = False) -> dict:
             "memory_peak_mib": "MiB (peak resident set of the sweep process)",
         },
     }
+    report["figures"].update(chain_throughput(quick))
     report["figures"].update(scaling(quick))
     report["figures"].update(peak_memory(quick))
     report["figures"].update(refinement(quick))

@@ -6,20 +6,23 @@ import json
 import math
 
 import numpy as np
+import pytest
 
 from pipeline.bench import format_report, plain_numpy_rk4, run_benchmarks
 from pipeline.engines.numpy_engine import Schedule, integrate
-from pipeline.models.legacy import Parameters, initial_state
+from pipeline.models import get_model
 
 
 def test_baseline_is_the_same_rk4():
     """The baseline must compute what the engines compute, only slower."""
-    params = Parameters.batch(lam=np.linspace(0.5, 5.0, 8), mu=0.5)
-    y0 = initial_state(8, 0.01, 0.01)
-    ours = integrate("cubic", params, y0, Schedule.from_step(2.0, 0.01)).y
-    np.testing.assert_allclose(plain_numpy_rk4(params, y0, 0.01, 200), ours, rtol=1e-12, atol=1e-15)
+    model = get_model("ziegler", "cubic")
+    params = model.batch(lam=np.linspace(0.5, 5.0, 8), mu=0.5, gamma=0.3, kappa=1.5, beta=0.5)
+    y0 = model.initial_state(8, q1_0=0.3, q2_0=-0.2)
+    ours = integrate(model, params, y0, Schedule.from_step(2.0, 0.01)).y
+    np.testing.assert_allclose(plain_numpy_rk4(params, y0, 0.01, 200), ours, rtol=1e-11, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_quick_benchmark_reports_every_figure():
     report = run_benchmarks(quick=True)
     json.dumps(report)  # machine-readable as it stands
@@ -29,6 +32,7 @@ def test_quick_benchmark_reports_every_figure():
         "engine_numpy_traj_steps_per_s",
         "solve_ivp_RK45_traj_steps_per_s",
         "solve_ivp_DOP853_traj_steps_per_s",
+        "chain_step_cost_exponent",
         "study_points_per_second_n_jobs_1",
         "study_points_per_second_n_jobs_2",
         "study_seconds_threads_2",
