@@ -138,6 +138,7 @@ def test_observed_order_and_expansion_fit_on_a_known_series():
     np.testing.assert_allclose(fit["coefficients"], [3.0, -2.0, 0.0], atol=1e-8)
 
 
+@pytest.mark.slow
 def test_the_error_of_p_n_starts_at_one_over_n():
     """Doubling N about halves the error: the expansion of p_N in 1/N has a 1/N term
     (a fit without it leaves a far larger residual), and its coefficient is about

@@ -136,7 +136,8 @@ def batch(model, n, rng, lam_scale=1.0, amplitude=0.05, **values):
 
 @pytest.mark.parametrize(
     ("model", "lam_scale"),
-    [(ziegler("cubic"), 3.0), (ziegler("exact"), 3.0), (chain(1), 3.0), (chain(2, "exact"), 3.0),
+    [(ziegler("cubic"), 3.0), (ziegler("exact"), 3.0), (chain(1), 3.0),
+     pytest.param(chain(2, "exact"), 3.0, marks=pytest.mark.slow),
      (chain(3, "exact"), 1.0), pytest.param(chain(7), 0.15, marks=pytest.mark.slow)],
     ids=lambda v: getattr(v, "key", str(v)),
 )  # fmt: skip
@@ -221,6 +222,7 @@ def test_blocks_sliced_across_calls_and_batch_order_do_not_matter(monkeypatch):
         np.testing.assert_array_equal(flipped[name][..., reverse], values, err_msg=name)
 
 
+@pytest.mark.slow
 def test_the_single_rate_site_kernel_equals_the_per_stage_one(monkeypatch):
     """Large N compiles the stages as one loop with one rate call; forced on for the
     two-bar column it gives the per-stage kernel's results (and is another kernel)."""

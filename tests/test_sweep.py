@@ -81,6 +81,7 @@ def test_cache_key_follows_the_numbers_not_the_run_settings(smoke_dict):
     assert cache_directory(base) != cache_directory(changed)
 
 
+@pytest.mark.slow
 def test_refined_sweep_fills_every_cell_and_agrees_with_the_full_grid(tmp_path):
     """A lam-mu grid across the flutter boundary: refinement runs fewer points and
     labels almost every cell as the full grid does; ran rows are identical."""
