@@ -419,8 +419,26 @@ def cmd_plot(args: argparse.Namespace) -> int:
     if not results.is_file():
         raise UsageError(f"pipeline plot: error: {results}: no such results file")
     folder = Path(args.figures_dir) if args.figures_dir else None
+    at: dict[str, float | str] = {}
+    for item in args.at:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise UsageError(f"pipeline plot: error: command line: --at {item!r}: allowed: NAME=VALUE, e.g. kappa=2")
+        try:
+            at[name] = float(value)
+        except ValueError:
+            at[name] = value
+    if args.dpi is not None and not (0 < args.dpi <= 2400):
+        raise UsageError(f"pipeline plot: error: command line: --dpi {args.dpi:g}: allowed: 0 < dpi <= 2400")
+    if args.figsize is not None and not all(0 < v <= 100 for v in args.figsize):
+        raise UsageError("pipeline plot: error: command line: --figsize: allowed: two sizes in (0, 100] inches")
+    references = {"auto": "auto", "on": True, "off": False}[args.references]
     try:
-        written = write_charts(results, out=Path(args.out) if args.out else None, fmt=args.format, folder=folder)
+        written = write_charts(
+            results, out=Path(args.out) if args.out else None, fmt=args.format, folder=folder, dpi=args.dpi,
+            figsize=tuple(args.figsize) if args.figsize else None, style=args.style, at=at or None,
+            column=args.column, references=references,
+        )  # fmt: skip
     except (ResultsError, ValueError) as err:  # the charts' own refusals are one line too
         raise UsageError(f"pipeline plot: error: {' '.join(str(err).split())}") from None
     for path in written:
@@ -559,6 +577,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="path of the stability map (others beside it)")
     p.add_argument("--format", choices=("png", "svg", "pdf"), default=None)
     p.add_argument("--figures-dir", default=None, help="folder for the charts (default: figures/ beside the file)")
+    p.add_argument("--dpi", type=float, default=None, help="PNG resolution, dots per inch (default: the style's)")
+    p.add_argument("--figsize", type=float, nargs=2, metavar=("W", "H"), default=None, help="figure size in inches")
+    p.add_argument("--style", choices=("default", "paper"), default="default", help="paper: one journal column")
+    p.add_argument("--at", action="append", default=[], metavar="NAME=VALUE",
+                   help="the slice of a sweep over more than two axes, e.g. --at kappa=2 (repeatable)")  # fmt: skip
+    p.add_argument("--column", default=None, help="any column of the table to map instead of the label")
+    p.add_argument("--references", choices=("auto", "on", "off"), default="auto",
+                   help="lines at the undamped and vanishing-damping loads (auto: if damping is an axis)")  # fmt: skip
     p.set_defaults(handler=cmd_plot)
 
     p = sub.add_parser("verify", help="reproduce a classical result: herrmann-jong (two bars) or beck (the chain)")

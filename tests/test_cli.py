@@ -247,3 +247,20 @@ def test_plot_of_a_file_that_is_not_a_results_table_is_one_line(content, tmp_pat
     err = capsys.readouterr().err
     assert err.startswith("pipeline plot: error:") and err.count("\n") == 1 and "Traceback" not in err
     assert not (tmp_path / "fig").exists()
+
+
+def test_plot_flags_reach_the_charts(tmp_path, smoke_dict):
+    """--style, --dpi, --references and --column: the charts the flags ask for."""
+    import yaml
+
+    config = tmp_path / "tiny.yaml"
+    config.write_text(yaml.safe_dump(smoke_dict))
+    assert main(["sweep", str(config), "--quiet"]) == 0
+    results = smoke_dict["output"]
+    figures = tmp_path / "fig"
+    argv = ["plot", results, "--figures-dir", str(figures), "--style", "paper", "--dpi", "150", "--references", "off"]
+    assert main(argv) == 0
+    assert sorted(p.name for p in figures.iterdir()) == ["tiny-amplitude.png", "tiny-stability.png"]
+    assert main(["plot", results, "--figures-dir", str(tmp_path / "g"), "--column", "growth_rate"]) == 0
+    assert [p.name for p in (tmp_path / "g").iterdir()] == ["tiny-map-growth_rate.png"]
+    assert main(["plot", results, "--dpi", "0"]) == 2
