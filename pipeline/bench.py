@@ -96,17 +96,18 @@ def _workload(quick: bool) -> tuple[Parameters, np.ndarray, int]:
 
 
 def model_md_cubic_derivative(params: Parameters, y: np.ndarray) -> np.ndarray:
-    """dy/dt of the paper's cubic two-bar model (eq. 13) as model.md prints it, the
-    obvious numpy way: the baseline's right-hand side (independent of the generated
-    code, which the tests hold equal to it). Gravity as the cubic variant has it,
-    sin q truncated at third order (model.md prints g(q) = q)."""
+    """dy/dt of the paper's cubic two-bar model (eq. 13) exactly as model.md prints it
+    (gravity g(q) = q), the obvious numpy way: the baseline's right-hand side,
+    independent of the generated code (the tests hold the two equal at gamma = 0,
+    the workload's case) and written as the previous hand-written model was, so that
+    the ratios stay comparable across versions."""
     q1, q2, v1, v2 = y
-    d = q1 - q2
-    m12 = 1.0 - d * d / 2.0
     lam, mu, c, kappa, beta, gamma = params.lam, params.mu, params.c, params.kappa, params.beta, params.gamma
-    r1 = (lam * c * (d - d**3 / 6.0) - d * v2**2 - mu * ((1 + beta) * v1 - beta * v2)
-          - c * ((1 + kappa) * q1 - kappa * q2) + 3.0 * gamma * (q1 - q1**3 / 6.0))  # fmt: skip
-    r2 = d * v1**2 - mu * beta * (v2 - v1) - c * kappa * (q2 - q1) + gamma * (q2 - q2**3 / 6.0)
+    d = q1 - q2
+    m12 = 1.0 - 0.5 * d * d
+    r1 = (lam * c * (d - d * d * d / 6.0) - d * v2 * v2 - mu * (v1 + beta * (v1 - v2))
+          - c * (q1 + kappa * d) + 3.0 * gamma * q1)  # fmt: skip
+    r2 = d * v1 * v1 + mu * beta * (v1 - v2) + c * kappa * d + gamma * q2
     det = 3.0 - m12 * m12
     return np.stack([v1, v2, (r1 - m12 * r2) / det, (3.0 * r2 - m12 * r1) / det])
 

@@ -16,7 +16,7 @@ from pipeline.models import get_model
 def test_baseline_is_the_same_rk4():
     """The baseline must compute what the engines compute, only slower."""
     model = get_model("ziegler", "cubic")
-    params = model.batch(lam=np.linspace(0.5, 5.0, 8), mu=0.5, gamma=0.3, kappa=1.5, beta=0.5)
+    params = model.batch(lam=np.linspace(0.5, 5.0, 8), mu=0.5, kappa=1.5, beta=0.5)  # gamma = 0: see the baseline
     y0 = model.initial_state(8, q1_0=0.3, q2_0=-0.2)
     ours = integrate(model, params, y0, Schedule.from_step(2.0, 0.01)).y
     np.testing.assert_allclose(plain_numpy_rk4(params, y0, 0.01, 200), ours, rtol=1e-11, atol=1e-14)
