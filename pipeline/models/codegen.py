@@ -28,19 +28,9 @@ from sympy.printing.pycode import PythonCodePrinter
 from pipeline.models.derive import Equations, Linearisation, TaylorPieces
 
 
-class _NumpyPrinter(NumPyPrinter):
-    """numpy code with small integer powers as products (x*x is faster than x**2)."""
-
-    def _print_Pow(self, expr, rational=False):
-        base, exp = expr.as_base_exp()
-        if exp.is_Integer and 2 <= int(exp) <= 4:
-            factor = self.parenthesize(base, 100)
-            return "*".join([factor] * int(exp))
-        return super()._print_Pow(expr, rational=rational)
-
-
-class _ScalarPrinter(PythonCodePrinter):
-    """Scalar code for numba: math functions, small integer powers as products."""
+class _SmallPowers:
+    """Printer mix-in: small integer powers as products (x*x is faster than x**2 in
+    numpy and in numba), and x**-1 as a division."""
 
     def _print_Pow(self, expr, rational=False):
         base, exp = expr.as_base_exp()
@@ -50,6 +40,14 @@ class _ScalarPrinter(PythonCodePrinter):
         if exp.is_Integer and int(exp) == -1:
             return f"1.0/{self.parenthesize(base, 100)}"
         return super()._print_Pow(expr, rational=rational)
+
+
+class _NumpyPrinter(_SmallPowers, NumPyPrinter):
+    """numpy code for batches of trajectories."""
+
+
+class _ScalarPrinter(_SmallPowers, PythonCodePrinter):
+    """Scalar code for numba: math functions, floats for rationals."""
 
     def _print_Rational(self, expr):
         return f"{float(expr)!r}"
