@@ -312,6 +312,16 @@ def cmd_boundary(args: argparse.Namespace) -> int:
         shown = [name for name in model.parameter_names if name in arrays] or (["beta"] if args.limit else ["mu"])
         axis_names = axis_names or shown
         if args.limit:
+            # The direction in which damping vanishes: mu = 1 and the other dampers 0
+            # unless given (linear.vanishing_damping_estimate); all zero has none.
+            damping = [spec.name for spec in model.parameters if spec.damping]
+            direction = [np.abs(arrays.get(name, 1.0 if name == "mu" else 0.0)) for name in damping]
+            if np.any(sum(np.broadcast_arrays(*direction)) == 0):
+                raise UsageError(
+                    "pipeline boundary: error: command line: --limit: the damping direction "
+                    f"({', '.join('--' + n.replace('_', '-') for n in damping)}) is zero; "
+                    "allowed: damping values, not all 0, that give the direction in which damping vanishes"
+                )
             lam, error = vanishing_damping_estimate(model, **arrays)
             kind = np.where(np.isfinite(lam), "flutter", "none")
             key = "lam_0"
@@ -483,6 +493,12 @@ def cmd_hopf(args: argparse.Namespace) -> int:
             f"pipeline hopf: error: --{unknown[0].replace('_', '-')} is not a parameter of {model.key}; "
             f"allowed: {', '.join(n for n in model.parameter_names if n != 'lam')}"
         )
+    for name, value in fixed.items():
+        spec = model.spec(name)
+        if not spec.admits(float(value)):
+            raise UsageError(
+                f"pipeline hopf: error: command line: --{name.replace('_', '-')} {value!r}; allowed: {spec.allowed()}"
+            )
     try:
         point = hopf_point(model, method=args.method, **fixed)
     except (ValueError, TypeError) as err:

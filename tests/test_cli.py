@@ -264,3 +264,14 @@ def test_plot_flags_reach_the_charts(tmp_path, smoke_dict):
     assert main(["plot", results, "--figures-dir", str(tmp_path / "g"), "--column", "growth_rate"]) == 0
     assert [p.name for p in (tmp_path / "g").iterdir()] == ["tiny-map-growth_rate.png"]
     assert main(["plot", results, "--dpi", "0"]) == 2
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["hopf", "--c", "0"], ["hopf", "--c", "nan"], ["hopf", "--model", "chain", "--n-links", "3", "--tip-inertia", "-0.01"],
+     ["boundary", "--limit", "--mu", "0"]],
+)  # fmt: skip
+def test_hopf_and_boundary_refuse_bad_values_in_one_line(argv, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "allowed:" in err and "Traceback" not in err
