@@ -268,7 +268,8 @@ def test_plot_flags_reach_the_charts(tmp_path, smoke_dict):
 
 @pytest.mark.parametrize(
     "argv",
-    [["hopf", "--c", "0"], ["hopf", "--c", "nan"], ["hopf", "--model", "chain", "--n-links", "3", "--tip-inertia", "-0.01"],
+    [["hopf", "--c", "0"], ["hopf", "--c", "nan"],
+     ["hopf", "--model", "chain", "--n-links", "3", "--tip-inertia", "-0.01"],
      ["boundary", "--limit", "--mu", "0"]],
 )  # fmt: skip
 def test_hopf_and_boundary_refuse_bad_values_in_one_line(argv, capsys):
