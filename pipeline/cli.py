@@ -22,6 +22,16 @@ class UsageError(Exception):
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line instead of usage + message
+        # argparse's "invalid choice: 'sweeep' (choose from ...)": add a "did you mean"
+        if "invalid choice:" in message and "(choose from" in message:
+            import difflib
+            import re
+
+            given = re.search(r"invalid choice: '([^']*)'", message)
+            options = re.findall(r"'([^']*)'", message.split("(choose from", 1)[1])
+            close = difflib.get_close_matches(given[1], options, n=1) if given else []
+            if close:
+                message = f"{message}; did you mean {close[0]!r}?"
         raise UsageError(f"{self.prog}: error: {message}")
 
 
@@ -526,7 +536,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from pipeline import __version__
+
     parser = _Parser(prog="pipeline", description="Stability maps of follower-force columns.")
+    parser.add_argument("--version", action="version", version=f"pipeline {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("simulate", help="one parameter point: summary, figure and trajectory")

@@ -276,3 +276,14 @@ def test_hopf_and_boundary_refuse_bad_values_in_one_line(argv, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "allowed:" in err and "Traceback" not in err
+
+
+def test_version_and_a_mistyped_subcommand(capsys):
+    from pipeline import __version__
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0 and capsys.readouterr().out.strip() == f"pipeline {__version__}"
+    assert main(["sweeep", "configs/smoke.yaml"]) == 2
+    err = capsys.readouterr().err
+    assert "did you mean 'sweep'?" in err and err.count("\n") == 1
