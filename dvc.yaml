@@ -53,9 +53,11 @@ stages:
       - results/herrmann_jong.json:
           cache: false
   beck:
-    cmd: python -m pipeline verify beck --out results/beck.json
+    cmd: python -m pipeline verify beck --out results/beck.json --figure results/figures/beck.png
     deps:
       - pipeline
+    outs:
+      - results/figures/beck.png
     metrics:
       - results/beck.json:
           cache: false

@@ -471,8 +471,18 @@ def cmd_verify(args: argparse.Namespace) -> int:
     if args.check == "beck":
         from pipeline.study.verify import beck, beck_report_lines
 
+        figure = Path(args.figure) if args.figure else None
+        if figure is not None and (figure.suffix not in (".png", ".svg", ".pdf") or figure.is_dir()):
+            raise UsageError(
+                f"pipeline verify: error: command line: --figure {figure}: allowed: a .png, .svg or .pdf file"
+            )
         report = beck(out=Path(args.out or "results/beck.json"), simulate=not args.no_simulation)
         lines = beck_report_lines(report)
+        if figure is not None:
+            from pipeline.report.charts import beck_chart
+            from pipeline.report.plots import save_figure
+
+            lines.append(f"wrote {save_figure(beck_chart(report), figure)}")
     else:
         from pipeline.study.verify import herrmann_jong, report_lines
 
@@ -621,6 +631,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default="configs/herrmann_jong.yaml", help="herrmann-jong's sweeps")
     p.add_argument("--out", default=None, help="JSON report (default results/herrmann_jong.json or results/beck.json)")
     p.add_argument("--no-simulation", action="store_true", help="beck: the eigenvalue parts only")
+    p.add_argument("--figure", default=None, help="beck: also draw p_N and its limits against N into this file")
     p.add_argument("--json", action="store_true")
     p.set_defaults(handler=cmd_verify)
 

@@ -287,3 +287,8 @@ def test_version_and_a_mistyped_subcommand(capsys):
     assert main(["sweeep", "configs/smoke.yaml"]) == 2
     err = capsys.readouterr().err
     assert "did you mean 'sweep'?" in err and err.count("\n") == 1
+
+
+def test_verify_beck_refuses_a_figure_path_of_the_wrong_kind(tmp_path, capsys):
+    assert main(["verify", "beck", "--no-simulation", "--figure", str(tmp_path / "chart.txt")]) == 2
+    assert "allowed: a .png, .svg or .pdf file" in capsys.readouterr().err

@@ -584,3 +584,17 @@ def test_write_charts_end_to_end(tmp_path, monkeypatch):
     assert all(p.stat().st_size > 0 for p in written)
     big = charts.write_charts(path, folder=tmp_path / "figs", figsize=(5.0, 3.0), dpi=40)
     assert imread(big[0]).shape[:2] == (120, 200)
+
+
+def test_convergence_chart_draws_each_series_and_its_limit():
+    fig = plots.convergence_chart(
+        [2, 5, 10, 40], {"a": [1.0, 2.0, 2.5, 2.9], "b": [0.5, None, 1.0, 1.2]}, {"a": (3.0, 0.05)}
+    )
+    ax = fig.axes[0]
+    assert ax.get_xscale() == "log"
+    lines = {line.get_label(): line for line in ax.get_lines()}
+    assert {"a", "b", "a: limit 3 ± 0.05"} <= set(lines)
+    np.testing.assert_allclose(lines["a: limit 3 ± 0.05"].get_ydata(), [3.0, 3.0])
+    assert np.isnan(lines["b"].get_ydata()[1])  # a missing value is a gap, not a zero
+    with pytest.raises(ValueError, match="2 values for 4 points"):
+        plots.convergence_chart([2, 5, 10, 40], {"c": [1.0, 2.0]})

@@ -567,3 +567,25 @@ def write_charts(
             raise ValueError(f"{results}: nothing is swept, so there is no chart to draw")
         paths = chart_paths(results, list(figures), out, fmt, folder)
         return [plots.save_figure(figures[name], paths[name], fmt, dpi=dpi) for name in figures]
+
+
+def beck_chart(report: dict, figsize: tuple[float, float] | None = None):
+    """The chain's undamped and vanishing-damping loads p_N = N^2 lam_N against N,
+    with their limits, from a ``verify beck`` report (data in, Figure out)."""
+    linear = report["linear"]
+    n = linear["undamped"]["n_links"]
+    keep = [i for i, p in enumerate(linear["undamped"]["p"]) if p is not None]  # N = 1 has no flutter load
+    series = {
+        "undamped": [linear["undamped"]["p"][i] for i in keep],
+        "joint damping → 0": [linear["vanishing_damping"]["p"][i] for i in keep],
+    }
+    limits = {
+        "undamped": (linear["limits"]["undamped"]["limit"], linear["limits"]["undamped"]["error"]),
+        "joint damping → 0": (
+            linear["limits"]["vanishing_damping"]["limit"], linear["limits"]["vanishing_damping"]["error"]
+        ),
+    }  # fmt: skip
+    return plots.convergence_chart(
+        [n[i] for i in keep], series, limits, y_label="flutter load $p = F L^2 / EI$",
+        title="Beck's column as the limit of the follower chain\n(Beck 1952: 20.05)", figsize=figsize,
+    )  # fmt: skip

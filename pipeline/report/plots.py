@@ -1493,6 +1493,48 @@ def damping_distribution_chart(
     return fig
 
 
+def convergence_chart(
+    n: Sequence[float],
+    series: Mapping[str, Sequence[float | None]],
+    limits: Mapping[str, tuple[float, float]] | None = None,
+    *,
+    x_label: str = "links N",
+    y_label: str = "critical load",
+    title: str = "",
+    figsize: tuple[float, float] | None = None,
+) -> Figure:
+    """Values against a discretisation number on a log axis (e.g. the chain's loads
+    against its number of links): one marked line per entry of ``series`` (None or
+    NaN where a value does not exist), and per entry of ``limits`` (same keys) a
+    dashed horizontal line at its extrapolated limit with its error band."""
+    n = np.asarray(n, dtype=float)
+    if n.ndim != 1 or n.size < 2 or np.any(n <= 0):
+        raise ValueError(f"n must be a 1-d array of at least two positive numbers, got {n!r}")
+    fig = _new_figure(figsize)
+    ax = fig.add_subplot()
+    ax.set_xscale("log")
+    for i, (label, values) in enumerate(series.items()):
+        y = np.array([np.nan if v is None else float(v) for v in values])
+        if y.shape != n.shape:
+            raise ValueError(f"series {label!r} has {y.size} values for {n.size} points")
+        colour = CURVE_COLOURS[i % len(CURVE_COLOURS)]
+        ax.plot(n, y, marker=MARKERS[i % len(MARKERS)], color=colour, linewidth=1.2, label=label, zorder=3)
+        if limits and label in limits:
+            value, error = limits[label]
+            ax.axhline(value, color=colour, linewidth=0.9, linestyle=REFERENCE_DASHES[0], zorder=2,
+                       label=f"{label}: limit {value:.4g} ± {error:.1g}")  # fmt: skip
+            ax.axhspan(value - error, value + error, color=colour, alpha=0.15, linewidth=0)
+    _plain_log(ax.xaxis, float(n.min()), float(n.max()))
+    ax.set_xlim(n.min() / 1.15, n.max() * 1.15)
+    ax.set_xlabel(x_label)
+    ax.set_ylabel(y_label)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize="small", framealpha=0.9)  # the curves rise to the upper left
+    if title:
+        ax.set_title(title, loc="left")
+    return fig
+
+
 # --------------------------------------------------------------------------- saving
 
 
