@@ -55,7 +55,7 @@ KERNEL_ROUNDS = {"full": 3, "quick": 1}
 SCALING_ROUNDS = {"full": 3, "quick": 1}
 #: Grid points and steps of the memory benchmark's sweep.
 MEMORY_SWEEP = {"full": (1000, 1000), "quick": (100, 100)}
-MEMORY_T_END = {"full": 10.0, "quick": 2.0}
+MEMORY_T_END = {"full": 10.0, "quick": 10.0}
 DEFAULT_STUDY = Path("configs/lambda_mu.yaml")
 #: Links of the chain throughput runs, and their trajectory-steps budget per run
 #: (trajectories x steps; fewer steps for longer chains keep each run about a second).

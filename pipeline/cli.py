@@ -231,7 +231,12 @@ def point_inputs(args: argparse.Namespace) -> tuple[dict, dict, dict]:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from pipeline.study.single import simulate_point
+    from pipeline.study.store import OutputPathError, check_folder
 
+    try:  # before any work
+        check_folder(args.out)
+    except OutputPathError as err:
+        raise UsageError(f"pipeline simulate: error: command line: --out {err}") from None
     section, parameters, initial = point_inputs(args)
     summary, written = simulate_point(
         parameters,
@@ -469,9 +474,14 @@ def cmd_plot(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- verify
 def cmd_verify(args: argparse.Namespace) -> int:
     if args.check == "beck":
+        from pipeline.study.store import OutputPathError, check_output
         from pipeline.study.verify import beck, beck_report_lines
 
         figure = Path(args.figure) if args.figure else None
+        try:  # before any work
+            check_output(args.out or "results/beck.json", "metrics")
+        except OutputPathError as err:
+            raise UsageError(f"pipeline verify: error: command line: --out {err}") from None
         if figure is not None and (figure.suffix not in (".png", ".svg", ".pdf") or figure.is_dir()):
             raise UsageError(
                 f"pipeline verify: error: command line: --figure {figure}: allowed: a .png, .svg or .pdf file"
@@ -484,8 +494,13 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
             lines.append(f"wrote {save_figure(beck_chart(report), figure)}")
     else:
+        from pipeline.study.store import OutputPathError, check_output
         from pipeline.study.verify import herrmann_jong, report_lines
 
+        try:  # before any work
+            check_output(args.out or "results/herrmann_jong.json", "metrics", inputs=(args.config,))
+        except OutputPathError as err:
+            raise UsageError(f"pipeline verify: error: command line: --out {err}") from None
         report = herrmann_jong(Path(args.config), out=Path(args.out or "results/herrmann_jong.json"))
         lines = report_lines(report)
     if args.json:

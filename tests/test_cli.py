@@ -292,3 +292,18 @@ def test_version_and_a_mistyped_subcommand(capsys):
 def test_verify_beck_refuses_a_figure_path_of_the_wrong_kind(tmp_path, capsys):
     assert main(["verify", "beck", "--no-simulation", "--figure", str(tmp_path / "chart.txt")]) == 2
     assert "allowed: a .png, .svg or .pdf file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["verify", "beck", "--no-simulation", "--out", "{file}"], ["verify", "herrmann-jong", "--out", "{file}/r.json"],
+     ["simulate", "--out", "{file}"], ["simulate", "--out", "{file}/sub"]],
+)  # fmt: skip
+def test_output_paths_are_checked_before_any_work(argv, tmp_path, capsys):
+    """A file where a folder or a .json report belongs is refused at once, and kept."""
+    sentinel = tmp_path / "sentinel.txt"
+    sentinel.write_text("keep me")
+    assert main([part.replace("{file}", str(sentinel)) for part in argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert sentinel.read_text() == "keep me"

@@ -608,3 +608,17 @@ def test_a_bad_model_module_is_one_line(module, problem, tmp_path):
         config_from_dict({"model": {"name": "ziegler", "module": module}, "grid": {"lam": {"values": [1.0]}},
                           "output": str(tmp_path / "x.parquet")})  # fmt: skip
     assert "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize(
+    ("dt", "problem"),
+    [(5.0, "leaves fewer than 100 steps in t_end"), (1e-9, "needs more than 50,000,000 steps up to t_max")],
+)
+def test_an_explicit_step_is_bounded_both_ways(dt, problem, tmp_path):
+    """No run is unbounded, and none is a handful of steps (the attack's --dt 1e9
+    labelled the paper's stable case flutter)."""
+    from pipeline.study.config import ConfigError, config_from_dict
+
+    with pytest.raises(ConfigError, match=f"solver.dt: .*{problem}; allowed: 'auto', or a step from"):
+        config_from_dict({"grid": {"lam": {"values": [1.0]}}, "solver": {"t_end": 100, "dt": dt},
+                          "output": str(tmp_path / "x.parquet")})  # fmt: skip

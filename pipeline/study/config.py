@@ -99,6 +99,11 @@ SOLVER_DEFAULTS: dict[str, Any] = {
 #: Keys of ``solver``: its settings, and the legacy ``model`` (the variant, now ``model.variant``).
 SOLVER_KEYS: tuple[str, ...] = ("model", *SOLVER_DEFAULTS)
 T_MAX_FACTOR = 4.0
+#: Bounds on an explicit time step (s): at least this many steps per t_end (a run
+#: must be resolved, and the envelope needs its windows), at most this many per
+#: t_max (about a minute per run for the numpy engine; no run is unbounded).
+MIN_STEPS_PER_RUN = 100
+MAX_STEPS_PER_RUN = 50_000_000
 RUN_DEFAULTS: dict[str, Any] = {"chunk_size": 1024, "n_jobs": 1, "backend": "loky", "scheduler": None}
 REFINE_DEFAULTS: dict[str, Any] = {"levels": 0}
 _STUDY_PATTERN = re.compile(r"[A-Za-z0-9_.-]+")
@@ -638,6 +643,13 @@ def _solver(given: Mapping[str, Any]) -> SolverConfig:
     dt = s["dt"]
     if not (isinstance(dt, str) and dt.strip() == "auto"):
         dt = _number("solver.dt", dt, _POSITIVE, "'auto' or a finite number > 0")
+        low, high = t_max / MAX_STEPS_PER_RUN, t_end / MIN_STEPS_PER_RUN
+        allowed = (f"'auto', or a step from t_max / {MAX_STEPS_PER_RUN:,} = {low:.3g} s "
+                   f"to t_end / {MIN_STEPS_PER_RUN} = {high:.3g} s")  # fmt: skip
+        if dt > high:
+            raise _Problem("solver.dt", f"{dt:g} s leaves fewer than {MIN_STEPS_PER_RUN} steps in t_end", allowed)
+        if dt < low:
+            raise _Problem("solver.dt", f"{dt:g} s needs more than {MAX_STEPS_PER_RUN:,} steps up to t_max", allowed)
     return SolverConfig(
         engine=_choice("solver.engine", s["engine"], ENGINES),
         t_end=t_end,

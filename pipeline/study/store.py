@@ -321,6 +321,23 @@ def _is_json_file(path: Path) -> bool:
 REPLACEABLE = {"results": (".parquet", _is_results_file), "metrics": (".json", _is_json_file)}
 
 
+def check_folder(path: str | os.PathLike) -> Path:
+    """Check an output folder before any work; returns it resolved. Refused
+    (OutputPathError, one line): an existing file, an ancestor that is a file, or a
+    place that cannot be written."""
+    target = Path(path).expanduser().resolve()
+    if target.exists() and not target.is_dir():
+        raise OutputPathError(f"{path}: is a file; give a folder")
+    ancestor = target
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise OutputPathError(f"{path}: its folder {ancestor} is a file")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise OutputPathError(f"{path}: cannot write in {ancestor}")
+    return target
+
+
 def check_output(path: str | os.PathLike, kind: str, *, force: bool = False, inputs: tuple = ()) -> Path:
     """Check an output path before any work is done; returns it resolved.
 
