@@ -207,6 +207,11 @@ def test_generated_code_is_cached_and_a_damaged_file_is_regenerated(tmp_path, mo
         (tmp_path / "models" / "probe-abc.py").write_text("VALUE = (")  # damaged
         assert codecache.generated_module("probe-abc", source).VALUE == 42 and calls == [1, 1]
         del sys.modules[module.__name__]
+        # Valid Python that is not what was written (truncated, edited): the seal fails.
+        cached = tmp_path / "models" / "probe-abc.py"
+        cached.write_text(cached.read_text().replace("42", "43"))
+        assert codecache.generated_module("probe-abc", source).VALUE == 42 and calls == [1, 1, 1]
+        del sys.modules[module.__name__]
     finally:
         codecache.cache_root.cache_clear()
 

@@ -69,21 +69,42 @@ def _load(path: Path, module_name: str) -> ModuleType:
     return module
 
 
+#: The last line of every generated file: the SHA-256 of everything before it.
+_SEAL = "# sha256: "
+
+
+def _sealed(text: str) -> str:
+    body = text if text.endswith("\n") else text + "\n"
+    return f"{body}{_SEAL}{hashlib.sha256(body.encode()).hexdigest()}\n"
+
+
+def _intact(path: Path) -> bool:
+    """Whether the file at ``path`` ends in a seal that matches its text (a truncated,
+    edited or foreign file does not)."""
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError):
+        return False
+    body, _, seal = text.rstrip("\n").rpartition("\n")
+    return seal.startswith(_SEAL) and seal[len(_SEAL) :] == hashlib.sha256((body + "\n").encode()).hexdigest()
+
+
 def generated_module(stem: str, source: Callable[[], str]) -> ModuleType:
-    """The module cached as ``stem``.py, made from ``source()`` when absent (or
-    unreadable: a corrupt cached file is regenerated, never trusted)."""
+    """The module cached as ``stem``.py, made from ``source()`` when absent. Nothing on
+    disk is trusted unchecked: a file whose seal (the SHA-256 of its text, its last
+    line) does not match, or that does not load, is written again."""
     module_name = f"pipeline_generated_{stem}".replace("-", "_").replace(".", "_")
     if module_name in sys.modules:
         return sys.modules[module_name]
     root = cache_root()
     root.mkdir(parents=True, exist_ok=True)
     path = root / f"{stem}.py"
-    if path.exists():
+    if path.exists() and _intact(path):
         try:
             return _load(path, module_name)
-        except Exception:  # a damaged cache file: fall through and write it again
+        except Exception:  # sealed yet failing (e.g. a removed import): write it again
             pass
-    text = source()
+    text = _sealed(source())
     compile(text, str(path), "exec")  # a printing bug fails here, not half-way into a run
     handle, temporary = tempfile.mkstemp(dir=root, prefix=f".{stem}.", suffix=".tmp")
     with os.fdopen(handle, "w") as stream:
