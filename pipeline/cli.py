@@ -20,6 +20,10 @@ class UsageError(Exception):
     """Bad command-line input: reported in one line, exit status 2."""
 
 
+#: The Herrmann-Jong check's sweeps, relative to the working directory.
+HJ_CONFIG = "configs/herrmann_jong.yaml"
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line instead of usage + message
         # argparse's "invalid choice: 'sweeep' (choose from ...)": add a "did you mean"
@@ -118,7 +122,7 @@ def _parse_assignment(text: str, command: str) -> tuple[str, object]:
     import yaml
 
     name, sep, value = text.partition("=")
-    if not sep or not name.strip():
+    if not sep or not name.strip() or not value.strip():  # "mu=" would silently mean the default
         raise UsageError(f"pipeline {command}: error: --set {text!r}; allowed: NAME=VALUE, e.g. --set q3_0=0.02")
     try:
         parsed = yaml.safe_load(value)
@@ -477,6 +481,9 @@ def cmd_verify(args: argparse.Namespace) -> int:
         from pipeline.study.store import OutputPathError, check_output
         from pipeline.study.verify import beck, beck_report_lines
 
+        if args.config is not None:
+            raise UsageError("pipeline verify: error: command line: --config: allowed only with herrmann-jong")
+
         figure = Path(args.figure) if args.figure else None
         try:  # before any work
             check_output(args.out or "results/beck.json", "metrics")
@@ -498,10 +505,10 @@ def cmd_verify(args: argparse.Namespace) -> int:
         from pipeline.study.verify import herrmann_jong, report_lines
 
         try:  # before any work
-            check_output(args.out or "results/herrmann_jong.json", "metrics", inputs=(args.config,))
+            check_output(args.out or "results/herrmann_jong.json", "metrics", inputs=(args.config or HJ_CONFIG,))
         except OutputPathError as err:
             raise UsageError(f"pipeline verify: error: command line: --out {err}") from None
-        report = herrmann_jong(Path(args.config), out=Path(args.out or "results/herrmann_jong.json"))
+        report = herrmann_jong(Path(args.config or HJ_CONFIG), out=Path(args.out or "results/herrmann_jong.json"))
         lines = report_lines(report)
     if args.json:
         print(json.dumps(report, indent=2))
@@ -643,7 +650,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("verify", help="reproduce a classical result: herrmann-jong (two bars) or beck (the chain)")
     p.add_argument("check", choices=("herrmann-jong", "beck"))
-    p.add_argument("--config", default="configs/herrmann_jong.yaml", help="herrmann-jong's sweeps")
+    p.add_argument("--config", default=None, help=f"herrmann-jong's sweeps (default {HJ_CONFIG})")
     p.add_argument("--out", default=None, help="JSON report (default results/herrmann_jong.json or results/beck.json)")
     p.add_argument("--no-simulation", action="store_true", help="beck: the eigenvalue parts only")
     p.add_argument("--figure", default=None, help="beck: also draw p_N and its limits against N into this file")

@@ -307,3 +307,13 @@ def test_output_paths_are_checked_before_any_work(argv, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
     assert sentinel.read_text() == "keep me"
+
+
+@pytest.mark.parametrize(
+    "argv", [["simulate", "--set", "mu="], ["sweep", "configs/smoke.yaml", "--set", "c="],
+             ["verify", "beck", "--config", "configs/herrmann_jong.yaml"]],
+)  # fmt: skip
+def test_options_that_would_be_silently_ignored_are_refused(argv, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "allowed" in err
