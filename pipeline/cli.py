@@ -411,10 +411,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     config = load_config(args.config, sweep_overrides(args))
     try:  # every output path is checked before any work
-        check_output(config.output, "results", force=args.force, inputs=(args.config,))
         if args.metrics:
             check_output(args.metrics, "metrics", force=args.force, inputs=(args.config, config.output))
-        outcome = run_sweep(config, force=args.force, progress=False if args.quiet else None)
+        outcome = run_sweep(config, force=args.force, progress=False if args.quiet else None, inputs=(args.config,))
     except OutputPathError as err:
         raise UsageError(f"pipeline sweep: error: {err}") from None
     counts = ", ".join(f"{label} {count}" for label, count in outcome.label_counts().items() if count)

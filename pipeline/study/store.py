@@ -321,6 +321,18 @@ def _is_json_file(path: Path) -> bool:
 REPLACEABLE = {"results": (".parquet", _is_results_file), "metrics": (".json", _is_json_file)}
 
 
+def _check_writable(path: str | os.PathLike, folder: Path) -> None:
+    """``folder`` (resolved) can be made and written: its nearest existing ancestor is
+    a writable directory. Refused with OutputPathError naming ``path``."""
+    ancestor = folder
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise OutputPathError(f"{path}: its folder {ancestor} is a file")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise OutputPathError(f"{path}: cannot write in {ancestor}")
+
+
 def check_folder(path: str | os.PathLike) -> Path:
     """Check an output folder before any work; returns it resolved. Refused
     (OutputPathError, one line): an existing file, an ancestor that is a file, or a
@@ -328,13 +340,7 @@ def check_folder(path: str | os.PathLike) -> Path:
     target = Path(path).expanduser().resolve()
     if target.exists() and not target.is_dir():
         raise OutputPathError(f"{path}: is a file; give a folder")
-    ancestor = target
-    while not ancestor.exists():
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise OutputPathError(f"{path}: its folder {ancestor} is a file")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise OutputPathError(f"{path}: cannot write in {ancestor}")
+    _check_writable(path, target)
     return target
 
 
@@ -355,13 +361,7 @@ def check_output(path: str | os.PathLike, kind: str, *, force: bool = False, inp
         raise OutputPathError(f"{path}: is a directory; give a file name ending in {suffix}")
     if any(target == Path(other).expanduser().resolve() for other in inputs):
         raise OutputPathError(f"{path}: is an input of this command; choose another output")
-    ancestor = target.parent
-    while not ancestor.exists():
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise OutputPathError(f"{path}: its folder {ancestor} is a file")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise OutputPathError(f"{path}: cannot write in {ancestor}")
+    _check_writable(path, target.parent)
     if target.exists() and not force and not same_kind(target):
         raise OutputPathError(
             f"{path}: exists and is not an earlier {kind} file of this pipeline; not replaced (--force replaces it)"

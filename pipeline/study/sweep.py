@@ -238,12 +238,15 @@ def run_sweep(
     force: bool = False,
     progress: bool | None = None,
     on_chunk: Callable[[Chunk], None] | None = None,
+    inputs: tuple = (),
 ) -> SweepOutcome:
     """Run (or resume) the sweep of ``config`` and write its Parquet file atomically.
 
     ``force`` drops the cached chunks first. ``progress``: a tqdm bar on stderr
     (default: only when stderr is a terminal). ``on_chunk(chunk)`` is called after
-    every chunk is stored (tests use it to interrupt a sweep). With ``refine.levels``
+    every chunk is stored (tests use it to interrupt a sweep). ``inputs``: files the
+    output must not replace (the config file); the output path is checked first
+    (``store.check_output``: OutputPathError, nothing computed). With ``refine.levels``
     > 0 the grid is refined adaptively (``pipeline.study.refine``).
     """
     from tqdm import tqdm
@@ -251,7 +254,7 @@ def run_sweep(
     from pipeline.study.refine import refined_frame
 
     began = time.perf_counter()
-    check_output(config.output, "results", force=force)  # before any work
+    check_output(config.output, "results", force=force, inputs=inputs)  # before any work
     directory = cache_directory(config)
     if force and directory.exists():
         for stale in directory.glob(f"*{CHUNK_SUFFIX}"):

@@ -116,6 +116,22 @@ def _relative(value: float, reference: float) -> float:
     return abs(value - reference) / abs(reference)
 
 
+def _report(linear, simulation, reference, errors, tolerance, passed, out: Path | None) -> dict:
+    """A check's report (the same keys for every check), written as JSON to ``out``."""
+    report = {
+        "linear": linear,
+        "simulation": simulation,
+        "reference": reference,
+        "relative_error": errors,
+        "tolerance": tolerance,
+        "passed": bool(passed),
+    }
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic_bytes(out, (json.dumps(report, indent=2) + "\n").encode())
+    return report
+
+
 def herrmann_jong(config_path: Path, out: Path | None = None, progress: bool = False) -> dict:
     """Run the check; returns the report (and writes it as JSON to ``out``)."""
     undamped_cfg, damped_cfg, tolerance = load_verify_config(config_path)
@@ -147,18 +163,7 @@ def herrmann_jong(config_path: Path, out: Path | None = None, progress: bool = F
         "simulation_ratio": _relative(simulation["ratio"], REFERENCE["ratio"]),
     }
     passed = errors["linear_ratio"] <= tolerance["linear"] and errors["simulation_ratio"] <= tolerance["simulation"]
-    report = {
-        "linear": linear,
-        "simulation": simulation,
-        "reference": REFERENCE,
-        "relative_error": errors,
-        "tolerance": tolerance,
-        "passed": bool(passed),
-    }
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        write_atomic_bytes(out, (json.dumps(report, indent=2) + "\n").encode())
-    return report
+    return _report(linear, simulation, REFERENCE, errors, tolerance, passed, out)
 
 
 def report_lines(report: dict) -> list[str]:
@@ -249,18 +254,7 @@ def beck(out: Path | None = None, simulate: bool = True, settings: dict | None =
     if simulation is not None:
         errors["simulation"] = simulation["relative_error"]
     passed = all(value <= BECK_TOLERANCE[key] for key, value in errors.items())
-    report = {
-        "linear": study,
-        "simulation": simulation,
-        "reference": BECK_REFERENCE,
-        "relative_error": errors,
-        "tolerance": BECK_TOLERANCE,
-        "passed": bool(passed),
-    }
-    if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        write_atomic_bytes(out, (json.dumps(report, indent=2) + "\n").encode())
-    return report
+    return _report(study, simulation, BECK_REFERENCE, errors, BECK_TOLERANCE, passed, out)
 
 
 def beck_report_lines(report: dict) -> list[str]:
