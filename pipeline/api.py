@@ -197,18 +197,16 @@ class _MemoryRunner:
     def run(self, chunks: list) -> pd.DataFrame:
         import joblib
 
-        from pipeline.engines.registry import resolve_engine
         from pipeline.study.store import frame_from_tables, to_table
         from pipeline.study.sweep import chunk_columns
 
         config, model = self.config, self.config.model.resolve()
         run = config.run
         parallel = run.backend in ("threads", "loky") and run.n_jobs != 1 and len(chunks) > 1
-        if resolve_engine(config.solver.engine) == "numba":
-            from pipeline.engines.numba_engine import kernels_cached, warm_up
+        from pipeline.study.kernels import load_kernels, missing_kernels, needed_kernels
 
-            if not parallel or run.backend == "threads" or not kernels_cached((model,)):
-                warm_up((model,))  # once here, not once per worker
+        in_process = not parallel or run.backend == "threads"  # else loky workers load them
+        load_kernels(config, needed_kernels(config) if in_process else missing_kernels(config))  # once, not per worker
         tables = []
         if parallel:
             backend = "threading" if run.backend == "threads" else "loky"

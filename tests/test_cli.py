@@ -357,19 +357,32 @@ def test_the_first_numba_run_says_it_compiles(tmp_path, capsys, smoke_dict, monk
     the cache, a numpy sweep or a fully cached rerun say nothing (numba itself is
     replaced: compiling for real takes 10 s)."""
     import pipeline.engines.numba_engine as numba_engine
+    import pipeline.engines.numba_flow as numba_flow
     from pipeline.cli import compile_kernels
     from pipeline.study.config import config_from_dict
     from pipeline.study.kernels import COMPILING, has_pending_chunks
 
-    compiled = []
-    monkeypatch.setattr(numba_engine, "kernels_cached", lambda models: bool(compiled))
-    monkeypatch.setattr(numba_engine, "warm_up", lambda models: compiled.append(models))
+    compiled: list[str] = []
+    for module, kind in ((numba_engine, "kernel"), (numba_flow, "flow")):
+        monkeypatch.setattr(module, "kernels_cached", lambda models, kind=kind: kind in compiled)
+        monkeypatch.setattr(module, "warm_up", lambda models, kind=kind: compiled.append(kind))
     numba_config = config_from_dict({**smoke_dict, "solver": {"t_end": 200, "engine": "numba"}})
+    assert numba_config.solver.certify  # so the shooting's flow kernel is needed too
     assert compile_kernels(numba_config) is True
     said = capsys.readouterr().err.splitlines()
     model_key = numba_config.model.resolve().key
-    assert said[0] == COMPILING.format(model=model_key) and said[1].startswith("compiled in ") and len(compiled) == 1
+    both = "kernels (integrator and shooting flow)"
+    assert said[0] == COMPILING.format(kernels=both, model=model_key) and said[1].startswith("compiled in ")
+    assert sorted(compiled) == ["flow", "kernel"]  # each once
     assert compile_kernels(numba_config) is False and capsys.readouterr().err == ""  # now cached
+    compiled.remove("flow")  # the flow alone missing: only it compiles
+    assert compile_kernels(numba_config) is True
+    flow_alone = COMPILING.format(kernels="kernel (shooting flow)", model=model_key)
+    assert capsys.readouterr().err.splitlines()[0] == flow_alone
+    compiled.clear()
+    no_cycles = config_from_dict({**smoke_dict, "solver": {"t_end": 200, "engine": "numba", "certify": False}})
+    assert compile_kernels(no_cycles) is True and compiled == ["kernel"]  # only what the study runs
+    assert "(integrator)" in capsys.readouterr().err
     compiled.clear()
     assert compile_kernels(config_from_dict(smoke_dict)) is False  # the numpy engine
     smoke_dict = {**smoke_dict, "grid": {"lam": {"values": [1.0]}, "mu": {"values": [0.5]}},

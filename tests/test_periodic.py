@@ -195,8 +195,12 @@ def test_unstable_cycle_of_the_reversed_flow(ziegler):
 
 
 @pytest.mark.slow  # > 1.5 s: the default run stays under 2 min on the 2-core machine
-def test_batched_equals_one_by_one(ziegler):
-    """A batch of different runs gives each run's own answer (nothing leaks across runs)."""
+@pytest.mark.parametrize("engine", ["numpy", "numba"])
+def test_batched_equals_one_by_one(ziegler, engine):
+    """A batch of different runs gives each run's own answer (nothing leaks across runs),
+    in numpy and through the compiled flow."""
+    if engine == "numba":
+        pytest.importorskip("numba")
     lam = np.array([4.0, 1.0, 2.5, 3.0])
     mu = np.array([2.0, 0.1, 1.0, 1.5])
     q0 = np.array([0.5, 0.01, 0.3, 0.2])
@@ -204,9 +208,9 @@ def test_batched_equals_one_by_one(ziegler):
     params = ziegler.batch(4, lam=lam, mu=mu)
     y0 = ziegler.initial_state(4, q1_0=q0, q2_0=q0)
     settings = CycleSettings(steps_per_period=200, settle_rounds=3, max_iterations=6)
-    batch = find_cycles(ziegler, params, y0, guess, settings=settings)
+    batch = find_cycles(ziegler, params, y0, guess, settings=settings, engine=engine)
     for i in range(4):
-        one = find_cycles(ziegler, params.take([i]), y0[:, [i]], guess[[i]], settings=settings)
+        one = find_cycles(ziegler, params.take([i]), y0[:, [i]], guess[[i]], settings=settings, engine=engine)
         assert one["cycle_status"][0] == batch["cycle_status"][i]
         if not one["cycle_converged"][0]:
             continue  # a wandering Newton amplifies rounding; only the outcome is compared
@@ -221,15 +225,18 @@ def test_batched_equals_one_by_one(ziegler):
 
 
 @pytest.mark.slow  # > 1.5 s: the default run stays under 2 min on the 2-core machine
-def test_chain_cycle_converges_and_closes():
+@pytest.mark.parametrize("engine", ["numpy", "numba"])
+def test_chain_cycle_converges_and_closes(engine):
     """The 3-link chain 30 % above its damped flutter load has a stable cycle; its orbit
-    point returns under DOP853 after the period found."""
+    point returns under DOP853 after the period found (numpy, and the compiled flow)."""
+    if engine == "numba":
+        pytest.importorskip("numba")
     chain = get_model(name="chain", n_links=3)
     mu = 0.5
     lam = 1.3 * float(flutter_load(chain, mu=mu)[0])
     params = chain.batch(1, lam=lam, mu=mu)
     y0 = chain.initial_state(1, q1_0=0.01)
-    result = find_cycles(chain, params, y0, np.array([np.nan]))
+    result = find_cycles(chain, params, y0, np.array([np.nan]), engine=engine)
     assert result["cycle_status"][0] == "converged"
     assert result["cycle_stable"][0]
     assert result["floquet_trivial_error"][0] < 1e-6
@@ -392,17 +399,70 @@ def test_large_cycle_of_the_tip_mass_chain_matches_dop853_shooting():
 
 
 @pytest.mark.slow
-def test_large_cycle_of_the_five_link_chain_matches_dop853_shooting():
+@pytest.mark.parametrize("engine", ["numpy", "numba"])
+def test_large_cycle_of_the_five_link_chain_matches_dop853_shooting(engine):
     """A 1.74 rad cycle of the 5-link chain (issue 13: Newton diverged on these) from a
-    period guess of a third of its period: converged, stable, against DOP853 shooting."""
+    period guess of a third of its period: converged, stable, against DOP853 shooting
+    (numpy, and the compiled flow)."""
+    if engine == "numba":
+        pytest.importorskip("numba")
     chain = get_model(name="chain", n_links=5, variant="cubic")
     ref = reference_shooting(chain, CHAIN5_POINT, CHAIN5_START, 34.4809)
     assert ref["return_error"] < 1e-9
     start = (CHAIN5_START * (1 + 1e-3))[:, None]
     found = find_cycles(chain, chain.batch(1, **CHAIN5_POINT), start, np.array([11.4936]),
-                        settings=CycleSettings(settle_periods=0.0))  # fmt: skip
+                        settings=CycleSettings(settle_periods=0.0), engine=engine)  # fmt: skip
     assert found["cycle_status"][0] == "converged" and found["cycle_stable"][0]
     assert found["cycle_period"][0] == pytest.approx(ref["period"], rel=1e-6)
     amplitudes = np.array([found[f"cycle_amplitude_q{i + 1}"][0] for i in range(chain.n_dof)])
     np.testing.assert_allclose(amplitudes, ref["amplitudes"], atol=2e-5)
     assert found["floquet_max"][0] == pytest.approx(ref["floquet_max"], abs=1e-4)
+
+
+# ------------------------------------------------------------------ the compiled flow
+
+#: Two-bar points for the engines' comparison: the paper's cycle, a weakly damped and
+#: a strongly damped cycle, and the paper's stable case (decays).
+ENGINE_POINTS = {"lam": np.array([4.0, 2.5, 3.0, 1.0]), "mu": np.array([2.0, 0.3, 1.0, 0.1])}
+
+
+@pytest.fixture(scope="module")
+def both_engines(ziegler):
+    """find_cycles on ENGINE_POINTS from a large start, no period guess (settling,
+    first return, Newton, refinement: every integration of the module), by each engine."""
+    pytest.importorskip("numba")
+    fixed = {name: PAPER_CYCLE[name] for name in ("c", "kappa", "beta", "gamma")}
+    params = ziegler.batch(4, **ENGINE_POINTS, **fixed)
+    y0 = ziegler.initial_state(4, q1_0=0.3, q2_0=0.3)
+    guess = np.full(4, np.nan)
+    return {engine: find_cycles(ziegler, params, y0, guess, engine=engine) for engine in ("numpy", "numba")}
+
+
+def test_compiled_flow_gives_the_numpy_cycles(both_engines):
+    """The same outcome per run, and the certified cycles' period, amplitudes and
+    orbit point to 10 x the shooting's tolerance, floquet_max to its stability margin."""
+    ref, got = both_engines["numpy"], both_engines["numba"]
+    np.testing.assert_array_equal(got["cycle_status"], ref["cycle_status"])
+    np.testing.assert_array_equal(got["cycle_stable"], ref["cycle_stable"])
+    assert list(ref["cycle_status"]) == ["converged"] * 3 + ["decaying"]
+    tolerance = 10 * CycleSettings().tolerance
+    np.testing.assert_allclose(got["cycle_period"], ref["cycle_period"], rtol=tolerance)
+    for name in ("cycle_amplitude_q1", "cycle_amplitude_q2", "cycle_start_q1", "cycle_start_v2"):
+        np.testing.assert_allclose(got[name], ref[name], rtol=0, atol=tolerance, err_msg=name)
+    np.testing.assert_allclose(got["floquet_max"], ref["floquet_max"], rtol=0, atol=CycleSettings().stability_margin)
+    assert (got["floquet_trivial_error"][:3] < 1e-6).all()
+
+
+def test_compiled_flow_cycle_matches_dop853(both_engines, paper_reference):
+    """Independent of either engine: the paper's cycle found through the compiled flow
+    against DOP853 (period, amplitudes, floquet_max), as the numpy path's test."""
+    got = both_engines["numba"]
+    assert got["cycle_period"][0] == pytest.approx(paper_reference["period"], rel=1e-6)
+    assert got["cycle_amplitude_q1"][0] == pytest.approx(paper_reference["amplitudes"][0], abs=1e-5)
+    assert got["cycle_amplitude_q2"][0] == pytest.approx(paper_reference["amplitudes"][1], abs=1e-5)
+    assert got["floquet_max"][0] == pytest.approx(paper_reference["floquet_max"], abs=1e-5)
+
+
+def test_unknown_engine_is_refused(ziegler):
+    with pytest.raises(ValueError, match="engine"):
+        find_cycles(ziegler, ziegler.batch(1), ziegler.initial_state(1), np.array([10.0]), engine="gpu")

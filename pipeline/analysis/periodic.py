@@ -13,7 +13,7 @@ start state and f the vector field ``model.derivative``. The flow phi_T is a
 fixed-step classical RK4 of ``steps_per_period`` steps over T (each run its own
 step T / M), and the monodromy matrix d phi_T / d y0 comes from central differences
 of the flow: every run and its 2 * 2N perturbed copies are integrated together in
-one numpy batch. The derivative of phi_T in T is f(phi_T(y0)). The Newton matrix is
+one batch. The derivative of phi_T in T is f(phi_T(y0)). The Newton matrix is
 
     [[ M - I,       f(phi_T(y0)) ],
      [ f(y_ref)^T,  0            ]].
@@ -61,14 +61,25 @@ whose oscillation (half the peak-to-peak range of every q_i) is below
 
 ``cycle_status`` says what happened to each run (``STATUSES``); every other column is
 NaN where the run did not converge.
+
+Every RK4 integration goes through ``_rk4``: in numpy (``engine='numpy'``, the
+reference), or, with ``engine='numba'`` (or 'auto' where numba is installed), in the
+compiled flow kernel of the model (``pipeline.engines.numba_flow``: the model's
+generated lane code, each run its own step, the recorded path of the runs that need
+one). Everything measured from the path (oscillation, period, first return, Hermite
+peaks) stays here, the same code for both; the two engines agree to rounding
+(fused multiply-adds), so a certified cycle's period, amplitudes and multipliers
+agree to the shooting's tolerances.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 
@@ -206,29 +217,82 @@ class CycleSettings:
             raise ValueError(f"CycleSettings.armijo must lie in (0, 1), got {self.armijo!r}")
 
 
-Field = Callable[[np.ndarray], np.ndarray]
+#: Engines ``find_cycles`` integrates with: the numpy RK4 (``_rk4``) or the compiled
+#: flow (``pipeline.engines.numba_flow``); 'auto' is numba when it can be imported.
+ENGINES: tuple[str, ...] = ("auto", "numpy", "numba")
 
 # ------------------------------------------------------------------ integration
 
 
-def _field(model: Model, params: Parameters) -> Field:
-    """y -> dy/dt (D, m) for the runs ``params`` (the kernel's constants computed once)."""
-    constants = model.constants(params)
-    dof = model.n_dof
+class Field:
+    """The vector field y -> dy/dt (D, m) of the runs ``params`` (a callable), and, with
+    ``flow`` (a ``numba_flow.flow_module``), their compiled RK4 flow (``_rk4`` uses it).
+    The numpy kernel's constants and the compiled kernel's parameter rows are made on
+    first use."""
 
-    def field(y: np.ndarray) -> np.ndarray:
-        return np.concatenate([y[dof:], model.accelerations(params, y, constants)])
+    def __init__(self, model: Model, params: Parameters, flow: ModuleType | None = None):
+        self.model, self.params, self.flow = model, params, flow
 
-    return field
+    @functools.cached_property
+    def constants(self) -> tuple:
+        return self.model.constants(self.params)
+
+    @functools.cached_property
+    def parameter_rows(self) -> np.ndarray:
+        from pipeline.engines.numba_flow import parameter_rows
+
+        return parameter_rows(self.model, self.params)
+
+    def __call__(self, y: np.ndarray) -> np.ndarray:
+        dof = self.model.n_dof
+        return np.concatenate([y[dof:], self.model.accelerations(self.params, y, self.constants)])
 
 
-def _rk4(field: Field, y: np.ndarray, h: np.ndarray, steps: int, record: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """(y after ``steps`` RK4 steps of h (m,) s from y (D, m), the states at the last
-    ``record`` + 1 step points (record + 1, D, m); empty when record = 0)."""
-    path = np.empty((record + 1, *y.shape)) if record else np.empty((0, *y.shape))
+def _field(model: Model, params: Parameters, flow: ModuleType | None = None) -> Field:
+    """The vector field (and with ``flow`` the compiled flow) of the runs ``params``."""
+    return Field(model, params, flow)
+
+
+def _flow_module(model: Model, engine: str) -> ModuleType | None:
+    """The compiled flow module of ``model`` where ``engine`` resolves to numba, else None."""
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; allowed: {ENGINES}")
+    from pipeline.engines.registry import resolve_engine
+
+    if resolve_engine(engine) != "numba":
+        return None
+    try:
+        from pipeline.engines.numba_flow import flow_module
+    except ImportError:  # numba not installed
+        if engine == "numba":
+            raise RuntimeError("engine 'numba' needs the numba package: pip install numba") from None
+        return None
+    return flow_module(model)
+
+
+def _rk4(
+    field: Callable[[np.ndarray], np.ndarray],
+    y: np.ndarray,
+    h: np.ndarray,
+    steps: int,
+    record: int = 0,
+    record_lanes: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(y after ``steps`` RK4 steps of h (m,) s from y (D, m), the states of the first
+    ``record_lanes`` runs (all by default) at the last ``record`` + 1 step points
+    (record + 1, D, record_lanes); empty when record = 0). A ``Field`` with a compiled
+    flow integrates in it (``numba_flow.rk4``, the same steps to rounding), any other
+    field here in numpy."""
+    flow = getattr(field, "flow", None)
+    if flow is not None:
+        from pipeline.engines.numba_flow import rk4
+
+        return rk4(flow, field.parameter_rows, y, h, steps, record, record_lanes)
+    lanes = y.shape[1] if record_lanes is None else min(record_lanes, y.shape[1])
+    path = np.empty((record + 1, y.shape[0], lanes)) if record else np.empty((0, y.shape[0], lanes))
     first = steps - record
     if record and first == 0:
-        path[0] = y
+        path[0] = y[:, :lanes]
     half, sixth = 0.5 * h, h / 6.0
     for k in range(steps):
         k1 = field(y)
@@ -237,7 +301,7 @@ def _rk4(field: Field, y: np.ndarray, h: np.ndarray, steps: int, record: int = 0
         k4 = field(y + h * k3)
         y = y + sixth * (k1 + 2.0 * (k2 + k3) + k4)
         if record and k + 1 >= first:
-            path[k + 1 - first] = y
+            path[k + 1 - first] = y[:, :lanes]
     return y, path
 
 
@@ -434,10 +498,9 @@ def _flow_and_monodromy(
         start[j, (1 + j) * n : (2 + j) * n] += delta[j]
         start[j, (1 + dim + j) * n : (2 + dim + j) * n] -= delta[j]
     h = period / steps
-    end, path = _rk4(field, start, np.tile(h, lanes), steps, steps)
+    end, path = _rk4(field, start, np.tile(h, lanes), steps, steps, record_lanes=n)  # the runs' own path
     end = end.reshape(dim, lanes, n)
     monodromy = (end[:, 1 : 1 + dim] - end[:, 1 + dim :]) / (2.0 * delta[None, :, :])  # [i, j, run]
-    path = path[:, :, :n]
     half_range = 0.5 * (path.max(axis=0) - path.min(axis=0))
     high, low = _hermite_peaks(path[:, :dof], path[:, dof:], h)
     return end[:, 0], np.moveaxis(monodromy, 2, 0), half_range, np.maximum(np.abs(high), np.abs(low))
@@ -569,6 +632,7 @@ def find_cycles(
     period_guess: np.ndarray,
     *,
     settings: CycleSettings = CycleSettings(),
+    engine: str = "numpy",
 ) -> dict[str, np.ndarray]:
     """Periodic orbits by batched Newton shooting near the states y_start (see the module
     docstring).
@@ -577,6 +641,8 @@ def find_cycles(
     params        the runs' Parameters, length n
     y_start       (2N, n) start states (q rad, v rad/s), e.g. the final states of runs
     period_guess  (n,) s, e.g. from zero crossings of q1; NaN: measured here
+    engine        'numpy' (the RK4 flow in numpy), 'numba' (compiled, ``numba_flow``;
+                  the same results to rounding) or 'auto' (numba when installed)
 
     Returns columns (n,): cycle_status (str, ``STATUSES``), cycle_converged (bool),
     cycle_period (s), cycle_amplitude_q1..qN (rad, max |q_i| over the orbit, from the
@@ -591,15 +657,21 @@ def find_cycles(
     dim = 2 * model.n_dof
     if y_start.shape != (dim, len(params)):
         raise ValueError(f"y_start must have shape {(dim, len(params))} (2N, n), got {y_start.shape}")
+    flow = _flow_module(model, engine)
     # Runs that escape end non-finite and are marked failed: their arithmetic is not an error.
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        return _find_cycles(model, params, y_start, period_guess, settings)
+        return _find_cycles(model, params, y_start, period_guess, settings, flow)
 
 
 def _find_cycles(
-    model: Model, params: Parameters, y_start: np.ndarray, period_guess: np.ndarray, settings: CycleSettings
+    model: Model,
+    params: Parameters,
+    y_start: np.ndarray,
+    period_guess: np.ndarray,
+    settings: CycleSettings,
+    flow: ModuleType | None = None,
 ) -> dict[str, np.ndarray]:
-    """``find_cycles`` on checked input."""
+    """``find_cycles`` on checked input (``flow``: the compiled flow module, or None for numpy)."""
     n, dof = len(params), model.n_dof
     dim = 2 * dof
     guess = np.array(np.broadcast_to(np.asarray(period_guess, dtype=float), (n,)))
@@ -614,7 +686,7 @@ def _find_cycles(
     orbit_start = np.full((dim, n), np.nan)
 
     def field_of(index: np.ndarray, lanes: int = 1) -> Field:
-        return _field(model, params.take(np.tile(index, lanes)))
+        return _field(model, params.take(np.tile(index, lanes)), flow)
 
     spectrum = np.linalg.eigvals(model.jacobian(params))
     fastest = np.abs(spectrum).max(axis=1)  # 1/s
@@ -787,7 +859,7 @@ def _find_cycles(
     result["cycle_residual"] = residual_out
     result["iterations"] = iterations
     if settings.refinements:
-        _refine(model, params, result, settings)
+        _refine(model, params, result, settings, flow)
     # The multipliers carry the RK4 map's error, of which the trivial one's distance
     # from 1 is the measure: a cycle is stable only beyond it.
     with np.errstate(invalid="ignore"):
@@ -796,7 +868,13 @@ def _find_cycles(
     return result
 
 
-def _refine(model: Model, params: Parameters, result: dict[str, np.ndarray], settings: CycleSettings) -> None:
+def _refine(
+    model: Model,
+    params: Parameters,
+    result: dict[str, np.ndarray],
+    settings: CycleSettings,
+    flow: ModuleType | None = None,
+) -> None:
     """Check every converged orbit against the RK4 map of twice the steps per period:
     where its point does not come back to within ``refine_tolerance`` of the orbit size
     (max_i cycle_amplitude_q_i) under the finer map, solve it again there, from its
@@ -817,13 +895,13 @@ def _refine(model: Model, params: Parameters, result: dict[str, np.ndarray], set
         size = np.max([result[name][todo] for name in names], axis=0)
         sub = params.take(todo)
         fastest = np.abs(np.linalg.eigvals(model.jacobian(sub))).max(axis=1)
-        end = _flow(lambda where, sub=sub: _field(model, sub.take(where)), start, period, fastest, finer)
+        end = _flow(lambda where, sub=sub: _field(model, sub.take(where), flow), start, period, fastest, finer)
         error = np.abs(end - start).max(axis=0) / size
         todo = todo[~(error <= settings.refine_tolerance)]
         if not todo.size:
             return
         keep = ~(error <= settings.refine_tolerance)
-        again = _find_cycles(model, params.take(todo), start[:, keep], period[keep], finer)
+        again = _find_cycles(model, params.take(todo), start[:, keep], period[keep], finer, flow)
         ok = again["cycle_converged"]
         for name, values in result.items():
             if name in again:

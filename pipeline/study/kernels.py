@@ -1,15 +1,22 @@
-"""Compile the numba kernel of a sweep before the sweep starts, and say so.
+"""Compile the numba kernels of a sweep before the sweep starts, and say so.
 
-numba compiles a model's kernel the first time it runs (about 10 s; afterwards its
-disk cache loads it in a fraction of a second). Done inside the sweep, that time
-sits at 0 % of the progress bar and spoils its ETA; done here, first, the caller can
-say it is compiling and the bar starts after it. Nothing is compiled when the
-engine is numpy, when the kernel is cached already, or when every chunk of the
-sweep is cached (nothing will run).
+A sweep with the numba engine runs two compiled kernels of its model: the
+integrator with its observers (``numba_engine``) and, when it certifies limit
+cycles (``solver.certify``), the shooting's RK4 flow (``numba_flow``). numba
+compiles each the first time it runs (two bars: about 8 s and 5 s on this machine;
+afterwards its disk cache loads them in a fraction of a second). Done inside the
+sweep, that time sits at 0 % of the progress bar and spoils its ETA; done here,
+first, the caller can say it is compiling and the bar starts after it. Only what
+the study needs and the cache lacks is compiled: nothing when the engine is numpy,
+when the kernels are cached already, or when every chunk of the sweep is cached
+(nothing will run). When both kernels must compile they compile at once, the flow
+in a second thread (LLVM releases the GIL: measured 13.0 s one after the other,
+9.7 s at once, fresh caches, two cores).
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 
@@ -18,7 +25,7 @@ from pipeline.study.config import SweepConfig
 #: What a caller says before numba compiles a model's kernel for the first time
 #: (measured on 2 cores: two bars about 10 s, a chain of 3-5 links up to a minute
 #: on a loaded machine; the time is said afterwards, so no estimate is promised).
-COMPILING = "compiling the numba kernel of {model} (once per model; numba caches it on disk)"
+COMPILING = "compiling the numba {kernels} of {model} (once per model; numba caches it on disk)"
 #: ... and after it.
 COMPILED = "compiled in {seconds:.1f} s"
 
@@ -42,28 +49,74 @@ def has_pending_chunks(config: SweepConfig, force: bool = False) -> bool:
         return True
 
 
-def compile_kernels(
-    config: SweepConfig, *, force: bool = False, say: Callable[[str], None] | None = None, cache: bool = True
-) -> bool:
-    """Compile the numba kernel of the model of ``config`` now, calling
-    ``say(COMPILING)`` first and ``say(COMPILED)`` after, when the sweep runs the numba engine, has chunks to
-    compute (``cache=False``: an in-memory sweep, always) and the kernel is not in
-    numba's cache yet. True if it compiled."""
+#: What each compiled kernel is called in COMPILING.
+KERNEL_NAMES = {"kernel": "integrator", "flow": "shooting flow"}
+
+
+def needed_kernels(config: SweepConfig) -> tuple[str, ...]:
+    """The compiled kernels a sweep of ``config`` runs: none with the numpy engine,
+    else 'kernel' (the integrator) and, when it certifies cycles, 'flow'."""
     from pipeline.engines.registry import resolve_engine
 
     if resolve_engine(config.solver.engine) != "numba":
+        return ()
+    return ("kernel", "flow") if config.solver.certify else ("kernel",)
+
+
+def missing_kernels(config: SweepConfig) -> tuple[str, ...]:
+    """Those of ``needed_kernels`` that numba's disk cache does not hold yet."""
+    from pipeline.engines import numba_engine, numba_flow
+
+    models = (config.model.resolve(),)
+    cached = {"kernel": numba_engine.kernels_cached, "flow": numba_flow.kernels_cached}
+    return tuple(kind for kind in needed_kernels(config) if not cached[kind](models))
+
+
+def load_kernels(config: SweepConfig, kinds: tuple[str, ...]) -> None:
+    """Compile (or load from the cache) the kernels ``kinds`` of the model of
+    ``config``; two at once in two threads."""
+    from pipeline.engines import numba_engine, numba_flow
+
+    models = (config.model.resolve(),)
+    warm = {"kernel": numba_engine.warm_up, "flow": numba_flow.warm_up}
+    failures: list[BaseException] = []
+
+    def in_thread(kind: str) -> None:
+        try:
+            warm[kind](models)
+        except BaseException as err:  # raised again in the caller's thread
+            failures.append(err)
+
+    others = [threading.Thread(target=in_thread, args=(kind,), daemon=True) for kind in kinds[1:]]
+    for thread in others:
+        thread.start()
+    if kinds:
+        warm[kinds[0]](models)
+    for thread in others:
+        thread.join()
+    if failures:
+        raise failures[0]
+
+
+def compile_kernels(
+    config: SweepConfig, *, force: bool = False, say: Callable[[str], None] | None = None, cache: bool = True
+) -> bool:
+    """Compile the numba kernels the sweep of ``config`` needs and numba's cache
+    lacks (``missing_kernels``) now, calling ``say(COMPILING)`` first and
+    ``say(COMPILED)`` after, when the sweep has chunks to compute (``cache=False``:
+    an in-memory sweep, always). True if anything compiled."""
+    if not needed_kernels(config):
         return False
     if cache and not has_pending_chunks(config, force):
         return False
-    from pipeline.engines.numba_engine import kernels_cached, warm_up
-
-    models = (config.model.resolve(),)
-    if kernels_cached(models):
+    missing = missing_kernels(config)
+    if not missing:
         return False
     started = time.perf_counter()
+    kernels = f"kernel{'s' if len(missing) > 1 else ''} ({' and '.join(KERNEL_NAMES[kind] for kind in missing)})"
     if say is not None:
-        say(COMPILING.format(model=models[0].key))
-    warm_up(models)
+        say(COMPILING.format(kernels=kernels, model=config.model.resolve().key))
+    load_kernels(config, missing)
     if say is not None:
         say(COMPILED.format(seconds=time.perf_counter() - started))
     return True

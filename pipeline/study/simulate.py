@@ -285,7 +285,7 @@ def _run_with_steps(
         todo = todo[(labels[todo] == Label.UNDETERMINED) & (t_end[todo] < longest[todo])]
         t_end[todo] = np.minimum(2.0 * t_end[todo], longest[todo])
     if certify_cycles and solver.certify:
-        labels = _certify(model, params, final_state, columns, labels, damping, slow_period, thresholds)
+        labels = _certify(model, params, final_state, columns, labels, damping, slow_period, thresholds, solver.engine)
     else:
         columns.update(_no_cycles(len(params)))
     if solver.certify:  # the step check's finer runs (not shot) too, so that they compare alike
@@ -326,9 +326,11 @@ def _certify(
     damping: np.ndarray,
     slow_period: np.ndarray,
     thresholds: Thresholds,
+    engine: str = "numpy",
 ) -> np.ndarray:
     """Shoot for a periodic orbit from the final state of every run a cycle can
-    decide; fill CYCLE_COLUMNS and return the labels after ``certify``."""
+    decide; fill CYCLE_COLUMNS and return the labels after ``certify``. ``engine``:
+    the study's solver.engine, which also integrates the shooting's flows."""
     columns.update(_no_cycles(len(params)))
     candidates = certification_candidates(labels, damping, columns)
     if not candidates.any():
@@ -341,10 +343,10 @@ def _certify(
     # length, so it is as close to its attractor as the run's own step took it. An
     # undetermined run that did not converge so then integrates towards its attractor
     # (settling, with the secant step that speeds up a slow approach) and shoots again.
-    cycles = _shoot(model, params, final_state, index, guess, np.ones(index.size, dtype=bool), SETTLED_CYCLES)
+    cycles = _shoot(model, params, final_state, index, guess, np.ones(index.size, dtype=bool), SETTLED_CYCLES, engine)
     retry = (labels[index] == Label.UNDETERMINED) & ~cycles["cycle_converged"]
     if retry.any():
-        again = _shoot(model, params, final_state, index, guess, retry, CycleSettings())
+        again = _shoot(model, params, final_state, index, guess, retry, CycleSettings(), engine)
         for name, values in cycles.items():
             values[retry] = again[name][retry]
     labels, certified = certify(labels, cycles, candidates, thresholds)
@@ -365,12 +367,13 @@ def _shoot(
     guess: np.ndarray,
     mask: np.ndarray,
     settings: CycleSettings,
+    engine: str = "numpy",
 ) -> dict[str, np.ndarray]:
     """``find_cycles`` for the runs index[mask] from their final states and period
     guesses (guess (index.size,) s): the columns certification uses, of length
     index.size (False / NaN outside the mask)."""
     part = index[mask]
-    found = find_cycles(model, params.take(part), final_state[:, part], guess[mask], settings=settings)
+    found = find_cycles(model, params.take(part), final_state[:, part], guess[mask], settings=settings, engine=engine)
     cycles: dict[str, np.ndarray] = {}
     for name in ("cycle_converged", "cycle_period", "floquet_max", "floquet_trivial_error", *amplitude_columns(model)):
         values = found[name]

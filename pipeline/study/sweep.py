@@ -49,6 +49,7 @@ from pipeline.study.budget import check_step_budget
 from pipeline.study.chunks import CHUNK_SUFFIX, ChunkClaim, ChunkError, check_rows, read_chunk, remove, write_chunk
 from pipeline.study.config import ConfigError, SweepConfig
 from pipeline.study.grid import Chunk, axis_columns, batch_inputs, grid_chunks, grid_values
+from pipeline.study.kernels import load_kernels, missing_kernels, needed_kernels
 from pipeline.study.reuse import PointReuse, assemble, write_index
 from pipeline.study.simulate import run_batch
 from pipeline.study.store import (
@@ -531,15 +532,10 @@ class ChunkRunner:
         n_jobs = workers(config, len(pending))
         local = config.run.backend != "dask"
         in_process = config.run.backend in ("sequential", "threads") or (n_jobs == 1 and local)
-        if resolve_engine(config.solver.engine) == "numba":
-            from pipeline.engines.numba_engine import kernels_cached, warm_up
-
-            models = (self.model,)
-            # Compile (or load) the kernel here when this process runs it, or when it
-            # is not compiled yet: worker processes then load the cache instead of all
-            # compiling at once. Otherwise they load it themselves (0.4 s saved).
-            if in_process or not kernels_cached(models):
-                warm_up(models)
+        # Compile (or load) the kernels here when this process runs them, or those not
+        # compiled yet: worker processes then load the cache instead of all compiling
+        # at once. Otherwise they load them themselves (0.4 s saved).
+        load_kernels(config, needed_kernels(config) if in_process else missing_kernels(config))
         # Workers of a Dask scheduler are not this sweep's children (maybe not on this
         # machine): they live as their cluster says; every other worker watches us.
         pid = None if config.run.backend == "dask" and config.run.scheduler else os.getpid()
