@@ -183,6 +183,61 @@ def test_escape_freezes_at_the_last_state_inside():
     assert np.all(np.abs(ours["y"][:2, escaped & ~np.isnan(y0).any(axis=0)]) <= 0.6)
 
 
+def test_runs_that_stop_before_or_inside_their_tail_match_the_reference():
+    """The common update adds only the new state to the maxima: a window starts with
+    the state it starts from, the tail maxima start at the tail's first step (set
+    then, or from the frozen state afterwards). Runs that escape before their tail,
+    inside it, or never; runs that decay before their tail (their maxima before it
+    exceed their frozen state); a start at rest at the origin (never a turn or a
+    crossing); lengths that differ (their tails and windows start at different steps)."""
+    model = ziegler("cubic")
+    n = 16
+    lam = np.r_[np.full(6, 12.0), np.full(10, 1.0)]
+    mu = np.r_[np.full(14, 0.1), 3.0, 3.0]  # the last two decay fast
+    params = model.batch(lam=lam, mu=mu)
+    y0 = model.initial_state(n, q1_0=np.linspace(0.01, 0.3, n), q2_0=-0.02)
+    y0[:, -3] = 0.0  # at rest at the origin: stays there
+    steps = np.r_[np.arange(60, 360, 50), np.arange(100, 900, 100), 3000, 3000]
+    schedule = Schedule(dt=np.full(n, 0.05), n_steps=steps)
+    request = ObservationRequest(24, 0.1, 0.2, 0.8, decay_ratio=0.05, decay_windows=1)
+    ours = numba_engine(model, params, y0, schedule, request)
+    assert_same(ours, reference(model, params, y0, schedule, request))
+    tail_start = windows.first_step_at(steps, 0.9) * 0.05
+    escaped = np.isfinite(ours["escape_time"])
+    assert (escaped & (ours["escape_time"] < tail_start)).any() and (~escaped).sum() >= 6
+    decayed = np.isfinite(ours["decay_time"])
+    assert decayed[-2:].all() and (ours["decay_time"][-2:] < tail_start[-2:]).all()
+    assert ours["amplitude_q1"][-3] == 0.0 and ours["turns"][-3] == 0 and ours["crossings"][-3] == 0
+
+
+def test_a_block_of_starts_outside_the_radius_escapes_at_the_first_step():
+    """Every start outside the radius (or NaN): each escapes at step 1 unmoved (set
+    when the block is loaded; no step is taken), and the observers see its start."""
+    model = ziegler("cubic")
+    y0 = model.initial_state(3, q1_0=np.array([0.9, -0.2, 0.1]), q2_0=np.array([0.0, 1.5, np.nan]))
+    schedule = Schedule(dt=np.full(3, 0.05), n_steps=np.array([40, 60, 80]))
+    request = ObservationRequest(8, 1.0, 0.0, 0.6)
+    ours = numba_engine(model, model.batch(n=3), y0, schedule, request)
+    assert_same(ours, reference(model, model.batch(n=3), y0, schedule, request))
+    np.testing.assert_array_equal(ours["escape_time"], np.full(3, 0.05))
+
+
+def test_a_run_alone_equals_the_same_run_in_a_batch():
+    """Batch independence: each run of a batch (other lengths, escapes, its block
+    position, compaction) gives every observation bit for bit as when run alone."""
+    model = ziegler("cubic")
+    n = engine_module.BLOCK + 7
+    rng = np.random.default_rng(8)
+    params, y0 = batch(model, n, rng, lam_scale=6.0, amplitude=0.3)
+    schedule = Schedule(dt=rng.uniform(0.02, 0.05, n), n_steps=rng.integers(50, 400, n))
+    together = numba_engine(model, params, y0, schedule, REQUEST)
+    assert np.isfinite(together["escape_time"]).any() and np.isnan(together["escape_time"]).any()
+    for i in (0, 3, n // 2, n - 1):
+        alone = numba_engine(model, params.take([i]), y0[:, [i]], schedule.take([i]), REQUEST)
+        for name, values in alone.items():
+            np.testing.assert_array_equal(values, together[name][..., [i]], err_msg=f"{name} of run {i}")
+
+
 @pytest.mark.slow
 def test_decayed_runs_stop_where_the_reference_stops_them():
     model = ziegler("exact")

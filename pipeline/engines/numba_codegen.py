@@ -20,6 +20,17 @@ one for the update, escape test and observers, with selects instead of branches
 so that LLVM vectorises them across lanes. For large N (``SINGLE_SITE_MIN``) the
 stages share one lane loop calling rate once, which cuts the compile time about
 fourfold (rate is inlined once instead of once per stage).
+
+What the update loop does per lane and step (the common case, ``DEFER_RARE``): the
+new state, one compare for "still running" (an escaped lane's STOP is lowered to
+its escape step), the escape test on the new state only, the turn and upward
+crossing tests, a RARE flag, the masked state stores and three running maxima
+(window, tail of each coordinate) of the new state only. Everything else happens
+off that loop, when it is due: window and tail starts (``_enter_windows``, called
+at the next such step of any lane: a window starts holding the state it starts
+from, the tail maxima are set to it), the count of lanes still stepping
+(``_census``, only when some lane reaches its STOP, escapes or decays), and the
+rare lane-steps (``_rare_update``).
 """
 
 from __future__ import annotations
@@ -50,11 +61,12 @@ LDL_UNROLL_MAX = 24
 #: per-stage loops gain nothing (N = 10: 1.0 vs 1.1 M trajectory-steps/s) and
 #: compile about twice as long.
 SINGLE_SITE_MIN = 9
-#: The update of a lane in a step where some velocity reverses or q1 crosses zero
-#: upwards (about 1 step in 100 per lane on the workload) is deferred to a scalar,
-#: not inlined function (``_rare_update``); the SIMD loop of every other lane then
-#: has neither the dense output's divisions nor the turn and crossing observers
-#: (measured in the README, Performance). Off: every lane takes the full update.
+#: The update of a lane in a step where some velocity reverses, q1 crosses zero
+#: upwards or the lane escapes (about 1 step in 250 per lane on the workload) is
+#: deferred to a scalar, not inlined function (``_rare_update``); the SIMD loop of
+#: every other lane then has neither the dense output's divisions nor the turn,
+#: crossing and escape-time bookkeeping (measured in the README, Performance).
+#: Off: every lane takes the full update.
 DEFER_RARE = True
 #: Lanes once fewer than this fraction of the active ones would still step, the
 #: finished ones are moved behind the rest (compaction), unless only a few are left.
@@ -270,104 +282,110 @@ def _update_lines(layout: Layout, tableau: ButcherTableau) -> list[str]:
     """The lane loop after the stages: the new state from the grouped weights, the
     escape test (freeze), and the observers on the (possibly frozen) state, for
     every lane (``DEFER_RARE`` off), or the common case for every lane and the rare
-    one deferred to ``_rare_update`` (see ``DEFER_RARE``)."""
+    one deferred to ``_rare_update`` (see ``DEFER_RARE``). Either way ``escaped``
+    counts the lanes that escaped in this step (their STOP is lowered to it)."""
     if not DEFER_RARE:
         return [
-            "            alive = 0  # lanes that will still step after this one",
+            "            escaped = 0  # lanes that escaped in this step",
             "            for lane in range(active):",
             *_full_update_body(layout, tableau, " " * 16),
         ]
     rows = layout.rows
     return [
-        "            alive = 0  # lanes that will still step after this one",
+        "            escaped = 0  # lanes that escaped in this step",
         "            rare = 0  # lanes whose update is deferred to _rare_update",
         "            for lane in range(active):",
         *_common_update_body(layout, tableau, " " * 16),
         "            if rare:",
         "                for lane in range(active):",
         f"                    if w[{rows['RARE']}, lane] != 0.0:",
-        "                        alive += _rare_update(w, lane, t_step, radius)",
+        "                        escaped += _rare_update(w, lane, t_step, radius)",
     ]
 
 
 def _common_update_body(layout: Layout, tableau: ButcherTableau, indent: str) -> list[str]:
-    """One lane's update when no velocity reverses and q1 does not cross zero upwards
-    within the step (the common case): then the cubic Hermite peak of every
+    """One lane's update in the common case: the lane is running, its new state stays
+    inside the radius with finite velocities, no velocity reverses and q1 does not
+    cross zero upwards within the step. Then the cubic Hermite peak of every
     coordinate is the larger end value (``dense.hermite_peak`` with s = 0, exactly),
-    the turn counter and the zero-crossing observer do not change, and none of their
-    divisions is needed. A running lane where either happens is marked RARE and left
-    as it was (every write selects its old value), for ``_rare_update``."""
+    the turn counter, the zero-crossing observer and the escape time do not change,
+    and none of their divisions is needed. Only the new state's values are tested and
+    added to the maxima: the old state was tested in the previous step (a start
+    outside the radius escapes at step 1 without stepping: set so when the block is
+    loaded), and its values are already in the window's maximum (a window
+    starts with the state it starts from, ``_enter_windows``) and in the tail maxima
+    (set to the state at the tail's first step). A running lane where anything else
+    happens (rare: a turn, a crossing, an escape) is marked RARE and left as it was,
+    for ``_rare_update``; a lane that does not run (escaped, finished or decayed) is
+    left as it is, and its maxima too (they already hold its frozen state)."""
     n, dim, r_ = layout.n, layout.dim, layout.rows
     out = weighted_update_lines(layout, tableau, indent)
-    turned = " | ".join(f"(w[{n + r}, lane] * n{n + r} < 0.0)" for r in range(n))
-    out += [
-        f"stop = w[{r_['STOP']}, lane]",
-        f"old_escape = w[{r_['ESCAPE']}, lane]",
-        "running = (old_escape != old_escape) & (t_step <= stop)",
-        f"special = running & ({turned} | ((w[0, lane] < 0.0) & (n0 >= 0.0)))",
-        "commit = not special",
-        "rare += 1 if special else 0",
-        f"w[{r_['RARE']}, lane] = 1.0 if special else 0.0",
-    ]
     for r in range(dim):
         out.append(f"o{r} = w[{r}, lane]")
     for r in range(n):
-        out.append(f"ao{r} = abs(o{r})")
         out.append(f"an{r} = abs(n{r})")
-    # The peak max(|o_r|, |n_r|) of every coordinate at most the radius: False for
-    # NaN, as the full update's max chain (whose maxima propagate NaN) is.
-    inside = " & ".join(f"(ao{r} <= radius) & (an{r} <= radius)" for r in range(n))
+    # The sum of the new state is non-finite if any value is (or, harmlessly, if it
+    # overflows: the lane takes the full update); for finite values max(|q_i|) is exact.
+    peak = "an0"
+    for r in range(1, n):
+        peak = f"max({peak}, an{r})"
+    # A velocity that reverses: some product v_old v_new < 0, i.e. their minimum < 0.
+    products = [f"o{n + r} * n{n + r}" for r in range(n)]
+    turned = products[0]
+    for product in products[1:]:
+        turned = f"min({turned}, {product})"
     out += [
-        f"inside = {inside}",
-        f"vsum = {' + '.join(f'n{r}' for r in range(n, dim))}",
-        "keep = running & inside & (abs(vsum) < np.inf)",
-        "escape = h * t_step if (running and not keep) else old_escape",
-        "alive += 1 if keep & (t_step < stop) & commit else 0",
-        "advance = keep & commit",
+        f"running = t_step <= w[{r_['STOP']}, lane]",
+        f"peak = {peak}",
+        f"inside = (peak <= radius) & (abs({' + '.join(f'n{r}' for r in range(dim))}) < np.inf)",
+        f"special = running & ((not inside) | ({turned} < 0.0) | ((o0 < 0.0) & (n0 >= 0.0)))",
+        "rare += 1 if special else 0",
+        f"w[{r_['RARE']}, lane] = 1.0 if special else 0.0",
+        "advance = running & (not special)",
     ]
     for r in range(dim):
         out.append(f"w[{r}, lane] = n{r} if advance else o{r}")
-    out.append(f"w[{r_['ESCAPE']}, lane] = escape if commit else old_escape")
-    # A kept lane's values are finite (tested above): a plain max is exact there.
-    for r in range(n):
-        out.append(f"a{r} = (ao{r} if ao{r} > an{r} else an{r}) if keep else ao{r}")
+    # An advancing lane's values are finite (tested above): a plain max is exact there;
+    # other lanes add 0.0, which changes no maximum (they are >= 0, or NaN: the select
+    # keeps the old value when the comparison fails).
     out += [
+        "peak = peak if advance else 0.0",
         f"current = w[{r_['CURRENT']}, lane]",
-        f"w[{r_['CURRENT']}, lane] = _maximum(current, {_maximum_chain([f'a{r}' for r in range(n)])}) "
-        "if commit else current",
-        f"in_tail = (t_step >= w[{r_['TAIL_FIRST']}, lane]) & commit",
+        f"w[{r_['CURRENT']}, lane] = peak if peak > current else current",
     ]
     for r in range(n):
         amp = r_["AMP"] + r
+        out.append(f"x{r} = an{r} if advance else 0.0")
         out.append(f"m{r} = w[{amp}, lane]")
-        out.append(f"w[{amp}, lane] = _maximum(m{r}, a{r}) if in_tail else m{r}")
+        out.append(f"w[{amp}, lane] = x{r} if x{r} > m{r} else m{r}")
     return [line if line.startswith(indent) else indent + line for line in out]
 
 
 def rare_update_source(layout: Layout, tableau: ButcherTableau) -> str:
     """``_rare_update(w, lane, t_step, radius)``: the full update of one lane (dense
     output, turns, zero crossing), not inlined, so that the SIMD loop of the common
-    case carries none of its code; returns 1 if the lane will still step."""
+    case carries none of its code; returns 1 if the lane escaped in this step."""
     lines = [
         "@numba.njit(inline='never', error_model='numpy', fastmath=FASTMATH)",
         "def _rare_update(w, lane, t_step, radius):",
-        "    alive = 0",
+        "    escaped = 0",
         *_full_update_body(layout, tableau, " " * 4),
-        "    return alive",
+        "    return escaped",
     ]
     return "\n".join(lines) + "\n"
 
 
 def _full_update_body(layout: Layout, tableau: ButcherTableau, indent: str) -> list[str]:
     """One lane's update: new state, escape test with the dense output's peaks, the
-    freeze, and every observer (adds 1 to ``alive`` if the lane will step again)."""
+    freeze (an escaping lane's STOP becomes this step; adds 1 to ``escaped``), and
+    every observer. The tail maxima take every step (before the tail they are
+    overwritten at its first step, ``_enter_windows``)."""
     n, dim, rows = layout.n, layout.dim, layout.rows
     r_ = rows
     out = [*weighted_update_lines(layout, tableau, " " * 16)]
     out += [
         f"                stop = w[{r_['STOP']}, lane]",
-        f"                escape = w[{r_['ESCAPE']}, lane]",
-        "                running = (escape != escape) & (t_step <= stop)",
+        "                running = t_step <= stop  # an escaped lane's STOP is its escape step",
         "                # max_i |q_i| <= radius is False for NaN; the sum of the velocities",
         "                # is non-finite if any is.",
         "                # The largest |q_i| within the step (cubic Hermite dense output).",
@@ -378,8 +396,10 @@ def _full_update_body(layout: Layout, tableau: ButcherTableau, indent: str) -> l
         f"                inside = {_maximum_chain([f'p{r}' for r in range(n)])} <= radius",
         f"                vsum = {' + '.join(f'n{r}' for r in range(n, dim))}",
         "                keep = running & inside & (abs(vsum) < np.inf)",
-        "                escape = h * t_step if (running and not keep) else escape",
-        "                alive += 1 if keep & (t_step < stop) else 0",
+        "                leaving = running & (not keep)",
+        f"                w[{r_['ESCAPE']}, lane] = h * t_step if leaving else w[{r_['ESCAPE']}, lane]",
+        f"                w[{r_['STOP']}, lane] = t_step if leaving else stop",
+        "                escaped += 1 if leaving else 0",
         "                previous = w[0, lane]",
         "                # A step in which some velocity reversed (a frozen lane turns no more).",
         f"                turned = {' | '.join(f'(w[{n + r}, lane] * n{n + r} < 0.0)' for r in range(n))}",
@@ -388,7 +408,6 @@ def _full_update_body(layout: Layout, tableau: ButcherTableau, indent: str) -> l
     for r in range(dim):
         out.append(f"                x{r} = n{r} if keep else w[{r}, lane]")
         out.append(f"                w[{r}, lane] = x{r}")
-    out.append(f"                w[{r_['ESCAPE']}, lane] = escape")
     out.append("                # Observers see the (possibly frozen) state, as in the numpy engine.")
     for r in range(n):
         out.append(f"                a{r} = p{r} if keep else abs(x{r})")
@@ -396,11 +415,9 @@ def _full_update_body(layout: Layout, tableau: ButcherTableau, indent: str) -> l
         f"                w[{r_['CURRENT']}, lane] = _maximum(w[{r_['CURRENT']}, lane], "
         f"{_maximum_chain([f'a{r}' for r in range(n)])})"
     )
-    out.append(f"                in_tail = t_step >= w[{r_['TAIL_FIRST']}, lane]")
     for r in range(n):
         amp = r_["AMP"] + r
-        out.append(f"                m{r} = w[{amp}, lane]")
-        out.append(f"                w[{amp}, lane] = _maximum(m{r}, a{r}) if in_tail else m{r}")
+        out.append(f"                w[{amp}, lane] = _maximum(w[{amp}, lane], a{r})")
     out += [
         "                # Upward zero crossing of q1, its time interpolated linearly within",
         "                # the step (computed for every lane, kept where it happened).",
@@ -442,6 +459,8 @@ MASS_PIVOT_FLOOR = {mass_pivot_floor!r}
 FASTMATH = {fastmath}
 
 # The window arithmetic the numpy observers use, compiled as it is (scalar code).
+# (Helpers stay inline="always": as functions of their own each costs numba about
+# 0.1-0.2 s of fixed compile overhead, more than typing their bodies at each site.)
 window_of = numba.njit(inline="always")(_windows.window_of)
 next_boundary = numba.njit(inline="always")(_windows.next_boundary)
 # The dense output of a step, compiled as it is (the numpy engine runs it on arrays).
@@ -464,13 +483,12 @@ def _maximum(a, b):
 @numba.njit(inline="always")
 def _repack(w, active, t_step):
     """Move the lanes among the first ``active`` that will not step again (escaped,
-    or finished or decayed by step ``t_step``) behind those that will (which keep
+    finished or decayed by step ``t_step``: STOP at most t_step) behind those that will (which keep
     their order); each done lane remembers ``t_step`` as its stopping step. Returns
     the new number of active lanes."""
     keep = 0
     for lane in range(active):
-        done = (w[ESCAPE, lane] == w[ESCAPE, lane]) | (t_step >= w[STOP, lane])
-        if not done:
+        if w[STOP, lane] > t_step:
             if lane != keep:
                 for field in range(FIELDS):
                     w[field, keep], w[field, lane] = w[field, lane], w[field, keep]
@@ -480,32 +498,84 @@ def _repack(w, active, t_step):
     return keep
 
 
+@numba.njit(inline="always")
+def _lane_event(w, lane, t_step):
+    """The next step after ``t_step`` at which the lane enters a window or its tail."""
+    tail = w[TAIL_FIRST, lane]
+    return min(w[BOUNDARY, lane], tail) if tail > t_step else w[BOUNDARY, lane]
+
+
+@numba.njit(inline="always")
+def _next_event(w, active, t_step):
+    """The next step after ``t_step`` at which some active lane enters a window or its tail."""
+    next_event = np.inf
+    for lane in range(active):
+        next_event = min(next_event, _lane_event(w, lane, t_step))
+    return next_event
+
+
+@numba.njit(inline="always")
+def _peak_now(w, lane):
+    """max_i |q_i| of the lane's state (NaN if any is)."""
+    peak = abs(w[0, lane])
+    for r in range(1, N_DOF):
+        peak = _maximum(peak, abs(w[r, lane]))
+    return peak
+
+
 @numba.njit(inline="never")
 def _enter_windows(w, active, step, start, position, envelope_out, n_windows, decay_ratio):
     """Lanes entering a new envelope window at ``step`` store the finished one (rare:
     n_windows times per run; a function of its own, not inlined, keeps the step loop
-    free of its code) and, with decay on, stop if their last HOLD complete windows
-    stayed at or below the floor (they take this step, then stop). Returns the next
-    step at which some lane enters a window."""
+    free of its code), start the new one with the state they start the step from (the
+    update then adds only the new state), and, with decay on, stop if their last HOLD
+    complete windows stayed at or below the floor (they take this step, then stop).
+    Lanes whose tail starts at ``step`` set their tail maxima to that state likewise.
+    Returns the next step at which some lane enters a window or its tail."""
     t_step = float(step)
     next_event = np.inf
+    # The lanes of a block mostly have one length (sorted by it): the window
+    # arithmetic (two integer divisions) is done once per length met in a row.
+    known_steps = -1
+    window = 0
+    boundary = 0
     for lane in range(active):
         if w[BOUNDARY, lane] == t_step:
             steps = int(w[N_STEPS, lane])
+            if steps != known_steps:
+                known_steps = steps
+                window = window_of(step, steps, n_windows)
+                boundary = next_boundary(window, steps, n_windows)
             envelope_out[int(w[WINDOW, lane]), position[start + int(w[ORIGIN, lane])]] = w[CURRENT, lane]
             if decay_ratio > 0.0:
                 quiet = w[QUIET, lane] + 1.0 if w[CURRENT, lane] <= w[FLOOR, lane] else 0.0
                 w[QUIET, lane] = quiet
-                escape = w[ESCAPE, lane]
-                if quiet >= w[HOLD, lane] and t_step < w[STOP, lane] and escape != escape:
+                if quiet >= w[HOLD, lane] and t_step < w[STOP, lane]:
                     w[DECAY, lane] = w[DT, lane] * t_step
                     w[STOP, lane] = t_step
-            window = window_of(step, steps, n_windows)
             w[WINDOW, lane] = window
-            w[CURRENT, lane] = 0.0
-            w[BOUNDARY, lane] = next_boundary(window, steps, n_windows)
-        next_event = min(next_event, w[BOUNDARY, lane])
+            w[CURRENT, lane] = _peak_now(w, lane)
+            w[BOUNDARY, lane] = boundary
+        if w[TAIL_FIRST, lane] == t_step:
+            for r in range(N_DOF):
+                w[AMP + r, lane] = abs(w[r, lane])
+        next_event = min(next_event, _lane_event(w, lane, t_step))
     return next_event
+
+
+@numba.njit(inline="never")
+def _census(w, active, t_step):
+    """The number of lanes that will step after step ``t_step`` (STOP above it) and the
+    lowest STOP among them (inf if none): until then, that number does not change
+    unless a lane escapes or decays."""
+    alive = 0
+    next_stop = np.inf
+    for lane in range(active):
+        stop = w[STOP, lane]
+        if stop > t_step:
+            alive += 1
+            next_stop = min(next_stop, stop)
+    return alive, next_stop
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={fastmath})
@@ -543,8 +613,11 @@ def _integrate(
             w[HOLD, lane] = decay_windows[g]
             w[STOP, lane] = steps
             w[ESCAPE, lane] = np.nan
+            if not current <= radius:  # a start outside (or NaN): escapes at step 1, unmoved
+                w[STOP, lane] = 0.0
+                w[ESCAPE, lane] = dt[g]
             for r in range(N_DOF):
-                w[AMP + r, lane] = 0.0
+                w[AMP + r, lane] = 0.0  # set at the tail's first step
             w[COUNT, lane] = 0.0
             w[TURNS, lane] = 0.0
             w[FIRST_TIME, lane] = np.nan
@@ -557,29 +630,35 @@ def _integrate(
             if lane < width:
                 block_last = max(block_last, steps)
         active = width  # lanes 0 .. active-1 are stepped; the others are done
-        next_event = np.inf  # the next step at which some lane enters a new window
-        for lane in range(active):
-            next_event = min(next_event, w[BOUNDARY, lane])
+        next_event = _next_event(w, active, 0.0)  # the next step at which some lane enters a window or its tail
+        # Lanes that will still step, and the lowest STOP among them: counted again
+        # only when a lane reaches its STOP, escapes or decays.
+        alive, next_stop = _census(w, active, 0.0)
 
         step = 0
-        while step < block_last:
+        while alive and step < block_last:
             step += 1
             t_step = float(step)
             if t_step == next_event:
                 next_event = _enter_windows(w, active, step, start, position, envelope_out, n_windows, decay_ratio)
+                if decay_ratio > 0.0:
+                    next_stop = min(next_stop, t_step)  # a lane may have decayed: count again
             # One step as one SIMD loop over the lanes per stage, then the update with
             # escape test and observers (generated from the tableau).
 {stages_code}
 {update_code}
+            if escaped:
+                next_stop = min(next_stop, t_step)
+            if t_step < next_stop:
+                continue
+            alive, next_stop = _census(w, active, t_step)
             if alive == 0:
                 break
             if alive < REPACK_FRACTION * active and active > REPACK_MIN_LANES:
                 # Compaction: lanes that escaped, finished or decayed leave the active
                 # lanes (moved behind them, order kept), so later steps cost only the rest.
                 active = _repack(w, active, t_step)
-                next_event = np.inf
-                for lane in range(active):
-                    next_event = min(next_event, w[BOUNDARY, lane])
+                next_event = _next_event(w, active, t_step)
         for lane in range(active):
             w[STOPPED, lane] = step
 
@@ -592,9 +671,7 @@ def _integrate(
             envelope_out[window, o] = w[CURRENT, lane]
             # The numpy observers keep seeing this frozen state in the steps
             # stopped+1 .. last_step of the batch: add it to the windows those fall in...
-            frozen = abs(w[0, lane])
-            for r in range(1, N_DOF):
-                frozen = _maximum(frozen, abs(w[r, lane]))
+            frozen = _peak_now(w, lane)
             later = stopped + 1
             while later <= last_step:
                 window = window_of(later, steps, n_windows)
@@ -604,8 +681,9 @@ def _integrate(
                 later = next_boundary(window, steps, n_windows)
             # ...and to the tail maxima if any of those steps is in the tail.
             seen = max(stopped + 1, tail_first[g]) <= last_step
+            tail_started = tail_first[g] <= stopped  # the lane's tail maxima were set
             for r in range(N_DOF):
-                amplitude = w[AMP + r, lane]
+                amplitude = w[AMP + r, lane] if tail_started else 0.0
                 amplitude_out[r, o] = _maximum(amplitude, abs(w[r, lane])) if seen else amplitude
             for r in range(DIM):
                 y_out[r, o] = w[r, lane]

@@ -32,11 +32,15 @@ of them would still step, the done ones are moved behind the rest), and a block
 stops once none is left; what the numpy observers would still record from the
 frozen states is filled in afterwards. Runs are sorted by length so that a
 block's lanes end together. The update loop takes the common case only (no velocity
-reverses, q1 does not cross zero upwards: the dense output's peak is the larger end
-value, turns and crossings do not change); the about 1 in 250 lane-steps where
-either happens are marked and updated afterwards, one lane at a time, by the full
-update (``_rare_update``, with the dense output's divisions), so the SIMD loop
-carries none of that code (``numba_codegen.DEFER_RARE``).
+reverses, q1 does not cross zero upwards, the lane does not escape: the dense
+output's peak is the larger end value, turns, crossings and the escape time do not
+change); the about 1 in 250 lane-steps where any of these happens are marked and
+updated afterwards, one lane at a time, by the full update (``_rare_update``, with
+the dense output's divisions), so the SIMD loop carries none of that code
+(``numba_codegen.DEFER_RARE``). It tests and records only the new state (the old
+one was tested the step before; windows and tails start holding the state they
+start from), and counts the lanes still stepping only when that count can change
+(see ``numba_codegen``).
 
 The kernel is single-threaded and releases the GIL (``nogil``); parallelism comes
 from running batches in separate workers. It is called on a few blocks at a time,
