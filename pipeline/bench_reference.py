@@ -28,6 +28,7 @@ from types import ModuleType
 import numpy as np
 
 from pipeline.engines import numba_codegen
+from pipeline.engines import numba_engine as _engine  # noqa: F401  (its import sets numba's tuning and alignment)
 from pipeline.engines.tableau import RK4, ButcherTableau
 from pipeline.models import codecache
 

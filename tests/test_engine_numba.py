@@ -424,3 +424,20 @@ def test_agrees_with_the_numpy_engine(model):
     assert_same(
         numba_engine(model, params, y0, schedule, request), get_engine("numpy")(model, params, y0, schedule, request)
     )
+
+
+def test_compiled_code_allocates_cache_line_aligned_arrays():
+    """Arrays a kernel allocates (its block work array) start on a cache line
+    (numba_codegen.ARRAY_ALIGNMENT), whatever their size: at numba's own 32 bytes an
+    AVX-512 work array may straddle lines, and a process's speed depended on it."""
+    import numba
+
+    from pipeline.engines import numba_codegen, numba_engine  # noqa: F401  (sets the alignment)
+
+    @numba.njit
+    def allocate(n):
+        return np.empty(n), np.empty((n, 3))
+
+    for n in (1, 3, 7, 57 * 64, 12345):
+        for array in allocate(n):
+            assert array.ctypes.data % numba_codegen.ARRAY_ALIGNMENT == 0

@@ -74,6 +74,19 @@ REPACK_FRACTION = 0.5
 REPACK_MIN_LANES = 16
 
 
+#: Byte alignment of the arrays compiled code allocates (the kernels' block work
+#: arrays): one cache line. numba's own is 32 bytes
+#: (``BaseContext.get_preferred_array_alignment``); with 64-byte AVX-512 vectors a
+#: work array at an odd multiple of 32 splits every vector load and store across two
+#: cache lines, and where the allocator put it decided a whole process's speed:
+#: the same cached two-bar kernel ran at 122-151 M trajectory-steps/s in some
+#: processes and 188-194 M in others (the bare reference 166-171 vs 230-240); at 64,
+#: five of five processes ran at 189-197 M (bare 230-241). Applied process-wide by
+#: ``numba_engine`` at import (part of the generator's digest: changing it renames
+#: the cached kernels).
+ARRAY_ALIGNMENT = 64
+
+
 def block_size(n_dof: int) -> int:
     """Trajectories per block: the work array should stay near the L1/L2 caches (for
     N = 2, 57 rows x 64 lanes x 8 bytes = 29 KiB of this machine's 48 KiB L1d; 128

@@ -53,6 +53,11 @@ NUMBA_CPU_FEATURES (measured on the hand-fused two-bar kernel: about 17 % faster
 than numba's default, the host's own model). The choice is process-wide
 (numba.config.CPU_NAME) and takes effect if nothing was compiled with numba before
 this module is imported (workers import it afresh).
+
+Alignment: arrays allocated in compiled code are aligned to
+``numba_codegen.ARRAY_ALIGNMENT`` bytes (a cache line; numba's default is 32), set
+process-wide at import like the tuning, for code compiled afterwards (see that
+constant for what it measured).
 """
 
 from __future__ import annotations
@@ -87,6 +92,20 @@ def _host_has_avx512() -> bool:
 # then: nothing has compiled yet when this module is imported by the pipeline.
 if numba.config.CPU_NAME is None and numba.config.CPU_FEATURES is None and _host_has_avx512():
     numba.config.CPU_NAME = TUNING_CPU
+
+
+def align_arrays(alignment: int = numba_codegen.ARRAY_ALIGNMENT) -> None:
+    """Make numba align the arrays compiled code allocates (np.empty in a kernel) to
+    ``alignment`` bytes, for everything compiled from now on. numba reads it from its
+    target context's ``get_preferred_array_alignment`` (not public API: where that
+    is missing nothing changes, the kernels only run slower in some processes)."""
+    from numba.core import base
+
+    if hasattr(base.BaseContext, "get_preferred_array_alignment"):
+        base.BaseContext.get_preferred_array_alignment = lambda context, ty: alignment
+
+
+align_arrays()
 
 
 def _stem(model, tableau: ButcherTableau = RK4) -> str:
