@@ -20,7 +20,9 @@ Per-core figures are taken with the process pinned to one core.
    (``startup``: derivation and compilation in a fresh cache, then the second run);
    then the chain's throughput against its number of links (``chain_throughput``)
    and the fitted exponent of its step cost;
-2. scaling: the default study (at 256 x 256) at n_jobs 1 and 2;
+2. scaling: the default study at 384 x 384 (limit cycles certified: more than a
+   minute on one worker) at n_jobs 1 and 2, beside the machine's and the study's
+   two-process ceilings;
 3. memory: peak resident memory of a 10^6-point sweep (short runs: the memory of a
    sweep does not grow with the number of steps);
 4. the default study end to end, grid points classified per second, and at
@@ -60,29 +62,39 @@ SOLVE_IVP_SUBSET = {"full": 16, "quick": 2}
 CEILING_T_END = 100.0
 CEILING_REPEATS = 4
 #: Interleaved rounds of the kernel benchmark (each method keeps its best round).
-KERNEL_ROUNDS = {"full": 3, "quick": 1}
+KERNEL_ROUNDS = {"full": 5, "quick": 1}
 #: Rounds of the scaling runs (best of each way; the ceilings: best of the rounds).
-SCALING_ROUNDS = {"full": 3, "quick": 1}
+SCALING_ROUNDS = {"full": 2, "quick": 1}
+#: (lam points, mu points) of the scaling runs: the issue asks for the two-worker
+#: speed-up on a study of at least a minute: the default study at 384 x 384
+#: (147,456 points, about 55 % of them limit cycles shot and certified; at 256 x 256
+#: one worker took 59 s at load 3.6).
+SCALING_GRID = {"full": (384, 384), "quick": (33, 17)}
 #: Grid points and steps of the memory benchmark's sweep.
 MEMORY_SWEEP = {"full": (1000, 1000), "quick": (100, 100)}
 MEMORY_T_END = {"full": 10.0, "quick": 10.0}
 DEFAULT_STUDY = Path("configs/lambda_mu.yaml")
-#: Links of the chain throughput runs, and their trajectory-steps budget per run
-#: (trajectories x steps; fewer steps for longer chains keep each run about a second).
-CHAIN_LINKS = {"full": (2, 3, 5, 10, 20), "quick": (2, 3)}
-CHAIN_WORK = {"full": (1024, 2_000_000), "quick": (64, 20_000)}
+#: Links of the chain throughput runs, per variant (the exact one beside the cubic:
+#: a fresh cache derives and compiles N = 40 in about 2 + 2 minutes per variant),
+#: and (trajectories, floating-point operations per run, interleaved rounds, fewest
+#: steps): the steps of a run are the operations over the trajectories x the step's
+#: count (``bench_flops``), about a second a run at 2-3 GFLOP/s.
+CHAIN_LINKS = {"full": {"cubic": (2, 3, 5, 10, 20, 40), "exact": (2, 3, 5, 10, 20, 40)}, "quick": {"cubic": (2, 3)}}
+CHAIN_WORK = {"full": (1024, 3e9, 2, 10), "quick": (64, 2e7, 1, 10)}
 #: (lam points, mu points, refinement levels) of the scaling and refinement runs.
 REFINE_GRID = {"full": (256, 256, 4), "quick": (33, 17, 2)}
 
 
 @contextmanager
 def pinned_to_one_core():
-    """Run the block on a single core (per-core figures); restores the affinity."""
+    """Run the block on a single core (per-core figures); restores the affinity. The
+    core is chosen by process id, so that two benchmarks run at once on a shared
+    machine do not both land on its first core."""
     if not hasattr(os, "sched_setaffinity"):
         yield
         return
     previous = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, {min(previous)})
+    os.sched_setaffinity(0, {sorted(previous)[os.getpid() % len(previous)]})
     try:
         yield
     finally:
@@ -139,22 +151,42 @@ def _timed(run: Callable[[], object]) -> float:
     return time.perf_counter() - start
 
 
-def _interleaved(runs: dict[str, tuple[int, Callable[[], object]]], rounds: int) -> tuple[dict, dict]:
+def _interleaved(
+    runs: dict[str, tuple[int, Callable[[], object]]], rounds: int, times: dict[str, list[float]] | None = None
+) -> tuple[dict, dict]:
     """Work / best time of each run over ``rounds`` interleaved rounds, pinned to one
-    core, and each run's spread (1 - best / worst time: how noisy the machine was)."""
-    best = dict.fromkeys(runs, np.inf)
-    worst = dict.fromkeys(runs, 0.0)
+    core, and each run's spread (1 - best / worst time: how noisy the machine was).
+    The order of the runs rotates from round to round (no run is always the one
+    after the same other); ``times``, when given, receives every round's seconds of
+    each run (for ``paired_ratio``)."""
+    names = list(runs)
+    times = {} if times is None else times
+    for name in names:
+        times[name] = []
     with pinned_to_one_core():
-        for _ in range(rounds):
-            for name, (_, run) in runs.items():
-                seconds = _timed(run)
-                best[name] = min(best[name], seconds)
-                worst[name] = max(worst[name], seconds)
+        for round_index in range(rounds):
+            shift = round_index % len(names)
+            for name in names[shift:] + names[:shift]:
+                times[name].append(_timed(runs[name][1]))
+    best = {name: min(times[name]) for name in names}
     rates = {name: work / best[name] for name, (work, _) in runs.items()}
-    return rates, {name: 1.0 - best[name] / worst[name] for name in runs}
+    return rates, {name: 1.0 - best[name] / max(times[name]) for name in names}
 
 
-def kernel_throughput(quick: bool = False) -> tuple[dict[str, float], dict[str, float]]:
+def paired_ratio(times: dict[str, list[float]], faster: str, reference: str, work: dict[str, float]) -> float:
+    """Median over the rounds of (work / time of ``faster``) / (work / time of
+    ``reference``) taken within each round: the two ran next to each other, under
+    the same load; beside the ratio of the bests, which may come from different rounds."""
+    per_round = [
+        (work[faster] / mine) / (work[reference] / theirs)
+        for mine, theirs in zip(times[faster], times[reference], strict=True)
+    ]
+    return float(np.median(per_round))
+
+
+def kernel_throughput(
+    quick: bool = False, times: dict[str, list[float]] | None = None
+) -> tuple[dict[str, float], dict[str, float]]:
     """Trajectory-steps per second per core of each engine, the baseline, the bare
     fused RK4 reference (with and without fastmath) and solve_ivp; and the spread of
     each (see ``_interleaved``).
@@ -195,7 +227,7 @@ def kernel_throughput(quick: bool = False) -> tuple[dict[str, float], dict[str, 
         runs.update(_bare_runs(model, params, y0, dt, steps))
     for method in ("RK45", "DOP853"):
         runs[f"solve_ivp_{method}"] = (subset * steps, lambda method=method: solve_ivp_loop(method))
-    return _interleaved(runs, KERNEL_ROUNDS["quick" if quick else "full"])
+    return _interleaved(runs, KERNEL_ROUNDS["quick" if quick else "full"], times)
 
 
 def _bare_runs(model: Model, params: Parameters, y0: np.ndarray, dt: float, steps: int) -> dict:
@@ -380,11 +412,19 @@ print(json.dumps({"import": imported - start, "derive": derived - imported, "ker
 """
 
 
+#: The study of the start-up's whole-command runs: the default study on a grid so
+#: small (3 x 3, a few of its limit cycles certified) that the command is start-up.
+STARTUP_SWEEP = ("--set", "grid.lam.num=3", "--set", "grid.mu.num=3", "--quiet", "--force")
+
+
 def startup(quick: bool = False) -> dict[str, float]:
     """Seconds from a fresh process to a first kernel result (import, derivation and
     printing of the model's code, generation and compilation or loading of its
     kernel), in a fresh cache directory (PIPELINE_CACHE_DIR and NUMBA_CACHE_DIR both
-    empty: what a new machine pays) and then again with that cache (every later run)."""
+    empty: what a new machine pays) and then again with that cache (every later run);
+    and the same for the whole command ``pipeline sweep`` of the default study on a
+    3 x 3 grid (STARTUP_SWEEP), which also compiles the shooting's flow kernel (at
+    once with the integrator, ``pipeline.study.kernels``)."""
     if resolve_engine("auto") != "numba":
         return {}
     figures: dict[str, float] = {}
@@ -397,24 +437,31 @@ def startup(quick: bool = False) -> dict[str, float]:
             )  # fmt: skip
             for phase, seconds in json.loads(result.stdout.strip().splitlines()[-1]).items():
                 figures[f"startup_{run}_{phase}_s"] = seconds
+    with tempfile.TemporaryDirectory() as tmp:
+        env = os.environ | {"PIPELINE_CACHE_DIR": f"{tmp}/pipeline", "NUMBA_CACHE_DIR": f"{tmp}/numba"}
+        command = [sys.executable, "-m", "pipeline", "sweep", str(DEFAULT_STUDY), "--out", f"{tmp}/startup.parquet"]
+        for run in ("first", "second"):
+            started = time.perf_counter()
+            subprocess.run([*command, *STARTUP_SWEEP], capture_output=True, text=True, check=True, env=env)
+            figures[f"startup_{run}_sweep_command_s"] = time.perf_counter() - started
     return figures
 
 
 def _sweep_seconds(
     config_path: Path, n_jobs: int, out_dir: Path, quick: bool, backend: str, half: int | None = None
 ) -> tuple[float, int]:
-    """Seconds and points of the default study at REFINE_GRID resolution (``half``
+    """Seconds and points of the default study at SCALING_GRID resolution (``half``
     0 or 1: only the lower or upper half of its mu rows)."""
     from pipeline.engines.registry import resolve_engine
     from pipeline.study.config import load_config
     from pipeline.study.sweep import run_sweep
 
-    lam_num, mu_num, _ = REFINE_GRID["quick" if quick else "full"]
+    lam_num, mu_num = SCALING_GRID["quick" if quick else "full"]
     mu = np.linspace(0.0, 2.5, mu_num)
     if half is not None:
         mu = np.array_split(mu, 2)[half]
-    # The default study at 256 x 256: at its own 91 x 51 a numba sweep takes about a
-    # second, too short to measure workers rather than their start-up.
+    # At its own 91 x 51 the default study takes about a second with numba: too short
+    # to measure workers rather than their start-up.
     overrides: dict[str, object] = {
         "run.n_jobs": n_jobs,
         "run.backend": backend,
@@ -475,7 +522,7 @@ def study_ceiling(quick: bool = False) -> float:
 
 
 def scaling(quick: bool = False) -> dict[str, float]:
-    """The default study (at REFINE_GRID resolution) end to end with one worker and
+    """The default study (at SCALING_GRID resolution) end to end with one worker and
     with two: loky worker processes started afresh (cold: what one command pays) and
     already running (warm: the scaling itself), and two threads (no start-up; the
     numba kernel releases the GIL), beside what two independent processes get out of
@@ -571,35 +618,54 @@ def refinement(quick: bool = False) -> dict[str, float]:
 
 def chain_throughput(quick: bool = False) -> dict[str, float]:
     """Trajectory-steps per second per core of the fastest engine on the chain of
-    N links (CHAIN_LINKS), the lumped Beck column at lam = 0.5 / N^2 of Beck's load
-    scale (stable, nothing escapes), and the exponent of the per-step cost in N
-    fitted over the runs (log cost against log N). Each model's kernel is loaded
-    or compiled before it is timed."""
+    N links (CHAIN_LINKS, per variant), the lumped Beck column at lam = 0.2..0.8 of
+    Beck's load 20.05 / N^2 (stable, nothing escapes); the operations of a step
+    (``bench_flops.count_executed``: FMA = 2) and the GFLOP/s they make; the seconds of
+    each model's first call (derivation and compilation in a fresh cache, loading in
+    a warm one), made before anything is timed; and the exponent of the per-step cost
+    in N, fitted over all N (log cost against log N) and between the two largest N
+    (``_large``: the cost is no power law, the O(N^3) solve takes over at large N).
+    The runs are timed in interleaved rounds (``_interleaved``, pinned, best of each)."""
+    from pipeline.bench_flops import count_executed
+
     key = "quick" if quick else "full"
-    trajectories, budget = CHAIN_WORK[key]
+    trajectories, budget, rounds, fewest = CHAIN_WORK[key]
     engine_name = resolve_engine("auto")
     engine = get_engine(engine_name)
     figures: dict[str, float] = {}
-    links, costs = [], []
-    for n_links in CHAIN_LINKS[key]:
-        model = get_model("chain", "cubic", n_links)
-        steps = max(100, budget // (trajectories * n_links))
-        params = model.batch(n=trajectories, lam=np.linspace(0.2, 0.8, trajectories) * 20.05 / n_links**2, mu=0.5)
-        y0 = model.initial_state(trajectories)
-        dt = 0.2 / n_links  # resolves the fastest linear mode of the lumped column
-        schedule = Schedule.from_step(steps * dt, dt).for_batch(trajectories)
-        request = ObservationRequest(64, 0.1, 0.5, 10.0)
-        small = Schedule.from_step(10 * dt, dt).for_batch(trajectories)
-        engine(model, params, y0, small, request)  # compile or load first
-        with pinned_to_one_core():
-            run = partial(engine, model, params, y0, schedule, request)
-            seconds = min(_timed(run) for _ in range(2))
-        rate = trajectories * steps / seconds
-        figures[f"chain{n_links}_{engine_name}_traj_steps_per_s"] = rate
-        links.append(n_links)
-        costs.append(1.0 / rate)
-    if len(links) >= 2:
-        figures["chain_step_cost_exponent"] = float(np.polyfit(np.log(links), np.log(costs), 1)[0])
+    runs: dict[str, tuple[int, Callable[[], object]]] = {}
+    flops: dict[str, int] = {}
+    for variant, links in CHAIN_LINKS[key].items():
+        for n_links in links:
+            name = f"chain{n_links}{'' if variant == 'cubic' else '_' + variant}"
+            model = get_model("chain", variant, n_links)
+            params = model.batch(n=trajectories, lam=np.linspace(0.2, 0.8, trajectories) * 20.05 / n_links**2, mu=0.5)
+            y0 = model.initial_state(trajectories)
+            dt = 0.2 / n_links  # resolves the fastest linear mode of the lumped column
+            request = ObservationRequest(64, 0.1, 0.5, 10.0)
+            start = time.perf_counter()
+            engine(model, params, y0, Schedule.from_step(2 * dt, dt).for_batch(trajectories), request)
+            figures[f"{name}_first_call_s"] = time.perf_counter() - start
+            flops[name] = count_executed(model)
+            steps = max(fewest, int(budget / (trajectories * flops[name])))
+            schedule = Schedule.from_step(steps * dt, dt).for_batch(trajectories)
+            runs[name] = (trajectories * steps, partial(engine, model, params, y0, schedule, request))
+    rates, _ = _interleaved(runs, rounds)
+    for variant, links in CHAIN_LINKS[key].items():
+        costs = []
+        for n_links in links:
+            name = f"chain{n_links}{'' if variant == 'cubic' else '_' + variant}"
+            figures[f"{name}_{engine_name}_traj_steps_per_s"] = rates[name]
+            figures[f"{name}_flops_per_step"] = flops[name]
+            figures[f"{name}_{engine_name}_gflops"] = rates[name] * flops[name] / 1e9
+            costs.append(1.0 / rates[name])
+        if len(links) >= 2:
+            label = "chain" if variant == "cubic" else f"chain_{variant}"
+            logs = np.log(np.asarray(links, dtype=float)), np.log(costs)
+            figures[f"{label}_step_cost_exponent"] = float(np.polyfit(*logs, 1)[0])
+            figures[f"{label}_step_cost_exponent_large"] = float(
+                (logs[1][-1] - logs[1][-2]) / (logs[0][-1] - logs[0][-2])
+            )
     return figures
 
 
@@ -614,7 +680,8 @@ def run_benchmarks(quick: bool = False, sections: tuple[str, ...] = SECTIONS) ->
     unknown = set(sections) - set(SECTIONS)
     if unknown:
         raise ValueError(f"unknown bench sections {sorted(unknown)}; known: {SECTIONS}")
-    kernel, spreads = kernel_throughput(quick)
+    times: dict[str, list[float]] = {}
+    kernel, spreads = kernel_throughput(quick, times)
     baseline = kernel["baseline_numpy_plain"]
     figures = {f"{name}_traj_steps_per_s": value for name, value in kernel.items()}
     figures["kernel_largest_spread"] = max(spreads.values())
@@ -624,6 +691,10 @@ def run_benchmarks(quick: bool = False, sections: tuple[str, ...] = SECTIONS) ->
     for reference in ("bare_numba_fastmath", "bare_numba_strict"):
         if reference in kernel:
             ratios[f"engine_numba_vs_{reference}"] = kernel["engine_numba"] / kernel[reference]
+            work = {name: kernel[name] * min(times[name]) for name in ("engine_numba", reference)}
+            ratios[f"engine_numba_vs_{reference}_median_of_rounds"] = paired_ratio(
+                times, "engine_numba", reference, work
+            )
     peak, description = peak_fraction(kernel)
     figures.update(peak)
     report = {

@@ -55,6 +55,7 @@ def step_source(model, tableau: ButcherTableau = RK4) -> str:
             ldl,
             "def one_step(w, scratch):",
             "    active = 1",
+            "    ZERO = 0",  # the int64 0 the kernels add to row indices (numba_codegen.stage_source)
             textwrap.indent(body, "    "),
         ]
     )
@@ -221,4 +222,109 @@ def count_executed(model, tableau: ButcherTableau = RK4, seed: int = 0) -> int:
     scratch = np.empty((n, n + 1), dtype=object) if n >= 3 else None
     CountingFloat.ops = 0
     namespace["one_step"](w, scratch)
+    return CountingFloat.ops
+
+
+#: The parts of one rate evaluation that ``rate_breakdown`` counts, by what the
+#: printed lane code assigns: the trigonometric arguments u_j, the common
+#: subexpressions x_j (shared by M and F), the forcing f_i, the mass matrix entries
+#: (scratch[i, j], or m00.. for N <= 2) and the solve (LDL^T, or the 2x2 inverse).
+RATE_PARTS = ("units", "shared", "forcing", "mass", "solve")
+#: The math functions counted as transcendental calls (not in the operation counts:
+#: without a vector math library each is a scalar libm call of some 20-40 flops' time).
+TRANSCENDENTAL = ("sin", "cos", "tan", "exp", "log", "sqrt", "atan2")
+
+
+def _part(target: ast.AST, n: int) -> str:
+    if isinstance(target, ast.Subscript):  # scratch[i, j] (mass, j < n; forcing, j = n) or w[...] (output)
+        index = target.slice
+        if isinstance(target.value, ast.Name) and target.value.id == "scratch" and isinstance(index, ast.Tuple):
+            column = index.elts[1]
+            return "mass" if isinstance(column, ast.Constant) and column.value < n else "forcing"
+        return "solve"
+    name = target.id if isinstance(target, ast.Name) else ""
+    if name.startswith("u"):
+        return "units"
+    if name.startswith("x"):
+        return "shared"
+    if name.startswith("f") and name[1:].isdigit():
+        return "forcing"
+    if name.startswith("m") and name[1:].isdigit():
+        return "mass"
+    return "solve"  # det, r (the 2x2 inverse)
+
+
+def _solve_ops(n: int) -> int:
+    """Operations of one ``ldl_solve`` of size n, executed on CountingFloat values (the
+    unrolled and the looped forms alike) for a random symmetric positive definite M."""
+    # np.empty gives object arrays, so that the looped form's copies keep counting.
+    counting_np = types.SimpleNamespace(empty=lambda shape: np.empty(shape, dtype=object))
+    namespace: dict[str, object] = {"numba": _fake_numba(), "np": counting_np, "math": math}
+    exec(compile(numba_codegen.ldl_source(n), f"<ldl {n}>", "exec"), namespace)
+    rng = np.random.default_rng(n)
+    root = rng.uniform(-1, 1, (n, n))
+    scratch = np.empty((n, n + 1), dtype=object)
+    spd = root @ root.T + n * np.eye(n)
+    for i in range(n):
+        for j in range(n + 1):
+            scratch[i, j] = CountingFloat(spd[i, j] if j < n else rng.uniform(-1, 1))
+    CountingFloat.ops = 0
+    namespace["ldl_solve"](scratch, n)
+    return CountingFloat.ops
+
+
+def rate_breakdown(model) -> dict[str, int]:
+    """Where one evaluation of the model's generated rate spends its operations:
+    RATE_PARTS counted from the printed lane code (``ast``, constants folded as in
+    ``count_static``), the solve executed (``_solve_ops``), and ``transcendental``:
+    the calls of TRANSCENDENTAL functions per evaluation. ``rate`` is the sum of the
+    parts (one evaluation; an RK4 step makes four)."""
+    lane_code, _ = model.numba_source()
+    n = model.n_dof
+    tree = ast.parse(lane_code)
+    function = next(node for node in tree.body if isinstance(node, ast.FunctionDef) and node.name == "rate")
+    counts = dict.fromkeys(RATE_PARTS, 0)
+    counts["transcendental"] = 0
+    values = {
+        node.targets[0].id: node.value.value
+        for node in function.body
+        if isinstance(node, ast.Assign)
+        and isinstance(node.targets[0], ast.Name)
+        and isinstance(node.value, ast.Constant)
+    }
+    counter = _Counter({}, values)  # one counter: names bound to constants fold as in count_static
+    for statement in function.body:
+        if not isinstance(statement, ast.Assign):
+            continue
+        target = statement.targets[0]
+        before = counter.ops
+        counter.visit(statement)
+        counts[_part(target, n)] += counter.ops - before
+        counts["transcendental"] += sum(
+            1
+            for node in ast.walk(statement.value)
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in TRANSCENDENTAL
+        )
+    if "ldl_solve(" in lane_code:  # the dense solve (not the structured one, printed inline)
+        counts["solve"] += _solve_ops(n)
+    counts["rate"] = sum(counts[part] for part in RATE_PARTS)
+    return counts
+
+
+def structured_solve_ops(n: int) -> int:
+    """Operations of one O(N) chain solve (``pipeline.models.runtime.solve_cosine``:
+    from cos q_i, sin q_i and F, without forming M), executed on CountingFloat values
+    at a random state with the lumped column's M0; to compare with the dense
+    ``mass`` + ``solve`` parts of ``rate_breakdown`` (N >= 2)."""
+    from pipeline.models.runtime import rest_inverse, solve_cosine
+
+    rng = np.random.default_rng(n)
+    index = np.arange(1, n + 1)
+    masses = np.where(index < n, 2.0, 1.0)
+    m0 = np.cumsum(masses[::-1])[::-1][np.maximum.outer(index, index) - 1]  # sum of the masses beyond max(i, j)
+    alpha = rest_inverse([m0[i, j] for i in range(n) for j in range(i, n)], n)
+    q = rng.uniform(-0.5, 0.5, n)
+    values = [list(map(CountingFloat, v)) for v in (alpha[:n], alpha[n:], np.cos(q), np.sin(q), rng.uniform(-1, 1, n))]
+    CountingFloat.ops = 0
+    solve_cosine(*values)
     return CountingFloat.ops

@@ -840,8 +840,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("check", choices=("herrmann-jong", "beck", "pfluger"), help="herrmann-jong | beck | pfluger")
     p.add_argument("--config", default=None,
                    help=f"herrmann-jong's sweeps (default {HJ_CONFIG}, here or in the repository)")  # fmt: skip
-    p.add_argument("--out", default=None, help="JSON report (default results/herrmann_jong.json, results/beck.json "
-                   "or results/pfluger.json)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="JSON report (default results/herrmann_jong.json, results/beck.json or results/pfluger.json)",
+    )
     p.add_argument("--no-simulation", action="store_true", help="beck: the eigenvalue parts only")
     p.add_argument("--figure", default=None, help="beck: also draw p_N and its limits against N into this file")
     p.add_argument("--json", action="store_true", help="print the result as JSON")

@@ -203,6 +203,7 @@ LOG_RATE = st.floats(-3.0, 6.0)
 def test_an_accepted_grid_needs_no_more_than_the_budget_at_any_point(lam, log_mu, log_c, t_end, max_steps) -> None:
     """Exhaustive on a small grid: the check accepts exactly when every point's
     t_max / dt auto (what the runs will use) is within solver.max_steps."""
+
     def axis(first: float, other: float) -> dict:  # an axis lists each value once
         return {"values": [first] if other == first else [first, other]}
 

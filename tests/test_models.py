@@ -383,3 +383,133 @@ def test_an_unwritable_cache_directory_falls_back_with_one_line(tmp_path, monkey
         assert root.parent.name.startswith("pipeline-") and codecache._writable(root)
     finally:
         codecache.cache_root.cache_clear()
+
+
+def _numpy_accelerations_printed(model, expand: bool, params, y) -> np.ndarray:
+    """The numpy kernel of ``model`` printed with codegen.EXPAND_UNIT_TRIG = expand (not
+    cached), evaluated at (params, y)."""
+    from pipeline.models import codegen
+
+    saved = codegen.EXPAND_UNIT_TRIG
+    codegen.EXPAND_UNIT_TRIG = expand
+    try:
+        source = codegen.numpy_kernel_module(model.equations)
+    finally:
+        codegen.EXPAND_UNIT_TRIG = saved
+    namespace: dict = {}
+    exec(compile(source, f"<{model.key} expand={expand}>", "exec"), namespace)
+    konst = namespace["constants"](params.arrays(model.parameter_names))
+    return np.array(namespace["accelerations"](list(y), konst)), source
+
+
+@pytest.mark.parametrize("n_links", [3, 4])
+def test_exact_chain_follower_force_reuses_the_links_sines_and_cosines(n_links):
+    """sin(q_j - q_N) = sin q_j cos q_N - cos q_j sin q_N (sympy's expand_trig, applied
+    by codegen): 2N sin/cos calls per evaluation, not 3N - 1, and the same accelerations."""
+    model = get_model("chain", "exact", n_links)
+    lane, _ = model.numba_source()
+    assert lane.count("math.sin(") == n_links and lane.count("math.cos(") == n_links
+    params = model.batch(n=30, lam=RNG.uniform(0, 3, 30), mu=RNG.uniform(0, 1, 30), gamma=RNG.uniform(-1, 1, 30),
+                         eta=0.2, tip_mass=0.3)  # fmt: skip
+    y = RNG.uniform(-1.5, 1.5, (2 * n_links, 30))
+    before, old = _numpy_accelerations_printed(model, False, params, y)
+    after, new = _numpy_accelerations_printed(model, True, params, y)
+
+    def sines(source: str) -> int:  # in accelerations(), not energy()
+        return source[source.index("def accelerations") : source.index("def energy")].count("numpy.sin(")
+
+    assert sines(old) == 2 * n_links - 1 and sines(new) == n_links
+    np.testing.assert_allclose(after, before, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(model.accelerations(params, y), after, rtol=1e-12, atol=1e-12)
+
+
+def test_unit_trig_is_kept_where_expanding_it_would_add_calls():
+    """The two-bar column's sin(q1 - q2), cos(q1 - q2) stay (it has no cos q_i to reuse)."""
+    from pipeline.models.codegen import expand_unit_trig
+
+    eq = get_model("ziegler", "exact").equations
+    exprs = list(eq.compact_mass) + list(eq.compact_forcing)
+    assert expand_unit_trig(exprs, eq.arguments) == exprs
+    q1, q2 = sympy.symbols("q1 q2", real=True)
+    ((unit, form),) = eq.arguments
+    # With sin and cos of both coordinates present, sin u is rewritten from them.
+    rewritten = expand_unit_trig([sympy.sin(unit) + sympy.sin(q1) * sympy.cos(q2) + sympy.cos(q1) * sympy.sin(q2)],
+                                 eq.arguments)  # fmt: skip
+    assert not rewritten[0].has(unit)
+    assert sympy.simplify(rewritten[0] - sympy.sin(form) - sympy.sin(q1 + q2)) == 0
+
+
+def _numpy_accelerations_dense(model, params, y) -> np.ndarray:
+    """The numpy kernel of ``model`` printed with the dense solve (no structured one)."""
+    from pipeline.models import codegen
+
+    saved = codegen.STRUCTURED_SOLVE_MIN
+    codegen.STRUCTURED_SOLVE_MIN = model.n_dof + 1
+    try:
+        source = codegen.numpy_kernel_module(model.equations)
+    finally:
+        codegen.STRUCTURED_SOLVE_MIN = saved
+    assert "solve_batch(" in source and "solve_cosine(" not in source.split("def energy")[0]
+    namespace: dict = {}
+    exec(compile(source, f"<{model.key} dense>", "exec"), namespace)
+    return np.array(namespace["accelerations"](list(y), namespace["constants"](params.arrays(model.parameter_names))))
+
+
+@pytest.mark.parametrize("n_links", [5, 6])
+def test_the_linear_time_solve_is_the_dense_solve(n_links):
+    """M_ij = M0_ij cos(q_i - q_j) with M0^-1 tridiagonal (the exact chain, with a tip
+    mass and inertia, at large angles): runtime.solve_cosine solves M a = F as the
+    dense solve of the derived M does, to 1e-12 relative (both are ~1e-14 off a
+    40-digit solve at these states)."""
+    from pipeline.models import codegen
+    from pipeline.models.runtime import rest_inverse, solve_cosine
+
+    model = get_model("chain", "exact", n_links)
+    eq = model.equations
+    assert codegen.has_cosine_structure(eq)
+    size = 20
+    params = model.batch(n=size, kappa=RNG.uniform(0.5, 2, size), tip_mass=RNG.uniform(0, 2, size),
+                         tip_inertia=RNG.uniform(0, 0.3, size))  # fmt: skip
+    q, f = RNG.uniform(-2, 2, (n_links, size)), RNG.uniform(-10, 10, (n_links, size))
+    rest = model.linear_matrices(params)[0]
+    alpha = rest_inverse([rest[:, i, j] for i in range(n_links) for j in range(i, n_links)], n_links)
+    got = np.array(solve_cosine(alpha[:n_links], alpha[n_links:], list(np.cos(q)), list(np.sin(q)), list(f)))
+    mass = sympy.lambdify([*eq.lagrangian.coordinates, *eq.lagrangian.parameters.values()], eq.mass, "numpy")
+    values = [np.broadcast_to(v, (size,)) for v in params.arrays(model.parameter_names)]
+    for k in range(size):
+        dense = np.linalg.solve(np.array(mass(*q[:, k], *[v[k] for v in values]), dtype=float), f[:, k])
+        np.testing.assert_allclose(got[:, k], dense, rtol=0, atol=1e-12 * np.abs(dense).max())
+
+
+def test_the_exact_chain_kernel_solves_in_linear_time():
+    """From STRUCTURED_SOLVE_MIN links the printed kernels never form M (no LDL^T), and
+    give the dense kernel's accelerations: to 1e-11 of the largest (4e-13 seen), the forcing being
+    summed in another order (rounding of terms ~100 x |F| at these states, amplified
+    by cond(M) ~ 1e3) at |q|, |v| <= 1.5."""
+    model = get_model("chain", "exact", 7)
+    lane, _ = model.numba_source()
+    assert "ldl_solve(" not in lane and "scratch[" not in lane
+    params = model.batch(n=40, lam=RNG.uniform(0, 3, 40), mu=RNG.uniform(0, 1, 40), gamma=RNG.uniform(-1, 1, 40),
+                         eta=0.2, kappa=RNG.uniform(0.5, 2, 40), tip_mass=RNG.uniform(0, 2, 40),
+                         tip_inertia=RNG.uniform(0, 0.3, 40))  # fmt: skip
+    y = RNG.uniform(-1.5, 1.5, (14, 40))
+    dense = _numpy_accelerations_dense(model, params, y)
+    np.testing.assert_allclose(model.accelerations(params, y), dense, rtol=0, atol=1e-11 * np.abs(dense).max())
+
+
+def test_the_structured_solve_is_used_only_where_it_holds_and_pays():
+    from pipeline.models import codegen
+
+    assert not codegen.has_cosine_structure(get_model("chain", "cubic", 5).equations)  # 1 - (q_i - q_j)^2 / 2
+    assert not codegen.KernelExpressions(get_model("chain", "cubic", 5).equations).structured
+    assert not codegen.KernelExpressions(get_model("chain", "exact", 4).equations).structured  # below the crossover
+    assert codegen.KernelExpressions(get_model("chain", "exact", 5).equations).structured
+
+
+def test_traced_lines_print_the_arithmetic_of_a_helper():
+    from pipeline.models.codegen import traced_lines
+
+    lines, results = traced_lines(lambda a, b: [a[0] * b[0] + 2.0, 1.0 / (a[0] - b[0])], ["p"], ["q"])
+    namespace = {"p": 3.0, "q": 0.5}
+    exec("\n".join(lines), namespace)
+    assert [namespace[name] for name in results] == [3.0 * 0.5 + 2.0, 1.0 / 2.5]

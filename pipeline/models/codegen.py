@@ -9,12 +9,20 @@ Nothing here is hand-written physics: every function body is printed by sympy fr
   trigonometric arguments u_j = q1 - q2, ... as units, ``derive``), and each
   polynomial in the state is factored greedily, Horner-like, on its most common
   state factor (``factor_state``: u (k0 + k1 u^2 - v2^2) + q1 (k2 + k3 q1^2) + ...);
-* common subexpressions (``sympy.cse``) are computed once per evaluation.
+* common subexpressions (``sympy.cse``) are computed once per evaluation;
+* a sine or cosine of a unit q_a - q_b is printed from sin q_a, cos q_a, sin q_b,
+  cos q_b by the angle-sum formula when the code computes those anyway
+  (``expand_unit_trig``: the exact chain's follower force, 3N - 1 -> 2N libm calls).
 
 The mass matrix is solved numerically, never inverted symbolically: for N <= 2 by
 the closed-form 2x2 inverse (printed), for larger N by a batched dense solve
 (numpy) or an in-place LDL^T factorisation per lane (numba; M is symmetric
-positive definite for a valid state), O(N^3) per evaluation.
+positive definite for a valid state), O(N^3) per evaluation. A mass matrix of the
+chain's structure, M_ij(q) = M0_ij cos(q_i - q_j) with M0 = M(0) and M0^-1
+tridiagonal (the exact chain; ``has_cosine_structure`` checks the first on the
+derived equations, ``runtime.rest_inverse`` the second on each run's numbers), is
+solved in O(N) from N = STRUCTURED_SOLVE_MIN links on (``runtime.solve_cosine``,
+printed for numba by tracing it, ``traced_lines``), and never formed.
 
 Where the mass matrix stops being positive definite the model means nothing (the
 cubic truncation's M(q) turns singular at large angle differences, near
@@ -181,17 +189,19 @@ def _cse_lines(exprs: Sequence[sympy.Expr], printer, prefix: str = "x") -> tuple
 def rate_program(ke: KernelExpressions) -> tuple[list[tuple[sympy.Symbol, sympy.Expr]], list[sympy.Expr]]:
     """The assignments (the units u_j, then the common subexpressions of the mass
     matrix and forcing) and the reduced mass (upper triangle) + forcing expressions."""
-    replacements, reduced = sympy.cse(ke.mass + ke.forcing, symbols=sympy.numbered_symbols("x"),
+    replacements, reduced = sympy.cse(ke.mass + ke.forcing + ke.trig, symbols=sympy.numbered_symbols("x"),
                                       optimizations="basic")  # fmt: skip
     return list(ke.units) + list(replacements), list(reduced)
 
 
-def _rate_lines(ke: KernelExpressions, printer) -> tuple[list[str], list[str], list[str]]:
-    """Printed assignments, mass entries (upper triangle) and forcing of the rate."""
+def _rate_lines(ke: KernelExpressions, printer) -> tuple[list[str], list[str], list[str], list[str]]:
+    """Printed assignments, mass entries (upper triangle), forcing and (structured
+    only) cos q_i, sin q_i of the rate."""
     replacements, reduced = rate_program(ke)
     lines = [f"{symbol} = {printer.doprint(value)}" for symbol, value in replacements]
     values = [printer.doprint(e) for e in reduced]
-    return lines, values[: len(ke.mass)], values[len(ke.mass) :]
+    m, f = len(ke.mass), len(ke.forcing)
+    return lines, values[:m], values[m : m + f], values[m + f :]
 
 
 def _unpack(names: Sequence[str], source: str) -> str:
@@ -205,9 +215,151 @@ def _indent(lines: Sequence[str], depth: int = 1) -> str:
     return "\n".join(pad + line for line in lines if line)
 
 
+#: Whether sin/cos of a unit u = q_a - q_b (+ ...) is printed from the sines and
+#: cosines of the single coordinates (angle-sum formulas) when that needs fewer
+#: transcendental calls per evaluation (``expand_unit_trig``). Data, so that the
+#: bench can print both forms in one process.
+EXPAND_UNIT_TRIG = True
+
+
+def _trig_calls(exprs: Sequence[sympy.Expr]) -> set[sympy.Expr]:
+    return set().union(*(sympy.sympify(e).atoms(sympy.sin, sympy.cos) for e in exprs)) if exprs else set()
+
+
+def expand_unit_trig(
+    exprs: Sequence[sympy.Expr], arguments: Sequence[tuple[sympy.Symbol, sympy.Expr]]
+) -> list[sympy.Expr]:
+    """``exprs`` with every sin/cos of a unit u_j whose linear form has coefficients
+    +-1 (q_a - q_b: the follower force sin(q_j - q_N) of the exact chain) replaced by
+    its angle-sum expansion in sin q_i, cos q_i (sympy's ``expand_trig`` of the form,
+    sin(a - b) = sin a cos b - cos a sin b), if and only if that leaves fewer distinct
+    sin/cos calls than before: the exact chain's mass matrix already evaluates
+    sin q_i and cos q_i of every link (2N calls), so its N - 1 follower-force sines
+    become 3 operations each; the two-bar column (sin(q1 - q2), cos(q1 - q2) and no
+    cos q_i) keeps its units."""
+    calls = _trig_calls(exprs)
+    forms = dict(arguments)
+    mapping = {}
+    for call in calls:
+        form = forms.get(call.args[0])
+        if form is None:
+            continue
+        coefficients = sympy.Poly(form, *sorted(form.free_symbols, key=sympy.default_sort_key)).coeffs()
+        if all(abs(c) == 1 for c in coefficients):
+            mapping[call] = sympy.expand(sympy.expand_trig(call.func(form)))
+    if not mapping:
+        return list(exprs)
+    kept = {call for call in calls if call not in mapping}
+    if len(kept | _trig_calls(list(mapping.values()))) >= len(calls):
+        return list(exprs)
+    return [sympy.sympify(e).xreplace(mapping) for e in exprs]
+
+
+#: From this many links on, a mass matrix of the chain's structure is solved in O(N)
+#: (``runtime.solve_cosine``, 29 N - 27 operations, M not formed) instead of formed
+#: and factored (LDL^T, n^3/3 + O(n^2), and N (N + 1) / 2 entries of about six
+#: operations each): the operation counts of ``bench_flops`` cross between N = 4
+#: (89 vs 86) and N = 5 (118 vs 145).
+STRUCTURED_SOLVE_MIN = 5
+
+
+def has_cosine_structure(eq: Equations) -> bool:
+    """Whether every entry of the derived mass matrix is M0_ij cos(q_i - q_j), M0 the
+    mass matrix at q = 0 (checked symbolically with the angle-sum formula)."""
+    q = eq.lagrangian.coordinates
+    at_rest = {x: 0 for x in q}
+    for i in range(len(q)):
+        for j in range(i, len(q)):
+            entry = eq.mass[i, j]
+            rest = sympy.expand(entry.subs(at_rest))
+            if sympy.expand(sympy.expand_trig(entry - rest * sympy.cos(q[i] - q[j]))) != 0:
+                return False
+    return True
+
+
+#: Parameter points at which M0^-1 must be tridiagonal for the structured solve
+#: (every parameter at each of these values): a structure of the model, checked on
+#: numbers at generation; ``runtime.rest_inverse`` checks every run's again (numpy).
+STRUCTURE_CHECK_VALUES = (0.37, 1.9)
+
+
+def _tridiagonal_at_rest(eq: Equations) -> bool:
+    """Whether M0^-1 is tridiagonal at the STRUCTURE_CHECK_VALUES parameter points."""
+    import numpy as np
+
+    from pipeline.models.runtime import rest_inverse
+
+    q = eq.lagrangian.coordinates
+    n = len(q)
+    rest = eq.mass.subs({x: 0 for x in q})
+    symbols = list(eq.lagrangian.parameters.values())
+    for value in STRUCTURE_CHECK_VALUES:
+        numbers = np.array(rest.subs({symbol: value for symbol in symbols}), dtype=float)
+        try:
+            rest_inverse([numbers[i, j] for i in range(n) for j in range(i, n)], n)
+        except (ValueError, np.linalg.LinAlgError):
+            return False
+    return True
+
+
+class _Traced:
+    """A value that records the arithmetic done on it as lines of code (``traced_lines``)."""
+
+    def __init__(self, name: str, lines: list[str]):
+        self.name, self.lines = name, lines
+
+    def _emit(self, expression: str) -> _Traced:
+        name = f"a{len(self.lines)}"
+        self.lines.append(f"{name} = {expression}")
+        return _Traced(name, self.lines)
+
+    @staticmethod
+    def _text(value) -> str:
+        return value.name if isinstance(value, _Traced) else repr(float(value))
+
+    def __add__(self, other):
+        return self._emit(f"{self.name} + {self._text(other)}")
+
+    def __radd__(self, other):
+        return self._emit(f"{self._text(other)} + {self.name}")
+
+    def __sub__(self, other):
+        return self._emit(f"{self.name} - {self._text(other)}")
+
+    def __rsub__(self, other):
+        return self._emit(f"{self._text(other)} - {self.name}")
+
+    def __mul__(self, other):
+        return self._emit(f"{self.name} * {self._text(other)}")
+
+    def __rmul__(self, other):
+        return self._emit(f"{self._text(other)} * {self.name}")
+
+    def __truediv__(self, other):
+        return self._emit(f"{self.name} / {self._text(other)}")
+
+    def __rtruediv__(self, other):
+        return self._emit(f"{self._text(other)} / {self.name}")
+
+    def __neg__(self):
+        return self._emit(f"-{self.name}")
+
+
+def traced_lines(function, *arguments: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Straight-line code of ``function`` applied to lists of named scalars (each
+    argument a list of names): the assignments (a0 = ..., a1 = ...) and the names of
+    the results. No physics: the arithmetic of a runtime helper, printed."""
+    lines: list[str] = []
+    results = function(*[[_Traced(name, lines) for name in names] for names in arguments])
+    return lines, [r.name for r in results]
+
+
 class KernelExpressions:
     """The accelerations' ingredients after hoisting: per-run constants k_i (from the
-    parameters), the mass matrix (upper triangle) and forcing in the state and k."""
+    parameters), the mass matrix (upper triangle) and forcing in the state and k.
+    With the chain's structure (``structured``) the mass matrix is not formed: its
+    rest values M0 (``rest_mass``, in the parameters) and cos q_i, sin q_i (``trig``)
+    are what the O(N) solve needs."""
 
     def __init__(self, eq: Equations):
         lagrangian = eq.lagrangian
@@ -216,17 +368,36 @@ class KernelExpressions:
         self.parameters = list(lagrangian.parameters)
         n = self.n
         mass = eq.mass if eq.compact_mass is None else eq.compact_mass
-        forcing = eq.forcing if eq.compact_forcing is None else eq.compact_forcing
+        forcing = list(eq.forcing if eq.compact_forcing is None else eq.compact_forcing)
         upper = [mass[i, j] for i in range(n) for j in range(i, n)]
-        forms = [form for _, form in eq.arguments]
+        arguments = list(eq.arguments)
+        if EXPAND_UNIT_TRIG and arguments:
+            rewritten = expand_unit_trig(upper + forcing, arguments)
+            upper, forcing = rewritten[: len(upper)], rewritten[len(upper) :]
+            used = set().union(*(e.free_symbols for e in rewritten))
+            arguments = [(symbol, form) for symbol, form in arguments if symbol in used]
+        q = lagrangian.coordinates
+        self.structured = n >= STRUCTURED_SOLVE_MIN and has_cosine_structure(eq) and _tridiagonal_at_rest(eq)
+        self.rest_mass: list[sympy.Expr] = []
+        self.trig: list[sympy.Expr] = []
+        if self.structured:
+            at_rest = {x: 0 for x in q}
+            self.rest_mass = [sympy.expand(eq.mass[i, j].subs(at_rest)) for i in range(n) for j in range(i, n)]
+            self.trig = [sympy.cos(x) for x in q] + [sympy.sin(x) for x in q]
+            upper = []
+            used = set().union(*(e.free_symbols for e in forcing))
+            arguments = [(symbol, form) for symbol, form in arguments if symbol in used]
+        forms = [form for _, form in arguments]
         exprs, self.constants = hoist_constants(forms + upper + list(forcing), list(lagrangian.parameters.values()))
         konst = {symbol for symbol, _ in self.constants}
         #: (u_j, its definition in the state and the constants), computed first.
-        self.units = [(symbol, expr) for (symbol, _), expr in zip(eq.arguments, exprs, strict=False)]
+        self.units = [(symbol, expr) for (symbol, _), expr in zip(arguments, exprs, strict=False)]
         exprs = [factor_state(e, konst) for e in exprs[len(forms) :]]
         self.mass = exprs[: len(upper)]
         self.forcing = exprs[len(upper) :]
         self.constant_names = [str(symbol) for symbol, _ in self.constants]
+        #: The per-run constants of the structured solve: alpha_ii, then alpha_i,i+1.
+        self.alpha_names = [f"ad{i}" for i in range(n)] + [f"au{i}" for i in range(n - 1)] if self.structured else []
 
     def program(self) -> tuple[list[tuple[sympy.Symbol, sympy.Expr]], list[sympy.Expr]]:
         """The rate as assignments (the u_j, then the common subexpressions) and the
@@ -250,7 +421,7 @@ _HEADER = [
     '"""Generated from the model\'s Lagrangian by pipeline.models.codegen: do not edit."""',
     "import math",
     "import numpy",
-    "from pipeline.models.runtime import full, matrices, solve_batch",
+    "from pipeline.models.runtime import full, matrices, rest_inverse, solve_batch, solve_cosine",
     "",
     f"MASS_PIVOT_FLOOR = {MASS_PIVOT_FLOOR!r}",
     "",
@@ -265,22 +436,31 @@ def numpy_kernel_module(eq: Equations) -> str:
     ke = KernelExpressions(eq)
     n = ke.n
     params = ke.parameters
-    out = [*_HEADER, f"N_DOF = {n}", f"PARAMETERS = {tuple(params)!r}", f"CONSTANTS = {tuple(ke.constant_names)!r}", ""]
-    lines, values = _cse_lines([definition for _, definition in ke.constants], printer, "c")
+    names = ke.constant_names + ke.alpha_names
+    out = [*_HEADER, f"N_DOF = {n}", f"PARAMETERS = {tuple(params)!r}", f"CONSTANTS = {tuple(names)!r}", ""]
+    lines, values = _cse_lines([definition for _, definition in ke.constants] + ke.rest_mass, printer, "c")
+    values, rest = values[: len(ke.constants)], values[len(ke.constants) :]
     out.append("def constants(p):")
     out.append("    " + (_unpack(params, "p") or "pass"))
     out.append(_indent(lines))
-    out.append(f"    return ({', '.join(values)}{',' if len(values) == 1 else ''})")
+    if ke.structured:  # then alpha = M0^-1: its diagonal and superdiagonal
+        out.append(f"    return ({''.join(v + ', ' for v in values)}*rest_inverse([{', '.join(rest)}], {n}))")
+    else:
+        out.append(f"    return ({', '.join(values)}{',' if len(values) == 1 else ''})")
     out.append("")
-    lines, mass, forcing = _rate_lines(ke, printer)
+    lines, mass, forcing, trig = _rate_lines(ke, printer)
     out.append("def accelerations(y, k):")
     out.append("    " + _unpack(ke.state, "y"))
-    if ke.constant_names:
-        out.append("    " + _unpack(ke.constant_names, "k"))
+    if names:
+        out.append("    " + _unpack(names, "k"))
     out.append("    size = y[0].shape")
     out.append(_indent(lines))
     out.append(f"    f = [full(value, size) for value in ({', '.join(forcing)},)]")
-    if n == 1:
+    if ke.structured:
+        diagonal, upper = ke.alpha_names[:n], ke.alpha_names[n:]
+        out.append(f"    trig = [full(value, size) for value in ({', '.join(trig)},)]")
+        out.append(f"    return solve_cosine([{', '.join(diagonal)}], [{', '.join(upper)}], trig[:{n}], trig[{n}:], f)")
+    elif n == 1:
         out.append(f"    m00 = full({mass[0]}, size)")
         out.append("    return [numpy.where(m00 > 0.0, f[0] / m00, numpy.nan)]")
     elif n == 2:
@@ -370,19 +550,35 @@ def numba_rate(eq: Equations) -> tuple[str, str, int]:
     out.append(_indent(lines))
     for index, value in enumerate(values):
         out.append(f"    w[row + {index}, lane] = {value}")
+    if ke.structured:
+        out += _rest_inverse_lines(ke, printer, len(values))
     out.append("    return None")
     out.append("")
-    lines, mass, forcing = _rate_lines(ke, printer)
+    lines, mass, forcing, trig = _rate_lines(ke, printer)
+    names = ke.constant_names + ke.alpha_names
     out.append("@numba.njit(inline='always')")
     out.append("def rate(w, lane, src, dst, konst, scratch):")
     for index, name in enumerate(ke.state):
         out.append(f"    {name} = w[src + {index}, lane]")
-    for index, name in enumerate(ke.constant_names):
+    for index, name in enumerate(names):
         out.append(f"    {name} = w[konst + {index}, lane]")
     out.append(_indent(lines))
     for i, value in enumerate(forcing):
         out.append(f"    f{i} = {value}")
-    if n == 1:
+    if ke.structured:
+        for i in range(n):
+            out.append(f"    tc{i} = {trig[i]}")
+            out.append(f"    ts{i} = {trig[n + i]}")
+        from pipeline.models.runtime import solve_cosine
+
+        solve, results = traced_lines(
+            solve_cosine, ke.alpha_names[:n], ke.alpha_names[n:], [f"tc{i}" for i in range(n)],
+            [f"ts{i}" for i in range(n)], [f"f{i}" for i in range(n)],
+        )  # fmt: skip
+        out.append(_indent(solve))
+        for i, name in enumerate(results):
+            out.append(f"    w[dst + {i}, lane] = {name}")
+    elif n == 1:
         out.append(f"    m00 = {mass[0]}")
         out.append("    w[dst, lane] = f0 / m00 if m00 > 0.0 else math.nan")
     elif n == 2:
@@ -403,4 +599,38 @@ def numba_rate(eq: Equations) -> tuple[str, str, int]:
         out.append(f"        w[dst + i, lane] = scratch[i, {n}]")
     out.append("    return None")
     out.append("")
-    return "\n".join(out), ", ".join(ke.constant_names), len(ke.constant_names)
+    names = ke.constant_names + ke.alpha_names
+    return "\n".join(out), ", ".join(names), len(names)
+
+
+def _rest_inverse_lines(ke: KernelExpressions, printer, base: int) -> list[str]:
+    """lane_constants lines: M0 from the parameters, alpha = M0^-1 (Gauss-Jordan
+    without pivoting: M0 is positive definite), its diagonal and superdiagonal into
+    rows row + base.. (the order of ``alpha_names``). Once per run and lane."""
+    n = ke.n
+    lines, values = _cse_lines(ke.rest_mass, printer, "r")
+    out = [_indent(lines), f"    rest = np.empty(({n}, {n}))"]
+    k = 0
+    for i in range(n):
+        for j in range(i, n):
+            out.append(f"    rest[{i}, {j}] = rest[{j}, {i}] = {values[k]}")
+            k += 1
+    out += [
+        f"    inverse = np.eye({n})",
+        f"    for col in range({n}):",
+        "        r = 1.0 / rest[col, col]",
+        f"        for j in range({n}):",
+        "            rest[col, j] *= r",
+        "            inverse[col, j] *= r",
+        f"        for i in range({n}):",
+        "            if i != col:",
+        "                t = rest[i, col]",
+        f"                for j in range({n}):",
+        "                    rest[i, j] -= t * rest[col, j]",
+        "                    inverse[i, j] -= t * inverse[col, j]",
+        f"    for i in range({n}):",
+        f"        w[row + {base} + i, lane] = inverse[i, i]",
+        f"    for i in range({n - 1}):",
+        f"        w[row + {base + n} + i, lane] = inverse[i, i + 1]",
+    ]
+    return out

@@ -1,4 +1,20 @@
-"""Array helpers that the generated numpy modules call (no physics here)."""
+"""Array helpers that the generated numpy modules call (no physics here).
+
+``solve_cosine`` is the O(N) solve of M a = F for the mass matrices of the chain's
+structure, M_ij(q) = M0_ij cos(q_i - q_j) with M0^-1 = alpha tridiagonal (the exact
+chain: M = C M0 C + S M0 S, C = diag(cos q), S = diag(sin q), M0 = P diag(m) P^T with
+P the upper triangle of ones). With g = (I (x) M0) [C; S] a, M a = F reads
+C g_c + S g_s = F, alpha g_c = C a, alpha g_s = S a; in the components (F_i, n_i) of
+g_i along and across link i this is the symmetric positive definite tridiagonal system
+
+    sum_j alpha_ij cos(q_i - q_j) n_j = sum_j alpha_ij sin(q_i - q_j) F_j,
+    a_i = sum_j alpha_ij (cos(q_i - q_j) F_j + sin(q_i - q_j) n_j),
+
+29 N - 27 operations, and M (O(N^2)) is never formed. Written on lists of per-lane
+values, so that the same code runs on numpy arrays (a batch), on counting floats
+(``pipeline.bench_flops``) and on the tracer that prints it as numba lane code
+(``pipeline.models.codegen``).
+"""
 
 from __future__ import annotations
 
@@ -69,3 +85,65 @@ def matrices(values: list, n: int, size: int) -> tuple[np.ndarray, ...]:
                 block[:, i, j] = values[b * n * n + i * n + j]
         blocks.append(block)
     return tuple(blocks)
+
+
+#: Largest entry of M0^-1 outside its tridiagonal band, relative to its largest entry,
+#: for ``rest_inverse`` to accept it (float64 inversion of a 40 x 40 M0 leaves ~1e-15).
+BAND_TOLERANCE = 1e-10
+
+
+def rest_inverse(upper: list, n: int) -> list[np.ndarray]:
+    """alpha = M0^-1 of the mass matrices at rest M0 given by their upper triangles (row
+    by row; scalars or arrays): its diagonal (n values) then its superdiagonal (n - 1),
+    each a scalar or an array. ValueError when M0^-1 is not tridiagonal."""
+    entries = np.broadcast_arrays(*[np.asarray(value, dtype=np.float64) for value in upper])
+    shape = entries[0].shape
+    rest = np.empty(shape + (n, n))
+    k = 0
+    for i in range(n):
+        for j in range(i, n):
+            rest[..., i, j] = rest[..., j, i] = entries[k]
+            k += 1
+    alpha = np.linalg.inv(rest)
+    band = np.abs(np.subtract.outer(np.arange(n), np.arange(n))) <= 1
+    outside = np.where(band, 0.0, np.abs(alpha)).max(axis=(-2, -1))
+    if np.any(outside > BAND_TOLERANCE * np.abs(alpha).max(axis=(-2, -1))):
+        raise ValueError("M0^-1 is not tridiagonal: the O(N) chain solve does not apply")
+    return [alpha[..., i, i] for i in range(n)] + [alpha[..., i, i + 1] for i in range(n - 1)]
+
+
+def solve_cosine(diagonal: list, upper: list, cos_q: list, sin_q: list, forcing: list) -> list:
+    """a with M(q) a = F for M_ij = M0_ij cos(q_i - q_j), alpha = M0^-1 tridiagonal
+    (``diagonal`` alpha_ii, ``upper`` alpha_i,i+1), from cos q_i, sin q_i and F_i: lists
+    of per-lane values (floats, arrays, or anything with + - * /). See the module
+    docstring; T's pivots are those of a positive definite matrix for every state."""
+    n = len(forcing)
+    # cos and sin of the neighbours' angle differences q_i - q_i+1 (angle-sum formulas).
+    c = [cos_q[i] * cos_q[i + 1] + sin_q[i] * sin_q[i + 1] for i in range(n - 1)]
+    s = [sin_q[i] * cos_q[i + 1] - cos_q[i] * sin_q[i + 1] for i in range(n - 1)]
+    off = [upper[i] * c[i] for i in range(n - 1)]  # T_i,i+1 = alpha_i,i+1 cos(q_i - q_i+1)
+    weighted = [upper[i] * s[i] for i in range(n - 1)]  # alpha_i,i+1 sin(q_i - q_i+1)
+    rhs = [weighted[0] * forcing[1]]  # (n >= 2)
+    rhs += [weighted[i] * forcing[i + 1] - weighted[i - 1] * forcing[i - 1] for i in range(1, n - 1)]
+    rhs.append(-(weighted[n - 2] * forcing[n - 2]))
+    # T n = rhs: LDL^T of the symmetric tridiagonal T, forward substitution fused.
+    inverse_pivot = [1.0 / diagonal[0]]
+    factor, y = [], [rhs[0]]
+    for i in range(1, n):
+        ratio = off[i - 1] * inverse_pivot[i - 1]
+        factor.append(ratio)
+        inverse_pivot.append(1.0 / (diagonal[i] - ratio * off[i - 1]))
+        y.append(rhs[i] - ratio * y[i - 1])
+    across = [None] * n
+    across[n - 1] = y[n - 1] * inverse_pivot[n - 1]
+    for i in range(n - 2, -1, -1):
+        across[i] = y[i] * inverse_pivot[i] - factor[i] * across[i + 1]
+    out = []
+    for i in range(n):
+        value = diagonal[i] * forcing[i]
+        if i < n - 1:
+            value = value + off[i] * forcing[i + 1] + weighted[i] * across[i + 1]
+        if i > 0:
+            value = value + off[i - 1] * forcing[i - 1] - weighted[i - 1] * across[i - 1]
+        out.append(value)
+    return out
