@@ -52,6 +52,10 @@ _CODE_FILES = tuple(
     Path(__file__).with_name(name)
     for name in ("derive.py", "codegen.py", "codecache.py", "model.py", "spec.py", "runtime.py")
 )
+#: Their text, read once when this module is imported, not when a model is first
+#: used: a source edited while a process runs must not give the code the process
+#: still prints (imported before the edit) the digest of the edited file.
+_CODE_TEXTS = tuple(path.read_bytes() for path in _CODE_FILES)
 
 
 def _codegen():
@@ -128,7 +132,7 @@ class Model:
 
     @cached_property
     def _digest(self) -> str:
-        texts = [Path(f).read_bytes() for f in (*_CODE_FILES, self.definition.source)]
+        texts = [*_CODE_TEXTS, Path(self.definition.source).read_bytes()]
         return codecache.digest([__version__, version("sympy"), self.key, *texts])
 
     def _module(self, part: str, source) -> ModuleType:
