@@ -441,3 +441,16 @@ def test_compiled_code_allocates_cache_line_aligned_arrays():
     for n in (1, 3, 7, 57 * 64, 12345):
         for array in allocate(n):
             assert array.ctypes.data % numba_codegen.ARRAY_ALIGNMENT == 0
+
+
+def test_one_compiled_signature_serves_every_batch():
+    """warm_up's tiny batch and a sweep's batches (one run, per-run decay windows as
+    a read-only broadcast view) reach the same compiled kernel: numba types read-only
+    arrays apart, and a second signature compiled inside the sweep after warm_up."""
+    from pipeline.engines.numba_engine import kernel_module, numba_engine, warm_up
+
+    model = get_model("ziegler", "cubic")
+    warm_up((model,))
+    request = ObservationRequest(4, 0.1, 0.5, 2.5, decay_windows=np.full(1, 3))
+    numba_engine(model, model.batch(n=1), model.initial_state(1), Schedule(np.full(1, 0.01), np.full(1, 20)), request)
+    assert len(kernel_module(model)._integrate.signatures) == 1

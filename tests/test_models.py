@@ -439,19 +439,21 @@ def test_unit_trig_is_kept_where_expanding_it_would_add_calls():
     assert sympy.simplify(rewritten[0] - sympy.sin(form) - sympy.sin(q1 + q2)) == 0
 
 
-def _numpy_accelerations_dense(model, params, y) -> np.ndarray:
-    """The numpy kernel of ``model`` printed with the dense solve (no structured one)."""
+def _numpy_accelerations(model, params, y, structured_from: int | None) -> np.ndarray:
+    """The numpy kernel of ``model`` printed (not cached) with the structured solve
+    from ``structured_from`` links on (None: the dense solve), evaluated at y."""
     from pipeline.models import codegen
 
     saved = codegen.STRUCTURED_SOLVE_MIN
-    codegen.STRUCTURED_SOLVE_MIN = model.n_dof + 1
+    codegen.STRUCTURED_SOLVE_MIN = structured_from
     try:
         source = codegen.numpy_kernel_module(model.equations)
     finally:
         codegen.STRUCTURED_SOLVE_MIN = saved
-    assert "solve_batch(" in source and "solve_cosine(" not in source.split("def energy")[0]
+    structured = "solve_cosine(" in source.split("def energy")[0]
+    assert structured == (structured_from is not None and model.n_dof >= structured_from)
     namespace: dict = {}
-    exec(compile(source, f"<{model.key} dense>", "exec"), namespace)
+    exec(compile(source, f"<{model.key} {'structured' if structured else 'dense'}>", "exec"), namespace)
     return np.array(namespace["accelerations"](list(y), namespace["constants"](params.arrays(model.parameter_names))))
 
 
@@ -481,24 +483,33 @@ def test_the_linear_time_solve_is_the_dense_solve(n_links):
         np.testing.assert_allclose(got[:, k], dense, rtol=0, atol=1e-12 * np.abs(dense).max())
 
 
-def test_the_exact_chain_kernel_solves_in_linear_time():
-    """From STRUCTURED_SOLVE_MIN links the printed kernels never form M (no LDL^T), and
-    give the dense kernel's accelerations: to 1e-11 of the largest (4e-13 seen), the forcing being
-    summed in another order (rounding of terms ~100 x |F| at these states, amplified
-    by cond(M) ~ 1e3) at |q|, |v| <= 1.5."""
+def test_the_exact_chain_kernel_solves_in_linear_time(monkeypatch):
+    """With the structured solve switched on (STRUCTURED_SOLVE_CROSSOVER; off by
+    default) the printed kernels never form M (no LDL^T), and give the dense kernel's
+    accelerations: to 1e-11 of the largest (4e-13 seen), the forcing being summed in
+    another order (rounding of terms ~100 x |F| at these states, amplified by
+    cond(M) ~ 1e3) at |q|, |v| <= 1.5, light tips (tip_mass <= 2)."""
+    from pipeline.models import codegen
+
     model = get_model("chain", "exact", 7)
-    lane, _ = model.numba_source()
+    assert "ldl_solve(" in model.numba_source()[0]  # the shipped default: dense
+    monkeypatch.setattr(codegen, "STRUCTURED_SOLVE_MIN", codegen.STRUCTURED_SOLVE_CROSSOVER)
+    lane, _, _ = codegen.numba_rate(model.equations)  # printed here, not through the shared cache
     assert "ldl_solve(" not in lane and "scratch[" not in lane
     params = model.batch(n=40, lam=RNG.uniform(0, 3, 40), mu=RNG.uniform(0, 1, 40), gamma=RNG.uniform(-1, 1, 40),
                          eta=0.2, kappa=RNG.uniform(0.5, 2, 40), tip_mass=RNG.uniform(0, 2, 40),
                          tip_inertia=RNG.uniform(0, 0.3, 40))  # fmt: skip
     y = RNG.uniform(-1.5, 1.5, (14, 40))
-    dense = _numpy_accelerations_dense(model, params, y)
-    np.testing.assert_allclose(model.accelerations(params, y), dense, rtol=0, atol=1e-11 * np.abs(dense).max())
+    dense = _numpy_accelerations(model, params, y, None)
+    structured = _numpy_accelerations(model, params, y, codegen.STRUCTURED_SOLVE_CROSSOVER)
+    np.testing.assert_allclose(structured, dense, rtol=0, atol=1e-11 * np.abs(dense).max())
 
 
-def test_the_structured_solve_is_used_only_where_it_holds_and_pays():
+def test_the_structured_solve_is_used_only_where_it_holds_and_pays(monkeypatch):
     from pipeline.models import codegen
+
+    assert not codegen.KernelExpressions(get_model("chain", "exact", 5).equations).structured  # off by default
+    monkeypatch.setattr(codegen, "STRUCTURED_SOLVE_MIN", codegen.STRUCTURED_SOLVE_CROSSOVER)
 
     assert not codegen.has_cosine_structure(get_model("chain", "cubic", 5).equations)  # 1 - (q_i - q_j)^2 / 2
     assert not codegen.KernelExpressions(get_model("chain", "cubic", 5).equations).structured

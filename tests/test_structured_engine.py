@@ -1,4 +1,5 @@
-"""The numba kernel of the exact chain with the O(N) solve agrees with the numpy engine."""
+"""The numba kernel of the exact 6-link chain agrees with the numpy engine (with the
+shipped dense solve: the O(N) one is off by default, see pipeline.models.codegen)."""
 
 from __future__ import annotations
 

@@ -176,7 +176,10 @@ def run_kernel(module: ModuleType, model, params, y0: np.ndarray, schedule, requ
     position = np.argsort(n_steps, kind="stable") if unsorted else np.arange(n)
     if unsorted:
         columns = {name: column[..., position] for name, column in columns.items()}
-    columns = {name: np.ascontiguousarray(column) for name, column in columns.items()}
+    # Fresh writable C arrays: numba types a read-only array (a broadcast view that is
+    # already contiguous, e.g. a per-run decay_windows) apart, and would compile a
+    # second kernel inside the sweep after warm_up compiled the first.
+    columns = {name: np.array(column, order="C") for name, column in columns.items()}
     out = {
         "y": np.empty((2 * dof, n)),
         "escape_time": np.empty(n),

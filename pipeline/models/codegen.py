@@ -20,9 +20,14 @@ the closed-form 2x2 inverse (printed), for larger N by a batched dense solve
 positive definite for a valid state), O(N^3) per evaluation. A mass matrix of the
 chain's structure, M_ij(q) = M0_ij cos(q_i - q_j) with M0 = M(0) and M0^-1
 tridiagonal (the exact chain; ``has_cosine_structure`` checks the first on the
-derived equations, ``runtime.rest_inverse`` the second on each run's numbers), is
-solved in O(N) from N = STRUCTURED_SOLVE_MIN links on (``runtime.solve_cosine``,
-printed for numba by tracing it, ``traced_lines``), and never formed.
+derived equations, ``runtime.rest_inverse`` the second on each run's numbers), can
+be solved in O(N) (``runtime.solve_cosine``, printed for numba by tracing it,
+``traced_lines``) without forming M, from N = STRUCTURED_SOLVE_MIN links on. It is
+off by default (STRUCTURED_SOLVE_MIN None): alpha = M0^-1 is computed by inverting
+M0 numerically, which loses cond(M0) of accuracy (a heavy tip, tip_mass 1e3 at N = 5:
+1e-8 against the dense solve's 1e-12, and from tip_mass 1e4-1e6 the computed
+inverse is no longer tridiagonal to the check's tolerance); alpha in closed form
+from the masses is what would make it safe to switch on.
 
 Where the mass matrix stops being positive definite the model means nothing (the
 cubic truncation's M(q) turns singular at large angle differences, near
@@ -255,12 +260,17 @@ def expand_unit_trig(
     return [sympy.sympify(e).xreplace(mapping) for e in exprs]
 
 
-#: From this many links on, a mass matrix of the chain's structure is solved in O(N)
-#: (``runtime.solve_cosine``, 29 N - 27 operations, M not formed) instead of formed
-#: and factored (LDL^T, n^3/3 + O(n^2), and N (N + 1) / 2 entries of about six
+#: From this many links on, a mass matrix of the chain's structure would be solved in
+#: O(N) (``runtime.solve_cosine``, 29 N - 27 operations, M not formed) instead of
+#: formed and factored (LDL^T, n^3/3 + O(n^2), and N (N + 1) / 2 entries of about six
 #: operations each): the operation counts of ``bench_flops`` cross between N = 4
-#: (89 vs 86) and N = 5 (118 vs 145).
-STRUCTURED_SOLVE_MIN = 5
+#: (89 vs 86) and N = 5 (118 vs 145), so 5 where it is switched on; measured 1.95x at
+#: N = 20 and 5.9x at N = 40. None: off (see the module docstring: its M0^-1 is not
+#: accurate enough for heavy tips yet). Not part of the models' cache digest: a
+#: process that changes it must not use the shared cache (the tests print directly).
+STRUCTURED_SOLVE_MIN: int | None = None
+#: Where a test or the bench switches the structured solve on.
+STRUCTURED_SOLVE_CROSSOVER = 5
 
 
 def has_cosine_structure(eq: Equations) -> bool:
@@ -377,7 +387,12 @@ class KernelExpressions:
             used = set().union(*(e.free_symbols for e in rewritten))
             arguments = [(symbol, form) for symbol, form in arguments if symbol in used]
         q = lagrangian.coordinates
-        self.structured = n >= STRUCTURED_SOLVE_MIN and has_cosine_structure(eq) and _tridiagonal_at_rest(eq)
+        self.structured = (
+            STRUCTURED_SOLVE_MIN is not None
+            and n >= STRUCTURED_SOLVE_MIN
+            and has_cosine_structure(eq)
+            and _tridiagonal_at_rest(eq)
+        )
         self.rest_mass: list[sympy.Expr] = []
         self.trig: list[sympy.Expr] = []
         if self.structured:

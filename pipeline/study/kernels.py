@@ -9,14 +9,12 @@ sweep, that time sits at 0 % of the progress bar and spoils its ETA; done here,
 first, the caller can say it is compiling and the bar starts after it. Only what
 the study needs and the cache lacks is compiled: nothing when the engine is numpy,
 when the kernels are cached already, or when every chunk of the sweep is cached
-(nothing will run). When both kernels must compile they compile at once, the flow
-in a second thread (LLVM releases the GIL: measured 13.0 s one after the other,
-9.7 s at once, fresh caches, two cores).
+(nothing will run). numba compiles one function at a time (its global compiler
+lock), so the two compile one after the other.
 """
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable
 
@@ -74,28 +72,13 @@ def missing_kernels(config: SweepConfig) -> tuple[str, ...]:
 
 def load_kernels(config: SweepConfig, kinds: tuple[str, ...]) -> None:
     """Compile (or load from the cache) the kernels ``kinds`` of the model of
-    ``config``; two at once in two threads."""
+    ``config``, in that order."""
     from pipeline.engines import numba_engine, numba_flow
 
     models = (config.model.resolve(),)
     warm = {"kernel": numba_engine.warm_up, "flow": numba_flow.warm_up}
-    failures: list[BaseException] = []
-
-    def in_thread(kind: str) -> None:
-        try:
-            warm[kind](models)
-        except BaseException as err:  # raised again in the caller's thread
-            failures.append(err)
-
-    others = [threading.Thread(target=in_thread, args=(kind,), daemon=True) for kind in kinds[1:]]
-    for thread in others:
-        thread.start()
-    if kinds:
-        warm[kinds[0]](models)
-    for thread in others:
-        thread.join()
-    if failures:
-        raise failures[0]
+    for kind in kinds:
+        warm[kind](models)
 
 
 def compile_kernels(
