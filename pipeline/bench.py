@@ -61,6 +61,8 @@ SOLVE_IVP_SUBSET = {"full": 16, "quick": 2}
 #: Simulated seconds and repeats of the parallel-ceiling task (about 0.3 s a run).
 CEILING_T_END = 100.0
 CEILING_REPEATS = 4
+#: Seed of the interleaved rounds' run orders (``_interleaved``).
+ROUND_ORDER_SEED = 16
 #: Interleaved rounds of the kernel benchmark (each method keeps its best round).
 KERNEL_ROUNDS = {"full": 5, "quick": 1}
 #: Rounds of the scaling runs (best of each way; the ceilings: best of the rounds).
@@ -156,18 +158,23 @@ def _interleaved(
 ) -> tuple[dict, dict]:
     """Work / best time of each run over ``rounds`` interleaved rounds, pinned to one
     core, and each run's spread (1 - best / worst time: how noisy the machine was).
-    The order of the runs rotates from round to round (no run is always the one
-    after the same other); ``times``, when given, receives every round's seconds of
-    each run (for ``paired_ratio``)."""
+    The order of the runs is shuffled in every round (seeded: the same orders every
+    time), so that no run always follows the same other: with a rotated order (which
+    keeps neighbours) the engine's kernel, always timed right after the numpy engine,
+    measured 0.35-0.38x the bare kernel in every round, against 0.82x in a process
+    timing only those two (2026-12-15; the numpy run's memory traffic or its BLAS
+    threads are the suspects);
+    ``times``, when given, receives every round's seconds of each run (for
+    ``paired_ratio``)."""
     names = list(runs)
     times = {} if times is None else times
     for name in names:
         times[name] = []
+    orders = np.random.default_rng(ROUND_ORDER_SEED)
     with pinned_to_one_core():
-        for round_index in range(rounds):
-            shift = round_index % len(names)
-            for name in names[shift:] + names[:shift]:
-                times[name].append(_timed(runs[name][1]))
+        for _ in range(rounds):
+            for index in orders.permutation(len(names)):
+                times[names[index]].append(_timed(runs[names[index]][1]))
     best = {name: min(times[name]) for name in names}
     rates = {name: work / best[name] for name, (work, _) in runs.items()}
     return rates, {name: 1.0 - best[name] / max(times[name]) for name in names}
