@@ -565,7 +565,9 @@ def scaling(quick: bool = False) -> dict[str, float]:
 
 
 def peak_memory(quick: bool = False) -> dict[str, float]:
-    """Peak resident memory (MiB) of a sweep of 10^6 points, in a fresh process."""
+    """Peak resident memory (MiB) of a sweep of 10^6 points, in a fresh process; its
+    runs are too short to decide (undetermined), so shooting for their cycles is off:
+    it would shoot for every one of them (more than 15 minutes), not measure memory."""
     lam_num, mu_num = MEMORY_SWEEP["quick" if quick else "full"]
     t_end = MEMORY_T_END["quick" if quick else "full"]
     with tempfile.TemporaryDirectory() as tmp:
@@ -576,7 +578,7 @@ def peak_memory(quick: bool = False) -> dict[str, float]:
             config = config_from_dict({{
                 "grid": {{"lam": {{"start": 0.5, "stop": 5.0, "num": {lam_num}}},
                           "mu": {{"start": 0.0, "stop": 2.5, "num": {mu_num}}}}},
-                "solver": {{"t_end": {t_end}, "t_max": {t_end}, "dt": 0.1}},
+                "solver": {{"t_end": {t_end}, "t_max": {t_end}, "dt": 0.1, "certify": False}},
                 "run": {{"chunk_size": 4096, "n_jobs": 1, "backend": "sequential"}},
                 "output": r"{tmp}/memory.parquet"}})
             run_sweep(config, progress=False)
