@@ -209,6 +209,7 @@ def extremes():
     return config, box(samples=12, seed=5, half=0.05)
 
 
+@pytest.mark.slow  # 9 s in a cold CI run
 def test_below_the_boundary_every_sample_is_stable_and_far_above_every_one_flutters(extremes):
     config, basins = extremes
     assert 1.0 < lam_cr(0.5) and 15.0 > 10 * lam_cr(0.1)

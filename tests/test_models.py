@@ -483,6 +483,7 @@ def test_the_linear_time_solve_is_the_dense_solve(n_links):
         np.testing.assert_allclose(got[:, k], dense, rtol=0, atol=1e-12 * np.abs(dense).max())
 
 
+@pytest.mark.slow  # prints a 7-link kernel twice: 2.8 s
 def test_the_exact_chain_kernel_solves_in_linear_time(monkeypatch):
     """With the structured solve switched on (STRUCTURED_SOLVE_CROSSOVER; off by
     default) the printed kernels never form M (no LDL^T), and give the dense kernel's

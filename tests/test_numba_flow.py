@@ -64,7 +64,13 @@ def _close(actual, expected, rtol=RTOL):
 
 
 @pytest.mark.parametrize(
-    "name", ["ziegler-cubic", "ziegler-exact", "chain3", pytest.param("chain5", marks=pytest.mark.slow)]
+    "name",
+    [
+        "ziegler-cubic",
+        "ziegler-exact",
+        pytest.param("chain3", marks=pytest.mark.slow),  # compiles a chain-3 flow: 5 s cold
+        pytest.param("chain5", marks=pytest.mark.slow),
+    ],
 )
 def test_flow_matches_the_numpy_flow(name):
     """End state, path, per-component max / min and Hermite peaks of the q_i agree with
@@ -131,6 +137,7 @@ def test_a_run_that_blows_up_leaves_the_others_alone():
     np.testing.assert_array_equal(end[:, keep], clean)
 
 
+@pytest.mark.slow  # the chain-3 flow kernel (compiled by the slow run)
 def test_flow_is_rk4_of_the_model():
     """Independent of the numpy flow: one orbit stretch against DOP853 (rtol 1e-11);
     RK4 at h = 0.01 over 3 s errs O(h^4) ~ 1e-8, far above rounding, far below 1e-5."""

@@ -281,6 +281,7 @@ def test_continuum_load_is_where_the_two_lowest_frequencies_merge():
     assert below[0] < f.omega2 < below[1]
 
 
+@pytest.mark.slow  # 6 s in a cold CI run
 def test_chain_limit_agrees_with_the_continuum_on_both_sides_of_the_dip():
     # N = 5, 10, 20 only (fast); verify pfluger does N = 5..40 at five alphas.
     alphas = [0.3, 1.0]
