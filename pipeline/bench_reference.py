@@ -142,9 +142,9 @@ def bare_rk4(module: ModuleType, model, params, y0: np.ndarray, dt: float, n_ste
     """The state (2N, n) after ``n_steps`` RK4 steps of ``dt`` s by the bare kernel."""
     y0 = np.ascontiguousarray(y0, dtype=np.float64)
     n = y0.shape[1]
-    prm = np.ascontiguousarray(
-        np.stack([np.broadcast_to(np.asarray(a, dtype=np.float64), (n,)) for a in params.arrays(model.parameter_names)])
-    )
+    prm = _engine.parameter_rows(model, params)
+    if prm.shape[1] != n:
+        raise ValueError(f"{prm.shape[1]} parameter points for {n} starts")
     out = np.empty_like(y0)
     module._bare(y0, prm, float(dt), int(n_steps), out)
     return out

@@ -108,6 +108,15 @@ def align_arrays(alignment: int = numba_codegen.ARRAY_ALIGNMENT) -> None:
 align_arrays()
 
 
+def parameter_rows(model, params) -> np.ndarray:
+    """The kernels' parameter array (N_PARAMETERS, n) of the runs ``params`` (every
+    compiled kernel of a model takes its parameters so: the integrator, the
+    shooting's flow, the bench's bare kernel)."""
+    n = len(params)
+    rows = [np.broadcast_to(np.asarray(a, dtype=np.float64), (n,)) for a in params.arrays(model.parameter_names)]
+    return np.ascontiguousarray(np.stack(rows)) if rows else np.empty((0, n))
+
+
 def _stem(model, tableau: ButcherTableau = RK4) -> str:
     """The cache name of the kernel module of ``model``: its key and a digest of the
     model's code, the generator (and what it calls) and the tableau."""
@@ -157,9 +166,7 @@ def run_kernel(module: ModuleType, model, params, y0: np.ndarray, schedule, requ
     n_steps = np.asarray(schedule.n_steps, dtype=np.int64)
     if n and n_steps.min() < 1:
         raise ValueError("every trajectory needs at least one step")
-    prm = np.stack(
-        [np.broadcast_to(np.asarray(a, dtype=np.float64), (n,)) for a in params.arrays(model.parameter_names)]
-    )
+    prm = parameter_rows(model, params)
     columns = {
         "y0": y0,
         "prm": prm,

@@ -165,10 +165,9 @@ def flow_module(model: Model, tableau: ButcherTableau = RK4) -> ModuleType:
 
 
 def parameter_rows(model: Model, params: Parameters) -> np.ndarray:
-    """The kernel's parameter array (N_PARAMETERS, n) of the runs ``params``."""
-    n = len(params)
-    rows = [np.broadcast_to(np.asarray(a, dtype=np.float64), (n,)) for a in params.arrays(model.parameter_names)]
-    return np.ascontiguousarray(np.stack(rows)) if rows else np.empty((0, n))
+    """The kernel's parameter array (N_PARAMETERS, n) of the runs ``params``, as the
+    integrator's (``numba_engine.parameter_rows``)."""
+    return _engine.parameter_rows(model, params)
 
 
 def rk4(
