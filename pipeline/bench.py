@@ -154,7 +154,7 @@ def _timed(run: Callable[[], object]) -> float:
 
 
 def _interleaved(
-    runs: dict[str, tuple[int, Callable[[], object]]], rounds: int, times: dict[str, list[float]] | None = None
+    runs: dict[str, tuple[int, Callable[[], object]]], rounds: int, round_rates: dict[str, list[float]] | None = None
 ) -> tuple[dict, dict]:
     """Work / best time of each run over ``rounds`` interleaved rounds, pinned to one
     core, and each run's spread (1 - best / worst time: how noisy the machine was).
@@ -164,35 +164,32 @@ def _interleaved(
     measured 0.35-0.38x the bare kernel in every round, against 0.82x in a process
     timing only those two (2026-12-15; the numpy run's memory traffic or its BLAS
     threads are the suspects);
-    ``times``, when given, receives every round's seconds of each run (for
-    ``paired_ratio``)."""
+    ``round_rates``, when given, receives every round's rate (work / seconds) of each
+    run (for ``paired_ratio``)."""
     names = list(runs)
-    times = {} if times is None else times
-    for name in names:
-        times[name] = []
+    times: dict[str, list[float]] = {name: [] for name in names}
     orders = np.random.default_rng(ROUND_ORDER_SEED)
     with pinned_to_one_core():
         for _ in range(rounds):
             for index in orders.permutation(len(names)):
                 times[names[index]].append(_timed(runs[names[index]][1]))
+    if round_rates is not None:
+        round_rates.update({name: [work / t for t in times[name]] for name, (work, _) in runs.items()})
     best = {name: min(times[name]) for name in names}
     rates = {name: work / best[name] for name, (work, _) in runs.items()}
     return rates, {name: 1.0 - best[name] / max(times[name]) for name in names}
 
 
-def paired_ratio(times: dict[str, list[float]], faster: str, reference: str, work: dict[str, float]) -> float:
-    """Median over the rounds of (work / time of ``faster``) / (work / time of
-    ``reference``) taken within each round: the two ran next to each other, under
-    the same load; beside the ratio of the bests, which may come from different rounds."""
-    per_round = [
-        (work[faster] / mine) / (work[reference] / theirs)
-        for mine, theirs in zip(times[faster], times[reference], strict=True)
-    ]
+def paired_ratio(round_rates: dict[str, list[float]], faster: str, reference: str) -> float:
+    """Median over the rounds of the rate of ``faster`` over that of ``reference``
+    in the same round: the two ran next to each other, under the same load; beside
+    the ratio of the bests, which may come from different rounds."""
+    per_round = [mine / theirs for mine, theirs in zip(round_rates[faster], round_rates[reference], strict=True)]
     return float(np.median(per_round))
 
 
 def kernel_throughput(
-    quick: bool = False, times: dict[str, list[float]] | None = None
+    quick: bool = False, round_rates: dict[str, list[float]] | None = None
 ) -> tuple[dict[str, float], dict[str, float]]:
     """Trajectory-steps per second per core of each engine, the baseline, the bare
     fused RK4 reference (with and without fastmath) and solve_ivp; and the spread of
@@ -234,7 +231,7 @@ def kernel_throughput(
         runs.update(_bare_runs(model, params, y0, dt, steps))
     for method in ("RK45", "DOP853"):
         runs[f"solve_ivp_{method}"] = (subset * steps, lambda method=method: solve_ivp_loop(method))
-    return _interleaved(runs, KERNEL_ROUNDS["quick" if quick else "full"], times)
+    return _interleaved(runs, KERNEL_ROUNDS["quick" if quick else "full"], round_rates)
 
 
 def _bare_runs(model: Model, params: Parameters, y0: np.ndarray, dt: float, steps: int) -> dict:
@@ -458,7 +455,8 @@ def _sweep_seconds(
     config_path: Path, n_jobs: int, out_dir: Path, quick: bool, backend: str, half: int | None = None
 ) -> tuple[float, int]:
     """Seconds and points of the default study at SCALING_GRID resolution (``half``
-    0 or 1: only the lower or upper half of its mu rows)."""
+    0 or 1: only its even or odd mu rows, two halves of nearly equal work: the lower
+    and upper halves by mu are not, their damping decides how soon runs stop)."""
     from pipeline.engines.registry import resolve_engine
     from pipeline.study.config import load_config
     from pipeline.study.sweep import run_sweep
@@ -466,7 +464,7 @@ def _sweep_seconds(
     lam_num, mu_num = SCALING_GRID["quick" if quick else "full"]
     mu = np.linspace(0.0, 2.5, mu_num)
     if half is not None:
-        mu = np.array_split(mu, 2)[half]
+        mu = mu[half::2]
     # At its own 91 x 51 the default study takes about a second with numba: too short
     # to measure workers rather than their start-up.
     overrides: dict[str, object] = {
@@ -474,7 +472,7 @@ def _sweep_seconds(
         "run.backend": backend,
         "output": str(out_dir / f"bench-{n_jobs}-{backend}-{half}.parquet"),
         "grid.lam": {"start": 0.5, "stop": 5.0, "num": lam_num},
-        "grid.mu": {"start": float(mu[0]), "stop": float(mu[-1]), "num": mu.size},
+        "grid.mu": {"values": mu.tolist()},
     }
     if resolve_engine("auto") == "numba":
         from pipeline.engines.numba_engine import warm_up
@@ -517,7 +515,7 @@ def _half_study_seconds(half: int, out_dir: str, quick: bool) -> float:
 
 
 def study_ceiling(quick: bool = False) -> float:
-    """The same for the study itself: its two halves (by mu) run one after the other
+    """The same for the study itself: its two halves (alternate mu rows) run one after the other
     in one process, over both at once in two independent processes (no chunks
     shared, nothing coordinated): the best any two-worker sweep could do here."""
     from joblib import Parallel, delayed
@@ -689,8 +687,8 @@ def run_benchmarks(quick: bool = False, sections: tuple[str, ...] = SECTIONS) ->
     unknown = set(sections) - set(SECTIONS)
     if unknown:
         raise ValueError(f"unknown bench sections {sorted(unknown)}; known: {SECTIONS}")
-    times: dict[str, list[float]] = {}
-    kernel, spreads = kernel_throughput(quick, times)
+    round_rates: dict[str, list[float]] = {}
+    kernel, spreads = kernel_throughput(quick, round_rates)
     baseline = kernel["baseline_numpy_plain"]
     figures = {f"{name}_traj_steps_per_s": value for name, value in kernel.items()}
     figures["kernel_largest_spread"] = max(spreads.values())
@@ -700,9 +698,8 @@ def run_benchmarks(quick: bool = False, sections: tuple[str, ...] = SECTIONS) ->
     for reference in ("bare_numba_fastmath", "bare_numba_strict"):
         if reference in kernel:
             ratios[f"engine_numba_vs_{reference}"] = kernel["engine_numba"] / kernel[reference]
-            work = {name: kernel[name] * min(times[name]) for name in ("engine_numba", reference)}
             ratios[f"engine_numba_vs_{reference}_median_of_rounds"] = paired_ratio(
-                times, "engine_numba", reference, work
+                round_rates, "engine_numba", reference
             )
     peak, description = peak_fraction(kernel)
     figures.update(peak)
