@@ -79,6 +79,8 @@ def _load(path: Path, module_name: str) -> ModuleType:
 #: Serialises generating and loading modules across threads (re-entrant: a generated
 #: module's source may need another model's code).
 _LOADING = threading.RLock()
+#: The generated modules this process has loaded completely (module name -> module).
+_LOADED: dict[str, ModuleType] = {}
 
 #: The last line of every generated file: the SHA-256 of everything before it.
 _SEAL = "# sha256: "
@@ -105,14 +107,25 @@ def generated_module(stem: str, source: Callable[[], str]) -> ModuleType:
     disk is trusted unchecked: a file whose seal (the SHA-256 of its text, its last
     line) does not match, or that does not load, is written again."""
     module_name = f"pipeline_generated_{stem}".replace("-", "_").replace(".", "_")
-    if module_name in sys.modules:
-        return sys.modules[module_name]
+    loaded = _loaded(module_name)
+    if loaded is not None:
+        return loaded
     # One thread at a time: a second thread must not see the half-executed module
-    # that _load has already put into sys.modules (the threads backend did).
+    # that _load has already put into sys.modules (the threads backend did), so the
+    # fast path above trusts sys.modules only for a module in _LOADED, which is
+    # filled once a module has run to its end.
     with _LOADING:
-        if module_name in sys.modules:
-            return sys.modules[module_name]
-        return _generate_and_load(stem, module_name, source)
+        loaded = _loaded(module_name)
+        if loaded is None:
+            loaded = _LOADED[module_name] = _generate_and_load(stem, module_name, source)
+        return loaded
+
+
+def _loaded(module_name: str) -> ModuleType | None:
+    """The module of that name if this process loaded it completely and it is still
+    the one in sys.modules (removing it there makes the next call load it again)."""
+    module = _LOADED.get(module_name)
+    return module if module is not None and sys.modules.get(module_name) is module else None
 
 
 def _generate_and_load(stem: str, module_name: str, source: Callable[[], str]) -> ModuleType:

@@ -65,6 +65,17 @@ def _codegen():
     return codegen
 
 
+#: The code printer's switches that a test or the bench may change at run time: their
+#: values when a model's code is looked up enter its digest, so that code printed
+#: under other switches is cached under another name, never mistaken for the default.
+PRINTER_SETTINGS = ("STRUCTURED_SOLVE_MIN", "EXPAND_UNIT_TRIG")
+
+
+def _printer_settings() -> str:
+    codegen = _codegen()
+    return repr({name: getattr(codegen, name) for name in PRINTER_SETTINGS})
+
+
 class Model:
     """One variant of one model with a given number of links (see the module docstring)."""
 
@@ -131,9 +142,13 @@ class Model:
     # ------------------------------------------------------------ generated code
 
     @cached_property
-    def _digest(self) -> str:
+    def _source_digest(self) -> str:
         texts = [*_CODE_TEXTS, Path(self.definition.source).read_bytes()]
         return codecache.digest([__version__, version("sympy"), self.key, *texts])
+
+    @property
+    def _digest(self) -> str:
+        return codecache.digest([self._source_digest, _printer_settings()])
 
     def _module(self, part: str, source) -> ModuleType:
         return codecache.generated_module(f"{self.key}-{part}-{self._digest}", source)
