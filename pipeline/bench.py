@@ -457,8 +457,8 @@ def _sweep_seconds(
     """Seconds and points of the default study at SCALING_GRID resolution (``half``
     0 or 1: only its even or odd mu rows, two halves of nearly equal work: the lower
     and upper halves by mu are not, their damping decides how soon runs stop)."""
-    from pipeline.engines.registry import resolve_engine
     from pipeline.study.config import load_config
+    from pipeline.study.kernels import load_kernels, needed_kernels
     from pipeline.study.sweep import run_sweep
 
     lam_num, mu_num = SCALING_GRID["quick" if quick else "full"]
@@ -474,13 +474,12 @@ def _sweep_seconds(
         "grid.lam": {"start": 0.5, "stop": 5.0, "num": lam_num},
         "grid.mu": {"values": mu.tolist()},
     }
-    if resolve_engine("auto") == "numba":
-        from pipeline.engines.numba_engine import warm_up
-
-        warm_up((_standard_model(),))  # a worker process loads the kernel before it is timed
     if quick:
         overrides["solver.t_end"] = 100
     config = load_config(config_path, overrides)
+    # A worker process loads the kernels (the integrator, and the shooting flow when
+    # the study certifies) before it is timed.
+    load_kernels(config, needed_kernels(config))
     start = time.perf_counter()
     outcome = run_sweep(config, progress=False, force=True)
     return time.perf_counter() - start, outcome.points
@@ -510,7 +509,12 @@ def parallel_ceiling() -> float:
     return 2.0 * alone / max(together)
 
 
-def _half_study_seconds(half: int, out_dir: str, quick: bool) -> float:
+def _half_study_seconds(half: int, out_dir: str, quick: bool, warm: bool = False) -> float:
+    """Seconds of one half of the study; ``warm``: after a quick run of it (a fresh
+    worker's first sweep pays its imports and first calls, about a second, which the
+    halves run one after the other in one process pay once)."""
+    if warm:
+        _sweep_seconds(DEFAULT_STUDY, 1, Path(out_dir), True, "sequential", half)
     return _sweep_seconds(DEFAULT_STUDY, 1, Path(out_dir), quick, "sequential", half)[0]
 
 
@@ -521,8 +525,10 @@ def study_ceiling(quick: bool = False) -> float:
     from joblib import Parallel, delayed
 
     with tempfile.TemporaryDirectory() as tmp:
-        alone = sum(_half_study_seconds(half, tmp, quick) for half in (0, 1))
-        together = Parallel(n_jobs=2, backend="loky")(delayed(_half_study_seconds)(half, tmp, quick) for half in (0, 1))
+        alone = sum(_half_study_seconds(half, tmp, quick, warm=True) for half in (0, 1))
+        together = Parallel(n_jobs=2, backend="loky")(
+            delayed(_half_study_seconds)(half, tmp, quick, warm=True) for half in (0, 1)
+        )
     return alone / max(together)
 
 
