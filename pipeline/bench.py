@@ -427,8 +427,9 @@ def startup(quick: bool = False) -> dict[str, float]:
     kernel), in a fresh cache directory (PIPELINE_CACHE_DIR and NUMBA_CACHE_DIR both
     empty: what a new machine pays) and then again with that cache (every later run);
     and the same for the whole command ``pipeline sweep`` of the default study on a
-    3 x 3 grid (STARTUP_SWEEP), which also compiles the shooting's flow kernel (at
-    once with the integrator, ``pipeline.study.kernels``)."""
+    3 x 3 grid (STARTUP_SWEEP), which also compiles the shooting's flow kernel
+    (``pipeline.study.kernels``); and the two kernels' compilation one after the
+    other against side by side (``_compile_layouts``)."""
     if resolve_engine("auto") != "numba":
         return {}
     figures: dict[str, float] = {}
@@ -448,7 +449,39 @@ def startup(quick: bool = False) -> dict[str, float]:
             started = time.perf_counter()
             subprocess.run([*command, *STARTUP_SWEEP], capture_output=True, text=True, check=True, env=env)
             figures[f"startup_{run}_sweep_command_s"] = time.perf_counter() - started
+    figures.update(_compile_layouts())
     return figures
+
+
+#: Fresh-cache compilations of the default study's two kernels per layout (best of).
+COMPILE_LAYOUT_ROUNDS = 2
+_COMPILE_SCRIPT = """
+import sys, time
+from pipeline.study import kernels
+from pipeline.study.config import load_config
+config = load_config(sys.argv[1])
+kernels.PARALLEL_COMPILE = sys.argv[2] == "side_by_side"
+start = time.perf_counter()
+kernels.compile_side_by_side(config, kernels.needed_kernels(config))
+print(time.perf_counter() - start)
+"""
+
+
+def _compile_layouts() -> dict[str, float]:
+    """Seconds to compile the default study's integrator and shooting flow in a fresh
+    cache: one after the other in one process, or the flow in a child process at the
+    same time (``pipeline.study.kernels.PARALLEL_COMPILE``), in alternate rounds."""
+    best = {"side_by_side": np.inf, "one_by_one": np.inf}
+    for _ in range(COMPILE_LAYOUT_ROUNDS):
+        for layout in best:
+            with tempfile.TemporaryDirectory() as tmp:
+                env = os.environ | {"PIPELINE_CACHE_DIR": f"{tmp}/pipeline", "NUMBA_CACHE_DIR": f"{tmp}/numba"}
+                result = subprocess.run(
+                    [sys.executable, "-c", _COMPILE_SCRIPT, str(DEFAULT_STUDY), layout], capture_output=True,
+                    text=True, check=True, env=env,
+                )  # fmt: skip
+                best[layout] = min(best[layout], float(result.stdout.split()[-1]))
+    return {f"startup_compile_{layout}_s": seconds for layout, seconds in best.items()}
 
 
 def _sweep_seconds(

@@ -359,10 +359,12 @@ def test_the_first_numba_run_says_it_compiles(tmp_path, capsys, smoke_dict, monk
     import pipeline.engines.numba_engine as numba_engine
     import pipeline.engines.numba_flow as numba_flow
     from pipeline.cli import compile_kernels
+    from pipeline.study import kernels
     from pipeline.study.config import config_from_dict
     from pipeline.study.kernels import COMPILING, has_pending_chunks
 
     compiled: list[str] = []
+    monkeypatch.setattr(kernels, "_start_children", lambda model, kinds: [])  # children would compile for real
     for module, kind in ((numba_engine, "kernel"), (numba_flow, "flow")):
         monkeypatch.setattr(module, "kernels_cached", lambda models, kind=kind: kind in compiled)
         monkeypatch.setattr(module, "warm_up", lambda models, kind=kind: compiled.append(kind))

@@ -9,15 +9,25 @@ sweep, that time sits at 0 % of the progress bar and spoils its ETA; done here,
 first, the caller can say it is compiling and the bar starts after it. Only what
 the study needs and the cache lacks is compiled: nothing when the engine is numpy,
 when the kernels are cached already, or when every chunk of the sweep is cached
-(nothing will run). numba compiles one function at a time (its global compiler
-lock), so the two compile one after the other.
+(nothing will run). numba compiles one function at a time in a process (its
+global compiler lock: two threads gained nothing), so when both are missing and
+the machine has a second core, the flow compiles in a child process of its own
+(``PARALLEL_COMPILE``) while this one compiles the integrator, and is then loaded
+from numba's disk cache; a child that fails costs nothing but its time (the kernel
+is then compiled here, as without it).
 """
 
 from __future__ import annotations
 
+import os
+import pickle
+import subprocess
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
+import pipeline
 from pipeline.study.config import SweepConfig
 
 #: What a caller says before numba compiles a model's kernel for the first time
@@ -70,15 +80,84 @@ def missing_kernels(config: SweepConfig) -> tuple[str, ...]:
     return tuple(kind for kind in needed_kernels(config) if not cached[kind](models))
 
 
+#: Compile all but the first missing kernel in child processes, side by side with
+#: this one, when the machine has more than one core (see the module docstring).
+PARALLEL_COMPILE = True
+#: Seconds to wait for a child compile once this process's own kernel is done
+#: (a two-bar kernel takes ~5 s; a 40-link chain minutes): past it, compile here.
+CHILD_TIMEOUT = 1800.0
+#: What a child process runs: this process's pipeline first on its path (``python -c``
+#: would put its working directory first, where another copy may be), then load the
+#: model (pickled on stdin) and warm one kernel.
+_CHILD = (
+    "import pickle, sys; sys.path.insert(0, sys.argv[2]); from pipeline.study.kernels import load_kernels_of; "
+    "load_kernels_of(pickle.load(sys.stdin.buffer), (sys.argv[1],))"
+)
+
+
 def load_kernels(config: SweepConfig, kinds: tuple[str, ...]) -> None:
     """Compile (or load from the cache) the kernels ``kinds`` of the model of
     ``config``, in that order."""
+    load_kernels_of(config.model.resolve(), kinds)
+
+
+def load_kernels_of(model, kinds: tuple[str, ...]) -> None:
+    """Compile (or load from the cache) the kernels ``kinds`` of ``model`` (a Model)."""
     from pipeline.engines import numba_engine, numba_flow
 
-    models = (config.model.resolve(),)
     warm = {"kernel": numba_engine.warm_up, "flow": numba_flow.warm_up}
     for kind in kinds:
-        warm[kind](models)
+        warm[kind]((model,))
+
+
+def compile_side_by_side(config: SweepConfig, kinds: tuple[str, ...]) -> None:
+    """``load_kernels(config, kinds)``, the first kind here and each other in a child
+    process at the same time (``PARALLEL_COMPILE``, two or more cores); then every
+    kind is loaded here (from numba's disk cache where a child compiled it)."""
+    model = config.model.resolve()
+    children = _start_children(model, kinds[1:]) if PARALLEL_COMPILE and len(kinds) > 1 else []
+    try:
+        load_kernels_of(model, kinds[:1])
+        for child in children:
+            try:
+                child.wait(CHILD_TIMEOUT)
+            except subprocess.TimeoutExpired:
+                child.kill()
+    finally:
+        for child in children:  # interrupted: no child outlives this process's compile
+            if child.poll() is None:
+                child.kill()
+    load_kernels_of(model, kinds[1:])
+
+
+def _start_children(model, kinds: tuple[str, ...]) -> list[subprocess.Popen]:
+    """One child process compiling each of ``kinds`` for ``model``, sharing this
+    process's caches; none when there is no core for them or the model cannot be
+    sent (a model defined where a child cannot import it)."""
+    from pipeline.models.codecache import cache_root
+
+    if (os.cpu_count() or 1) < 2:
+        return []
+    try:
+        message = pickle.dumps(model)
+    except (pickle.PicklingError, AttributeError, TypeError):
+        return []
+    env = os.environ | {"PIPELINE_CACHE_DIR": str(cache_root().parent)}
+    package_root = str(Path(pipeline.__file__).resolve().parent.parent)
+    children = []
+    for kind in kinds:
+        child = subprocess.Popen(
+            [sys.executable, "-c", _CHILD, kind, package_root],
+            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+        )  # fmt: skip
+        try:
+            child.stdin.write(message)
+            child.stdin.close()
+        except OSError:  # the child died at once: this process compiles the kernel
+            child.kill()
+            continue
+        children.append(child)
+    return children
 
 
 def compile_kernels(
@@ -99,7 +178,7 @@ def compile_kernels(
     kernels = f"kernel{'s' if len(missing) > 1 else ''} ({' and '.join(KERNEL_NAMES[kind] for kind in missing)})"
     if say is not None:
         say(COMPILING.format(kernels=kernels, model=config.model.resolve().key))
-    load_kernels(config, missing)
+    compile_side_by_side(config, missing)
     if say is not None:
         say(COMPILED.format(seconds=time.perf_counter() - started))
     return True

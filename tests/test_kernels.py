@@ -1,0 +1,78 @@
+"""pipeline.study.kernels: the kernels a sweep needs are compiled before it, the
+second in a child process beside the first (a failed child costs only its time)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from pipeline.engines.registry import resolve_engine
+from pipeline.study import kernels
+from pipeline.study.config import config_from_dict
+
+needs_numba = pytest.mark.skipif(resolve_engine("auto") != "numba", reason="numba is not installed")
+
+
+def _config(smoke_dict, **solver):
+    return config_from_dict({**smoke_dict, "solver": {"t_end": 200, "engine": "numba", **solver}})
+
+
+def test_a_failed_child_leaves_the_kernel_to_this_process(smoke_dict, monkeypatch):
+    """The child compiling the flow dies at once: the flow is compiled here after the
+    integrator, each once, in that order."""
+    import pipeline.engines.numba_engine as numba_engine
+    import pipeline.engines.numba_flow as numba_flow
+
+    loaded: list[str] = []
+    monkeypatch.setattr(numba_engine, "warm_up", lambda models: loaded.append("kernel"))
+    monkeypatch.setattr(numba_flow, "warm_up", lambda models: loaded.append("flow"))
+    started: list[tuple[str, ...]] = []
+
+    def failing(model, kinds):
+        started.append(kinds)
+        return [subprocess.Popen([sys.executable, "-c", "raise SystemExit(3)"])]
+
+    monkeypatch.setattr(kernels, "_start_children", failing)
+    kernels.compile_side_by_side(_config(smoke_dict), ("kernel", "flow"))
+    assert started == [("flow",)] and loaded == ["kernel", "flow"]
+    loaded.clear()
+    started.clear()
+    kernels.compile_side_by_side(_config(smoke_dict), ("flow",))  # one kernel: no child
+    assert started == [] and loaded == ["flow"]
+
+
+def test_no_children_without_a_second_core_or_a_sendable_model(monkeypatch):
+    from pipeline.models import get_model
+
+    monkeypatch.setattr(kernels.os, "cpu_count", lambda: 1)
+    assert kernels._start_children(get_model("ziegler", "cubic"), ("flow",)) == []
+    monkeypatch.setattr(kernels.os, "cpu_count", lambda: 2)
+    assert kernels._start_children(lambda: None, ("flow",)) == []  # a lambda cannot be pickled
+
+
+@needs_numba
+@pytest.mark.slow
+def test_the_child_compiles_what_this_process_then_loads(smoke_dict, tmp_path, monkeypatch):
+    """In fresh caches, the flow compiled by the child is loaded here from numba's disk
+    cache (a hit, no compilation here), the integrator compiled here."""
+    script = f"""
+import sys
+from pipeline.study import kernels
+from pipeline.study.config import config_from_dict
+from pipeline.engines import numba_engine, numba_flow
+config = config_from_dict({{**{smoke_dict!r}, "solver": {{"t_end": 200, "engine": "numba"}}}})
+kernels.compile_side_by_side(config, ("kernel", "flow"))
+model = config.model.resolve()
+flow = numba_flow.flow_module(model)._flow.stats
+kernel = numba_engine.kernel_module(model)._integrate.stats
+print(sum(flow.cache_hits.values()), sum(flow.cache_misses.values()), sum(kernel.cache_misses.values()))
+"""
+    env = {"PIPELINE_CACHE_DIR": str(tmp_path / "pipeline"), "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, env=os.environ | env, cwd=tmp_path, check=True
+    )
+    flow_hits, flow_misses, kernel_misses = map(int, done.stdout.split())
+    assert (flow_hits, flow_misses, kernel_misses) == (1, 0, 1)
