@@ -3,8 +3,9 @@
 ``bare_kernel_module(model, fastmath)`` prints and loads a numba kernel that does
 nothing but Runge-Kutta steps of the model: the same lane code as the engine's
 kernel (``model.numba_source()``: ``lane_constants`` and ``rate``, printed from the
-Lagrangian), the same stages (``numba_codegen.stage_source``), the same weighted
-update (``numba_codegen.weighted_update_lines``) and the same blocks of lanes, but no
+Lagrangian), the same stages and sizes (``numba_codegen.kernel_header``, the
+printer every kernel of a model shares), the same weighted update
+(``numba_codegen.step_update_lines``) and the same blocks of lanes, but no
 escape test, no dense output, no observers, no compaction and no early exit. No
 physics is written here: the equations are those of the generated lane code, so
 the reference and the engine always integrate the same model.
@@ -32,11 +33,8 @@ from pipeline.engines import numba_engine as _engine  # noqa: F401  (its import 
 from pipeline.engines.tableau import RK4, ButcherTableau
 from pipeline.models import codecache
 
-
-class BareLayout(numba_codegen.Layout):
-    """Rows of the bare kernel's block array: state, constants, DT, stages."""
-
-    SCALARS = ("DT",)
+#: Rows of the bare kernel's block array: state, constants, DT, stages.
+BareLayout = numba_codegen.StepLayout
 
 
 _TEMPLATE = '''"""Bare RK4 reference kernel of model {key} (no observers), by pipeline.bench_reference: do not edit."""
@@ -45,17 +43,7 @@ import math
 import numba
 import numpy as np
 
-N_DOF = {n}
-DIM = {dim}
-BLOCK = {block}
-FIELDS = {fields}
-{row_constants}
-
-# ---- the model's lane code (pipeline.models.codegen.numba_rate) ----
-{model_source}
-# ---- end of the model's lane code ----
-
-{ldl}
+{header}
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={fastmath})
 def _bare(y0, prm, dt, n_steps, y_out):
@@ -86,40 +74,14 @@ def _bare(y0, prm, dt, n_steps, y_out):
 
 def bare_kernel_source(model, fastmath: bool = True, tableau: ButcherTableau = RK4) -> str:
     """The bare kernel module of ``model`` (see the module docstring)."""
-    model_source, n_constants = model.numba_source()
-    n = model.n_dof
-    layout = BareLayout(n, n_constants, tableau)
-    if n >= 3:
-        scratch_shape, scratch_arg = f"{n}, {n + 1}, BLOCK", "scratch[:, :, lane]"
-        ldl = numba_codegen.ldl_source(n)
-    else:
-        scratch_shape, scratch_arg = "1, 1, 1", "scratch[:, :, 0]"
-        ldl = ""
-    single_site = n >= numba_codegen.SINGLE_SITE_MIN
-    stages = numba_codegen.stage_source(layout, tableau, scratch_arg, single_site)
-    update = numba_codegen.weighted_update_lines(layout, tableau, " " * 16)
-    update += [f"                w[{r}, lane] = n{r}" for r in range(layout.dim)]
-    flags = sorted(numba_codegen.FASTMATH) if fastmath else []
-    row_constants = "\n".join(f"{name} = {row}" for name, row in layout.rows.items())
-    if single_site:
-        row_constants += (
-            f"\nSTAGES = {tableau.stages}"
-            f"\nSTAGE_SOURCE = {tuple(0 if b is None else b for b in layout.stage_state)!r}"
-            f"\nSTAGE_ACCELERATION = {tuple(layout.accel)!r}"
-        )
+    header = numba_codegen.kernel_header(model, BareLayout, tableau)
     return _TEMPLATE.format(
         key=model.key,
-        n=n,
-        dim=layout.dim,
-        block=numba_codegen.block_size(n),
-        fields=layout.fields,
-        row_constants=row_constants,
-        model_source=model_source,
-        ldl=ldl,
-        fastmath="{" + ", ".join(repr(f) for f in flags) + "}" if flags else "False",
-        scratch_shape=scratch_shape,
-        stages_code="\n".join(stages),
-        update_code="\n".join(update),
+        header=header.text,
+        fastmath=numba_codegen.fastmath_flags(fastmath),
+        scratch_shape=header.scratch_shape,
+        stages_code=header.stages,
+        update_code="\n".join(numba_codegen.step_update_lines(header.layout, tableau)),
     )
 
 

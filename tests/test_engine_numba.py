@@ -290,7 +290,7 @@ def test_blocks_sliced_across_calls_and_batch_order_do_not_matter(monkeypatch):
 @pytest.mark.slow
 def test_the_single_rate_site_kernel_equals_the_per_stage_one(monkeypatch):
     """Large N compiles the stages as one loop with one rate call; forced on for the
-    two-bar column it gives the per-stage kernel's results (and is another kernel)."""
+    two-bar column it gives the default kernel's results (and is another kernel)."""
     model = ziegler("exact")
     rng = np.random.default_rng(4)
     params, y0 = batch(model, 20, rng, lam_scale=3.0)
@@ -300,6 +300,27 @@ def test_the_single_rate_site_kernel_equals_the_per_stage_one(monkeypatch):
     monkeypatch.setattr(numba_codegen, "SINGLE_SITE_MIN", 1)
     assert kernel_module(model) is not default and "for stage in range(STAGES)" in numba_codegen.kernel_source(model)
     assert_same(numba_engine(model, params, y0, schedule, REQUEST), per_stage, rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_the_fused_stage_loop_equals_the_per_stage_loops(monkeypatch):
+    """Up to FUSED_STAGES_MAX the stages of a lane run in one lane loop (rate compiled
+    once); the per-stage loops give the same observations bit for bit, escapes
+    included. Chains keep the per-stage loops (there the fused loop is not SIMD)."""
+    model = ziegler("cubic")
+    assert "for stage in range(STAGES)" in numba_codegen.kernel_source(model)
+    assert "for stage in range(STAGES)" not in numba_codegen.kernel_source(chain(3))
+    rng = np.random.default_rng(8)
+    n = 150
+    params, y0 = batch(model, n, rng, lam_scale=6.0, amplitude=0.3)
+    schedule = Schedule(dt=rng.uniform(0.02, 0.05, n), n_steps=rng.integers(100, 2000, n))
+    fused = numba_engine(model, params, y0, schedule, REQUEST)
+    assert np.isfinite(fused["escape_time"]).any() and np.isnan(fused["escape_time"]).any()
+    default = kernel_module(model)
+    monkeypatch.setattr(numba_codegen, "FUSED_STAGES_MAX", None)
+    assert kernel_module(model) is not default
+    assert "for stage in range(STAGES)" not in numba_codegen.kernel_source(model)
+    assert_same(numba_engine(model, params, y0, schedule, REQUEST), fused, rtol=0.0)
 
 
 @pytest.mark.slow
@@ -321,6 +342,26 @@ def test_the_deferred_rare_update_equals_the_full_update(monkeypatch):
     # its multiply-adds fused differently from the SIMD loop's.
     assert_same(numba_engine(model, params, y0, schedule, REQUEST), deferred)
     assert_same(deferred, reference(model, params, y0, schedule, REQUEST))
+
+
+@pytest.mark.slow
+def test_tail_maxima_apart_equal_those_in_the_update_loop(monkeypatch):
+    """The tail maxima in a loop of their own from the block's first tail step on
+    (TAIL_APART) give the observations of the kernel taking them in the update loop
+    at every step, bit for bit (the same values: before its tail a lane's maxima are
+    overwritten at the tail's first step), escapes, decays and per-run steps included."""
+    model = ziegler("cubic")
+    rng = np.random.default_rng(11)
+    n = 150
+    params, y0 = batch(model, n, rng, lam_scale=6.0, amplitude=0.3)
+    schedule = Schedule(dt=rng.uniform(0.02, 0.05, n), n_steps=rng.integers(100, 2000, n))
+    request = ObservationRequest(32, 0.2, 0.3, 2.5, decay_ratio=0.5, decay_windows=3)
+    apart = numba_engine(model, params, y0, schedule, request)
+    assert np.isfinite(apart["escape_time"]).any() and np.isfinite(apart["decay_time"]).any()
+    default = kernel_module(model)
+    monkeypatch.setattr(numba_codegen, "TAIL_APART", False)
+    assert kernel_module(model) is not default and "tail_from:" not in numba_codegen.kernel_source(model)
+    assert_same(numba_engine(model, params, y0, schedule, request), apart, rtol=0.0)
 
 
 # ------------------------------------------------------------ generated source

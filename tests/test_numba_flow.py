@@ -158,3 +158,51 @@ def test_the_module_is_the_model_s_own_code_cached_by_digest():
     assert numba_flow.flow_module(model) is numba_flow.flow_module(model)
     assert numba_flow.flow_module(model) is not numba_flow.flow_module(_models()["ziegler-exact"])
     numba_flow.warm_up([model])  # loads it (compiled by the tests above)
+
+
+def test_kernels_cached_looks_for_the_file_before_printing(tmp_path, monkeypatch):
+    """The flow's module file first (as the integrator's check): a cache without it is
+    not cached, and the module is neither printed nor loaded to find that out."""
+    from pipeline.models import codecache
+
+    model = _models()["ziegler-cubic"]
+    numba_flow.warm_up([model])
+    assert numba_flow.kernels_cached([model])
+
+    def printing(*_args, **_kwargs):
+        raise AssertionError("printed the flow module")
+
+    monkeypatch.setattr(numba_flow, "flow_source", printing)
+    monkeypatch.setattr(codecache, "cache_root", lambda: tmp_path)
+    assert not numba_flow.kernels_cached([model])
+
+
+def test_the_flow_shares_the_engine_s_kernel_header():
+    """Sizes, stage tables, rows, lane code and stage loops come from the one printer
+    (numba_codegen.kernel_header) the engine's kernel and the bench's bare one use."""
+    from pipeline.bench_reference import bare_kernel_source
+    from pipeline.engines import numba_codegen
+
+    model = _models()["ziegler-cubic"]
+    header = numba_codegen.kernel_header(model, numba_codegen.StepLayout)
+    for source in (numba_flow.flow_source(model), bare_kernel_source(model)):
+        assert header.text in source and header.stages in source
+    own = numba_codegen.kernel_header(model, numba_codegen.Layout)
+    assert own.text in numba_codegen.kernel_source(model) and own.stages in numba_codegen.kernel_source(model)
+
+
+@pytest.mark.slow  # compiles a second flow kernel
+def test_the_fused_stage_loop_equals_the_per_stage_loops(monkeypatch):
+    """The two-bar flow's stages in one lane loop (numba_codegen.FUSED_STAGES_MAX) and in
+    one loop per stage: the same end states and paths, bit for bit."""
+    from pipeline.engines import numba_codegen
+
+    model = _models()["ziegler-exact"]
+    params, y0, h = _batch(model, 70)
+    assert "for stage in range(STAGES)" in numba_flow.flow_source(model)
+    fused = _compiled(model, params, y0, h, 200, 50)
+    monkeypatch.setattr(numba_codegen, "FUSED_STAGES_MAX", None)
+    assert "for stage in range(STAGES)" not in numba_flow.flow_source(model)
+    per_stage = _compiled(model, params, y0, h, 200, 50)
+    for a, b in zip(fused, per_stage, strict=True):
+        np.testing.assert_array_equal(a, b)

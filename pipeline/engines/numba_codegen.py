@@ -1,8 +1,12 @@
 """Source of the compiled engine's kernel, generated per model and tableau.
 
-``kernel_source(model)`` prints one Python module that numba compiles: the model's
-own lane code (``model.numba_source()``: ``lane_constants`` and ``rate``, printed by
-``pipeline.models.codegen`` from the Lagrangian; cached by the model), for N >= 3 an ``ldl_solve``
+``kernel_source(model)`` prints one Python module that numba compiles. Its first
+part, ``kernel_header`` (sizes, stage tables, rows, the model's lane code, the LDL^T
+solve, and the stage loops that use them), is shared with the shooting's flow
+(``numba_flow``) and the bench's bare reference (``pipeline.bench_reference``). The
+module holds the model's own lane code (``model.numba_source()``: ``lane_constants``
+and ``rate``, printed by ``pipeline.models.codegen`` from the Lagrangian; cached by
+the model), for N >= 3 an ``ldl_solve``
 (symmetric LDL^T of the mass matrix, per lane, in place) and the block kernel
 ``_integrate`` with the model's sizes as compile-time constants (N_DOF, DIM = 2N,
 the number of per-run constants, the row of every field of the block work array).
@@ -17,15 +21,19 @@ The kernel (see ``numba_engine`` for the design): trajectories in blocks of
 ``BLOCK`` lanes, each block's state, constants, stage slopes and observer
 accumulators in one (FIELDS, BLOCK) array; one loop over the lanes per stage and
 one for the update, escape test and observers, with selects instead of branches
-so that LLVM vectorises them across lanes. For large N (``SINGLE_SITE_MIN``) the
-stages share one lane loop calling rate once, which cuts the compile time about
-fourfold (rate is inlined once instead of once per stage).
+so that LLVM vectorises them across lanes. For N = 2 (``FUSED_STAGES_MAX``) the
+stages run in one lane loop with the stage loop inside it (rate typed and lowered
+once, then unrolled by LLVM: about 15-20 % less compile time, as fast); for large N
+(``SINGLE_SITE_MIN``) the stages share one lane loop calling rate once, which cuts
+the compile time about fourfold (rate is inlined once instead of once per stage).
 
 What the update loop does per lane and step (the common case, ``DEFER_RARE``): the
 new state, one compare for "still running" (an escaped lane's STOP is lowered to
 its escape step), the escape test on the new state only, the turn and upward
-crossing tests, a RARE flag, the masked state stores and three running maxima
-(window, tail of each coordinate) of the new state only. Everything else happens
+crossing tests, a RARE flag, the masked state stores and the window's running
+maximum of the new state only; the tail maxima of each coordinate in a loop of their
+own, only in the steps where some lane of the block may be in its tail
+(``TAIL_APART``). Everything else happens
 off that loop, when it is due: window and tail starts (``_enter_windows``, called
 at the next such step of any lane: a window starts holding the state it starts
 from, the tail maxima are set to it), the count of lanes still stepping
@@ -37,6 +45,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+from dataclasses import dataclass
 from pathlib import Path
 
 import numba
@@ -61,6 +70,15 @@ LDL_UNROLL_MAX = 24
 #: per-stage loops gain nothing (N = 10: 1.0 vs 1.1 M trajectory-steps/s) and
 #: compile about twice as long.
 SINGLE_SITE_MIN = 9
+#: Up to this N the stages of a step run in one lane loop, the stage loop inside it
+#: (``stage_source(fused=True)``): numba types and lowers rate once instead of once
+#: per stage, and LLVM, unrolling the four stages, gets the per-stage loops' constant
+#: rows back. Measured on the two-bar kernel: the same observations bit for bit,
+#: compile time 5.2-5.3 -> 4.1-4.2 s CPU, throughput 1.05-1.06x the per-stage loops
+#: (paired rounds in one process). Not for chains: at N = 3 and 5 the fused lane loop
+#: (with the LDL^T solve) is not vectorised, 0.20x and 0.30x the per-stage loops
+#: (compile 9.3 -> 6.1 s, 16.7 -> 9.0 s). None: per-stage loops for every N.
+FUSED_STAGES_MAX: int | None = 2
 #: The update of a lane in a step where some velocity reverses, q1 crosses zero
 #: upwards or the lane escapes (about 1 step in 250 per lane on the workload) is
 #: deferred to a scalar, not inlined function (``_rare_update``); the SIMD loop of
@@ -68,6 +86,12 @@ SINGLE_SITE_MIN = 9
 #: crossing and escape-time bookkeeping (measured in the README, Performance).
 #: Off: every lane takes the full update.
 DEFER_RARE = True
+#: With ``DEFER_RARE``, the tail maxima are taken in a lane loop of their own, run only
+#: in the steps from the first tail start among the block's runs on (the last
+#: tail_fraction of a run): before its tail a lane's maxima are overwritten at the
+#: tail's first step anyway, so the common update loop carries no tail maxima
+#: (two loads, maxima and stores per lane-step for N = 2). Off: every step takes them.
+TAIL_APART = True
 #: Lanes once fewer than this fraction of the active ones would still step, the
 #: finished ones are moved behind the rest (compaction), unless only a few are left.
 REPACK_FRACTION = 0.5
@@ -112,7 +136,10 @@ def generator_digest(tableau: ButcherTableau = RK4) -> str:
     """Digest of what a kernel is made from besides the model: this generator and its
     settings (as they are now, so that a patched setting makes another kernel), the
     window arithmetic it calls, the tableau and numba's version."""
-    settings = (sorted(FASTMATH), LDL_UNROLL_MAX, SINGLE_SITE_MIN, REPACK_FRACTION, REPACK_MIN_LANES, DEFER_RARE)
+    settings = (
+        sorted(FASTMATH), LDL_UNROLL_MAX, SINGLE_SITE_MIN, FUSED_STAGES_MAX, REPACK_FRACTION, REPACK_MIN_LANES,
+        DEFER_RARE, TAIL_APART,
+    )  # fmt: skip
     blocks = [block_size(n) for n in range(1, 65)]
     parts = [_sources_digest(), repr(tableau), numba.__version__, repr((settings, blocks))]
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:16]
@@ -163,6 +190,13 @@ class Layout:
 
     def slope_v(self, j: int, r: int) -> str:
         return f"{self.accel[j] + r}"
+
+
+class StepLayout(Layout):
+    """Rows of a kernel that only steps (the shooting's flow, the bench's bare
+    reference): state, constants, DT, stages."""
+
+    SCALARS = ("DT",)
 
 
 def _maximum_chain(terms: list[str]) -> str:
@@ -242,14 +276,31 @@ def _stage_state_lines(layout: Layout, tableau: ButcherTableau, i: int, indent: 
     return out
 
 
-def stage_source(layout: Layout, tableau: ButcherTableau, scratch: str, single_site: bool) -> list[str]:
+def stage_source(
+    layout: Layout, tableau: ButcherTableau, scratch: str, single_site: bool, fused: bool = False
+) -> list[str]:
     """The stages of one step. Either one lane loop per stage (its state, then rate
-    into its acceleration rows: rate inlined once per stage, every offset a constant),
-    or, with ``single_site``, a loop over the stages whose lane loop calls rate once
-    with the stage's rows looked up (a quarter of the code to compile, for the large
-    N where the solve's loops keep the lane loop scalar anyway)."""
+    into its acceleration rows: rate inlined once per stage, every offset a constant);
+    or, with ``fused``, one lane loop over the stages of the lane (its rows looked up
+    from the stage tables by the stage number: rate inlined once; LLVM unrolls the
+    short stage loop, so the offsets are constants again and the lane loop is SIMD;
+    ``FUSED_STAGES``); or, with ``single_site``, a loop over the stages whose lane
+    loop calls rate once with the stage's rows looked up (a quarter of the code to
+    compile, for the large N where the solve's loops keep the lane loop scalar anyway)."""
     kon = layout.rows["KON"]
     sources = [0 if base is None else base for base in layout.stage_state]
+    if fused and not single_site:
+        out = ["            for lane in range(active):", "                for stage in range(STAGES):"]
+        first = True
+        for i in range(tableau.stages):
+            body = _stage_state_lines(layout, tableau, i, " " * 24)
+            if body:
+                out.append(f"                    {'if' if first else 'elif'} stage == {i}:")
+                out += body
+                first = False
+        rows = f"STAGE_SOURCE[stage], STAGE_ACCELERATION[stage], {kon}"
+        out.append(f"                    rate(w, lane, {rows}, {scratch})")
+        return out
     if not single_site:
         out = []
         for i in range(tableau.stages):
@@ -309,6 +360,7 @@ def _update_lines(layout: Layout, tableau: ButcherTableau) -> list[str]:
         "            rare = 0  # lanes whose update is deferred to _rare_update",
         "            for lane in range(active):",
         *_common_update_body(layout, tableau, " " * 16),
+        *(_tail_lines(layout) if TAIL_APART else []),
         "            if rare:",
         "                for lane in range(active):",
         f"                    if w[{rows['RARE']}, lane] != 0.0:",
@@ -366,12 +418,32 @@ def _common_update_body(layout: Layout, tableau: ButcherTableau, indent: str) ->
         f"current = w[{r_['CURRENT']}, lane]",
         f"w[{r_['CURRENT']}, lane] = peak if peak > current else current",
     ]
+    if not TAIL_APART:
+        for r in range(n):
+            amp = r_["AMP"] + r
+            out.append(f"x{r} = an{r} if advance else 0.0")
+            out.append(f"m{r} = w[{amp}, lane]")
+            out.append(f"w[{amp}, lane] = x{r} if x{r} > m{r} else m{r}")
+    return [line if line.startswith(indent) else indent + line for line in out]
+
+
+def _tail_lines(layout: Layout) -> list[str]:
+    """The tail maxima of the lanes the common update advanced (``TAIL_APART``), in
+    the steps from ``tail_from`` on: a lane advanced if it runs (its STOP, which the
+    common update does not change) and was not marked RARE; its state rows hold the
+    new state then. The values are those the common update would have taken."""
+    n, r_ = layout.n, layout.rows
+    out = [
+        "            if t_step >= tail_from:  # some lane may be in its tail",
+        "                for lane in range(active):",
+        f"                    advance = (t_step <= w[{r_['STOP']}, lane]) & (w[{r_['RARE']}, lane] == 0.0)",
+    ]
     for r in range(n):
         amp = r_["AMP"] + r
-        out.append(f"x{r} = an{r} if advance else 0.0")
-        out.append(f"m{r} = w[{amp}, lane]")
-        out.append(f"w[{amp}, lane] = x{r} if x{r} > m{r} else m{r}")
-    return [line if line.startswith(indent) else indent + line for line in out]
+        out.append(f"                    x{r} = abs(w[{r}, lane]) if advance else 0.0")
+        out.append(f"                    m{r} = w[{amp}, lane]")
+        out.append(f"                    w[{amp}, lane] = x{r} if x{r} > m{r} else m{r}")
+    return out
 
 
 def rare_update_source(layout: Layout, tableau: ButcherTableau) -> str:
@@ -447,6 +519,86 @@ def _full_update_body(layout: Layout, tableau: ButcherTableau, indent: str) -> l
     return [indent + line[16:] for line in out]
 
 
+_HEADER = """N_DOF = {n}
+DIM = {dim}
+N_CONSTANTS = {n_constants}
+N_PARAMETERS = {n_parameters}
+BLOCK = {block}
+FIELDS = {fields}
+STAGES = {stages}
+STAGE_SOURCE = {stage_source!r}
+STAGE_ACCELERATION = {stage_acceleration!r}
+{row_constants}
+
+# ---- the model's lane code (pipeline.models.codegen.numba_rate) ----
+{model_source}
+# ---- end of the model's lane code ----
+
+{ldl}"""
+
+
+@dataclass(frozen=True)
+class KernelHeader:
+    """What every generated kernel of a model shares (the engine's integrator, the
+    shooting's flow, the bench's bare reference): ``text`` is the module's constants
+    (sizes, the stage tables, the row of every field of ``layout``), the model's lane
+    code (``model.numba_source()``) and for N >= 3 the LDL^T solve; ``stages`` the
+    stage loops of one step (``stage_source``, the names they use are in ``text``),
+    ``scratch_shape`` the shape of the solve's per-block scratch array (a kernel
+    allocates ``scratch = np.empty((scratch_shape))``)."""
+
+    layout: Layout
+    text: str
+    stages: str
+    scratch_shape: str
+
+
+def kernel_header(model, layout_class: type[Layout] = Layout, tableau: ButcherTableau = RK4) -> KernelHeader:
+    """The shared part of the kernels of ``model`` with rows ``layout_class`` (see
+    ``KernelHeader``): one printer, so that a change of the stage generator's names
+    is followed in one place."""
+    model_source, n_constants = model.numba_source()
+    n = model.n_dof
+    layout = layout_class(n, n_constants, tableau)
+    if n >= 3:
+        scratch_shape, scratch_arg = f"{n}, {n + 1}, BLOCK", "scratch[:, :, lane]"
+        ldl = ldl_source(n)
+    else:
+        scratch_shape, scratch_arg = "1, 1, 1", "scratch[:, :, 0]"
+        ldl = ""
+    text = _HEADER.format(
+        n=n,
+        dim=layout.dim,
+        n_constants=n_constants,
+        n_parameters=len(model.parameter_names),
+        block=block_size(n),
+        fields=layout.fields,
+        stages=tableau.stages,
+        stage_source=tuple(0 if b is None else b for b in layout.stage_state),
+        stage_acceleration=tuple(layout.accel),
+        row_constants="\n".join(f"{name} = {row}" for name, row in layout.rows.items()),
+        model_source=model_source,
+        ldl=ldl,
+    )
+    fused = FUSED_STAGES_MAX is not None and n <= FUSED_STAGES_MAX
+    stages = stage_source(layout, tableau, scratch_arg, n >= SINGLE_SITE_MIN, fused)
+    return KernelHeader(layout, text, "\n".join(stages), scratch_shape)
+
+
+def step_update_lines(layout: Layout, tableau: ButcherTableau) -> list[str]:
+    """The body (for one lane, 16 spaces in) of a plain update: the new state from
+    the weights (``weighted_update_lines``) stored over the old one, nothing tested."""
+    update = weighted_update_lines(layout, tableau, " " * 16)
+    return update + [f"                w[{r}, lane] = n{r}" for r in range(layout.dim)]
+
+
+def fastmath_flags(enabled: bool = True) -> str:
+    """The njit ``fastmath`` argument as printed: the engine's flags (``FASTMATH``),
+    or False (numba's strict IEEE arithmetic)."""
+    flags = sorted(FASTMATH) if enabled else []
+    return "{" + ", ".join(repr(flag) for flag in flags) + "}" if flags else "False"
+
+
 _TEMPLATE = '''"""Compiled engine kernel of model {key}, generated by pipeline.engines.numba_codegen: do not edit."""
 import math
 
@@ -456,15 +608,7 @@ import numpy as np
 from pipeline.engines import dense as _dense
 from pipeline.engines import windows as _windows
 
-N_DOF = {n}
-DIM = {dim}
-N_CONSTANTS = {n_constants}
-N_PARAMETERS = {n_parameters}
-BLOCK = {block}
-FIELDS = {fields}
-STAGES = {stages}
-{stage_tables}
-{row_constants}
+{header}
 REPACK_FRACTION = {repack_fraction!r}
 REPACK_MIN_LANES = {repack_min}
 MODEL_KEY = {key!r}
@@ -486,11 +630,6 @@ def _maximum(a, b):
     return a if (a >= b or a != a) else b
 
 
-# ---- the model's lane code (pipeline.models.codegen.numba_rate) ----
-{model_source}
-# ---- end of the model's lane code ----
-
-{ldl}
 {rare_update}
 
 @numba.njit(inline="always")
@@ -606,6 +745,7 @@ def _integrate(
         start = block * BLOCK
         width = min(BLOCK, n - start)
         block_last = 0
+        tail_from = np.inf  # the first step of a tail among the block's runs
         for lane in range(BLOCK):
             g = start + lane if lane < width else start
             steps = n_steps[g]
@@ -642,6 +782,7 @@ def _integrate(
             w[DECAY, lane] = np.nan
             if lane < width:
                 block_last = max(block_last, steps)
+                tail_from = min(tail_from, float(tail_first[g]))
         active = width  # lanes 0 .. active-1 are stepped; the others are done
         next_event = _next_event(w, active, 0.0)  # the next step at which some lane enters a window or its tail
         # Lanes that will still step, and the lowest STOP among them: counted again
@@ -656,7 +797,7 @@ def _integrate(
                 next_event = _enter_windows(w, active, step, start, position, envelope_out, n_windows, decay_ratio)
                 if decay_ratio > 0.0:
                     next_stop = min(next_stop, t_step)  # a lane may have decayed: count again
-            # One step as one SIMD loop over the lanes per stage, then the update with
+            # One step as SIMD loops over the lanes for the stages, then the update with
             # escape test and observers (generated from the tableau).
 {stages_code}
 {update_code}
@@ -711,42 +852,17 @@ def _integrate(
 
 def kernel_source(model, tableau: ButcherTableau = RK4) -> str:
     """The kernel module of ``model`` (see the module docstring)."""
-    model_source, n_constants = model.numba_source()
-    n = model.n_dof
-    layout = Layout(n, n_constants, tableau)
-    row_constants = "\n".join(f"{name} = {row}" for name, row in layout.rows.items())
-    if n >= 3:
-        scratch_shape, scratch_arg = f"{n}, {n + 1}, BLOCK", "scratch[:, :, lane]"
-        ldl = ldl_source(n)
-    else:
-        scratch_shape, scratch_arg = "1, 1, 1", "scratch[:, :, 0]"
-        ldl = ""
-    single_site = n >= SINGLE_SITE_MIN
-    stages_code = stage_source(layout, tableau, scratch_arg, single_site)
-    stage_tables = (
-        f"STAGE_SOURCE = {tuple(0 if b is None else b for b in layout.stage_state)!r}\n"
-        f"STAGE_ACCELERATION = {tuple(layout.accel)!r}"
-    )
-    fastmath = "{" + ", ".join(repr(flag) for flag in sorted(FASTMATH)) + "}" if FASTMATH else "False"
+    header = kernel_header(model, Layout, tableau)
+    layout = header.layout
     return _TEMPLATE.format(
         key=model.key,
         mass_pivot_floor=MASS_PIVOT_FLOOR,
-        n=n,
-        dim=layout.dim,
-        n_constants=n_constants,
-        n_parameters=len(model.parameter_names),
-        block=block_size(n),
-        fields=layout.fields,
-        stages=tableau.stages,
-        stage_tables=stage_tables,
-        row_constants=row_constants,
+        header=header.text,
         repack_fraction=REPACK_FRACTION,
         repack_min=REPACK_MIN_LANES,
-        model_source=model_source,
-        ldl=ldl,
-        fastmath=fastmath,
-        scratch_shape=scratch_shape,
-        stages_code="\n".join(stages_code),
+        fastmath=fastmath_flags(bool(FASTMATH)),
+        scratch_shape=header.scratch_shape,
+        stages_code=header.stages,
         update_code="\n".join(_update_lines(layout, tableau)),
         rare_update=rare_update_source(layout, tableau) if DEFER_RARE else "",
     )

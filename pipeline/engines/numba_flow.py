@@ -10,9 +10,10 @@ algorithms are unchanged, they only get the path from compiled code).
 
 No physics is written here, as in ``pipeline.bench_reference``: the kernel is the
 model's own lane code (``model.numba_source()``: ``lane_constants`` and ``rate``,
-printed from the Lagrangian), the engine's stages (``numba_codegen.stage_source``)
-and weighted update (``numba_codegen.weighted_update_lines``), for N >= 3 the
-engine's LDL^T solve, in blocks of ``numba_codegen.block_size`` lanes, compiled with
+printed from the Lagrangian), the engine's stages and, for N >= 3, LDL^T solve with
+the sizes and row constants they use (one printer for every kernel of a model:
+``numba_codegen.kernel_header``), the engine's plain weighted update
+(``numba_codegen.step_update_lines``), in blocks of ``numba_codegen.block_size`` lanes, compiled with
 the engine's fastmath flags (fused multiply-adds: the numpy flow to rounding, not to
 the last bit; the models issue's rule is 1e-9 relative, measured ~1e-15 over 300
 steps). No escape test and no freezing: a run that blows up ends non-finite, as in
@@ -27,10 +28,9 @@ The module is cached by a digest of the model's code, the engine's generator and
 this file (``pipeline.models.codecache``), numba's ``cache=True`` keeps the machine
 code beside it (``warm_up`` compiles or loads it ahead). The kernel runs a few blocks
 per call (about ``numba_engine.SLICE_SECONDS`` each), so that Python sees Ctrl-C
-between calls. The stage code is the engine generator's: a change of its interface
-(names the printed stages expect the kernel to define, such as the stage tables) must
-be followed here, as in ``pipeline.bench_reference`` (tests/test_numba_flow.py fails
-when it is not).
+between calls. The stage code and the names it expects the kernel to define (such
+as the stage tables) come from ``numba_codegen.kernel_header``, shared with the
+engine's kernel and ``pipeline.bench_reference``, so a change there is followed here.
 """
 
 from __future__ import annotations
@@ -47,11 +47,8 @@ from pipeline.engines import numba_engine as _engine  # its import sets numba's 
 from pipeline.engines.tableau import RK4, ButcherTableau
 from pipeline.models import Model, Parameters, codecache
 
-
-class FlowLayout(numba_codegen.Layout):
-    """Rows of the flow kernel's block array: state, constants, DT, stages."""
-
-    SCALARS = ("DT",)
+#: Rows of the flow kernel's block array: state, constants, DT, stages.
+FlowLayout = numba_codegen.StepLayout
 
 
 _TEMPLATE = '''"""RK4 flow kernel of model {key} for the shooting, by pipeline.engines.numba_flow: do not edit."""
@@ -60,17 +57,7 @@ import math
 import numba
 import numpy as np
 
-N_DOF = {n}
-DIM = {dim}
-BLOCK = {block}
-FIELDS = {fields}
-{row_constants}
-
-# ---- the model's lane code (pipeline.models.codegen.numba_rate) ----
-{model_source}
-# ---- end of the model's lane code ----
-
-{ldl}
+{header}
 
 @numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={fastmath})
 def _flow(y0, prm, dt, n_steps, record, record_lanes, block_from, block_to, y_out, path_out):
@@ -114,40 +101,14 @@ def _flow(y0, prm, dt, n_steps, record, record_lanes, block_from, block_to, y_ou
 
 def flow_source(model: Model, tableau: ButcherTableau = RK4) -> str:
     """The flow kernel module of ``model`` (see the module docstring)."""
-    model_source, n_constants = model.numba_source()
-    n = model.n_dof
-    layout = FlowLayout(n, n_constants, tableau)
-    if n >= 3:
-        scratch_shape, scratch_arg = f"{n}, {n + 1}, BLOCK", "scratch[:, :, lane]"
-        ldl = numba_codegen.ldl_source(n)
-    else:
-        scratch_shape, scratch_arg = "1, 1, 1", "scratch[:, :, 0]"
-        ldl = ""
-    single_site = n >= numba_codegen.SINGLE_SITE_MIN
-    stages = numba_codegen.stage_source(layout, tableau, scratch_arg, single_site)
-    update = numba_codegen.weighted_update_lines(layout, tableau, " " * 16)
-    update += [f"                w[{r}, lane] = n{r}" for r in range(layout.dim)]
-    flags = sorted(numba_codegen.FASTMATH)
-    row_constants = "\n".join(f"{name} = {row}" for name, row in layout.rows.items())
-    # The stage tables, as the engine's kernel always has them (the single-site stages read them).
-    row_constants += (
-        f"\nSTAGES = {tableau.stages}"
-        f"\nSTAGE_SOURCE = {tuple(0 if b is None else b for b in layout.stage_state)!r}"
-        f"\nSTAGE_ACCELERATION = {tuple(layout.accel)!r}"
-    )
+    header = numba_codegen.kernel_header(model, FlowLayout, tableau)
     return _TEMPLATE.format(
         key=model.key,
-        n=n,
-        dim=layout.dim,
-        block=numba_codegen.block_size(n),
-        fields=layout.fields,
-        row_constants=row_constants,
-        model_source=model_source,
-        ldl=ldl,
-        fastmath="{" + ", ".join(repr(f) for f in flags) + "}" if flags else "False",
-        scratch_shape=scratch_shape,
-        stages_code="\n".join(stages),
-        update_code="\n".join(update),
+        header=header.text,
+        fastmath=numba_codegen.fastmath_flags(),
+        scratch_shape=header.scratch_shape,
+        stages_code=header.stages,
+        update_code="\n".join(numba_codegen.step_update_lines(header.layout, tableau)),
     )
 
 
@@ -157,11 +118,17 @@ def _own_digest() -> str:
     return codecache.digest([Path(__file__).read_bytes()])
 
 
+def _stem(model: Model, tableau: ButcherTableau = RK4) -> str:
+    """The cache name of the flow module of ``model``: its key and a digest of the
+    model's code, the engine's generator, the tableau and this file."""
+    tag = codecache.digest([model.key, model.code_digest, numba_codegen.generator_digest(tableau), _own_digest()])
+    return f"{model.key}-flow-{tag}"
+
+
 def flow_module(model: Model, tableau: ButcherTableau = RK4) -> ModuleType:
     """The loaded flow kernel module of ``model`` (written to the cache when absent;
     numba compiles ``_flow`` at its first call, or loads it from its own cache)."""
-    tag = codecache.digest([model.key, model.code_digest, numba_codegen.generator_digest(tableau), _own_digest()])
-    return codecache.generated_module(f"{model.key}-flow-{tag}", lambda: flow_source(model, tableau))
+    return codecache.generated_module(_stem(model, tableau), lambda: flow_source(model, tableau))
 
 
 def parameter_rows(model: Model, params: Parameters) -> np.ndarray:
@@ -213,6 +180,9 @@ def kernels_cached(models) -> bool:
     False whenever unsure)."""
     try:
         for model in models:
+            # The file first: without it nothing is compiled, and printing it costs.
+            if not (codecache.cache_root() / f"{_stem(model)}.py").exists():
+                return False
             if not bool(flow_module(model)._flow._cache._cache_file._load_index()):
                 return False
         return True
