@@ -269,7 +269,7 @@ def _solve_ops(n: int) -> int:
         for j in range(n + 1):
             scratch[i, j] = CountingFloat(spd[i, j] if j < n else rng.uniform(-1, 1))
     CountingFloat.ops = 0
-    namespace["ldl_solve"](scratch, n)
+    namespace["ldl_solve"](scratch, n, (0.0,) * n)
     return CountingFloat.ops
 
 
@@ -314,17 +314,17 @@ def rate_breakdown(model) -> dict[str, int]:
 def structured_solve_ops(n: int) -> int:
     """Operations of one O(N) chain solve (``pipeline.models.runtime.solve_cosine``:
     from cos q_i, sin q_i and F, without forming M), executed on CountingFloat values
-    at a random state with the lumped column's M0; to compare with the dense
-    ``mass`` + ``solve`` parts of ``rate_breakdown`` (N >= 2)."""
-    from pipeline.models.runtime import rest_inverse, solve_cosine
+    at a random state with the lumped column's alpha = M0^-1 (per-run constants, not
+    counted); to compare with the dense ``mass`` + ``solve`` parts of
+    ``rate_breakdown`` (N >= 2)."""
+    from pipeline.models.runtime import solve_cosine
 
     rng = np.random.default_rng(n)
-    index = np.arange(1, n + 1)
-    masses = np.where(index < n, 2.0, 1.0)
-    m0 = np.cumsum(masses[::-1])[::-1][np.maximum.outer(index, index) - 1]  # sum of the masses beyond max(i, j)
-    alpha = rest_inverse([m0[i, j] for i in range(n) for j in range(i, n)], n)
+    reciprocal = 1.0 / np.where(np.arange(1, n + 1) < n, 2.0, 1.0)  # 1 / m_i
+    # alpha = D^T diag(1/m) D (no tip inertia): alpha_ii = 1/m_i + 1/m_i-1, alpha_i,i+1 = -1/m_i.
+    diagonal, upper = reciprocal + np.concatenate([[0.0], reciprocal[:-1]]), -reciprocal[:-1]
     q = rng.uniform(-0.5, 0.5, n)
-    values = [list(map(CountingFloat, v)) for v in (alpha[:n], alpha[n:], np.cos(q), np.sin(q), rng.uniform(-1, 1, n))]
+    values = [list(map(CountingFloat, v)) for v in (diagonal, upper, np.cos(q), np.sin(q), rng.uniform(-1, 1, n))]
     CountingFloat.ops = 0
     solve_cosine(*values)
     return CountingFloat.ops

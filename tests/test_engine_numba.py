@@ -390,7 +390,9 @@ def test_ldl_solve_solves_symmetric_systems():
 
     for n in (3, 5, numba_codegen.LDL_UNROLL_MAX + 2):
         namespace = {"numba": numba, "math": math, "np": np}
-        exec(numba_codegen.ldl_source(n) + "\n@numba.njit\ndef run(s, n):\n    ldl_solve(s, n)\n", namespace)
+        source = numba_codegen.ldl_source(n) + "\n@numba.njit\ndef run(s, n, floor):\n    ldl_solve(s, n, floor)\n"
+        exec(source, namespace)
+        no_floor = (0.0,) * n
         rng = np.random.default_rng(n)
         a = rng.normal(size=(n, n))
         m = a @ a.T + n * np.eye(n)
@@ -398,14 +400,21 @@ def test_ldl_solve_solves_symmetric_systems():
         scratch = np.zeros((n, n + 1))
         scratch[:, :n] = np.triu(m)
         scratch[:, n] = f
-        namespace["run"](scratch, n)
+        namespace["run"](scratch, n, no_floor)
         np.testing.assert_allclose(scratch[:, n], np.linalg.solve(m, f), rtol=1e-12)
         # An indefinite M (outside a model's validity) gives NaN, never a number.
         indefinite = m - (np.linalg.eigvalsh(m)[0] + 1.0) * np.eye(n)
         scratch[:, :n] = np.triu(indefinite)
         scratch[:, n] = f
-        namespace["run"](scratch, n)
+        namespace["run"](scratch, n, no_floor)
         assert np.isnan(scratch[:, n]).any()
+        # A positive pivot at or below its floor (the model's per-run floors) too.
+        last_pivot = np.linalg.det(m) / np.linalg.det(m[:-1, :-1])
+        for floor, solved in ((0.999 * last_pivot, True), (1.001 * last_pivot, False)):
+            scratch[:, :n] = np.triu(m)
+            scratch[:, n] = f
+            namespace["run"](scratch, n, (0.0,) * (n - 1) + (floor,))
+            assert np.isfinite(scratch[:, n]).all() == solved, (n, floor)
 
 
 # ------------------------------------------------------------ cache and API

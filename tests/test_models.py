@@ -460,11 +460,12 @@ def _numpy_accelerations(model, params, y, structured_from: int | None) -> np.nd
 @pytest.mark.parametrize("n_links", [5, 6])
 def test_the_linear_time_solve_is_the_dense_solve(n_links):
     """M_ij = M0_ij cos(q_i - q_j) with M0^-1 tridiagonal (the exact chain, with a tip
-    mass and inertia, at large angles): runtime.solve_cosine solves M a = F as the
-    dense solve of the derived M does, to 1e-12 relative (both are ~1e-14 off a
-    40-digit solve at these states)."""
+    mass and inertia, at large angles): runtime.solve_cosine with the kernel's
+    closed-form alpha (its last per-run constants) solves M a = F as the dense solve
+    of the derived M does, to 1e-12 relative (both are ~1e-14 off a 40-digit solve
+    at these states)."""
     from pipeline.models import codegen
-    from pipeline.models.runtime import rest_inverse, solve_cosine
+    from pipeline.models.runtime import solve_cosine
 
     model = get_model("chain", "exact", n_links)
     eq = model.equations
@@ -473,8 +474,9 @@ def test_the_linear_time_solve_is_the_dense_solve(n_links):
     params = model.batch(n=size, kappa=RNG.uniform(0.5, 2, size), tip_mass=RNG.uniform(0, 2, size),
                          tip_inertia=RNG.uniform(0, 0.3, size))  # fmt: skip
     q, f = RNG.uniform(-2, 2, (n_links, size)), RNG.uniform(-10, 10, (n_links, size))
-    rest = model.linear_matrices(params)[0]
-    alpha = rest_inverse([rest[:, i, j] for i in range(n_links) for j in range(i, n_links)], n_links)
+    alpha_names = [f"ad{i}" for i in range(n_links)] + [f"au{i}" for i in range(n_links - 1)]
+    assert model.kernel.CONSTANTS[-(2 * n_links - 1) :] == tuple(alpha_names)
+    alpha = [np.broadcast_to(v, (size,)) for v in model.constants(params)[-(2 * n_links - 1) :]]
     got = np.array(solve_cosine(alpha[:n_links], alpha[n_links:], list(np.cos(q)), list(np.sin(q)), list(f)))
     mass = sympy.lambdify([*eq.lagrangian.coordinates, *eq.lagrangian.parameters.values()], eq.mass, "numpy")
     values = [np.broadcast_to(v, (size,)) for v in params.arrays(model.parameter_names)]
@@ -484,19 +486,17 @@ def test_the_linear_time_solve_is_the_dense_solve(n_links):
 
 
 @pytest.mark.slow  # prints a 7-link kernel twice: 2.8 s
-def test_the_exact_chain_kernel_solves_in_linear_time(monkeypatch):
-    """With the structured solve switched on (STRUCTURED_SOLVE_CROSSOVER; off by
-    default) the printed kernels never form M (no LDL^T), and give the dense kernel's
-    accelerations: to 1e-11 of the largest (4e-13 seen), the forcing being summed in
-    another order (rounding of terms ~100 x |F| at these states, amplified by
-    cond(M) ~ 1e3) at |q|, |v| <= 1.5, light tips (tip_mass <= 2)."""
+def test_the_exact_chain_kernel_solves_in_linear_time():
+    """The shipped kernels of the exact chain from STRUCTURED_SOLVE_CROSSOVER links on
+    never form M (no LDL^T), and give the dense kernel's accelerations: to 1e-11 of
+    the largest (4e-13 seen), the forcing being summed in another order (rounding of
+    terms ~100 x |F| at these states, amplified by cond(M) ~ 1e3) at |q|, |v| <= 1.5,
+    light tips (tip_mass <= 2; heavy tips: tests/test_structured_solve.py)."""
     from pipeline.models import codegen
 
     model = get_model("chain", "exact", 7)
-    assert "ldl_solve(" in model.numba_source()[0]  # the shipped default: dense
-    monkeypatch.setattr(codegen, "STRUCTURED_SOLVE_MIN", codegen.STRUCTURED_SOLVE_CROSSOVER)
-    lane, _, _ = codegen.numba_rate(model.equations)  # printed here, not through the shared cache
-    assert "ldl_solve(" not in lane and "scratch[" not in lane
+    lane = model.numba_source()[0]
+    assert "ldl_solve(" not in lane and "scratch[" not in lane and "solve_cosine" not in lane
     params = model.batch(n=40, lam=RNG.uniform(0, 3, 40), mu=RNG.uniform(0, 1, 40), gamma=RNG.uniform(-1, 1, 40),
                          eta=0.2, kappa=RNG.uniform(0.5, 2, 40), tip_mass=RNG.uniform(0, 2, 40),
                          tip_inertia=RNG.uniform(0, 0.3, 40))  # fmt: skip
@@ -504,14 +504,13 @@ def test_the_exact_chain_kernel_solves_in_linear_time(monkeypatch):
     dense = _numpy_accelerations(model, params, y, None)
     structured = _numpy_accelerations(model, params, y, codegen.STRUCTURED_SOLVE_CROSSOVER)
     np.testing.assert_allclose(structured, dense, rtol=0, atol=1e-11 * np.abs(dense).max())
+    np.testing.assert_allclose(model.accelerations(params, y), structured, rtol=0, atol=0)
 
 
-def test_the_structured_solve_is_used_only_where_it_holds_and_pays(monkeypatch):
+def test_the_structured_solve_is_used_only_where_it_holds_and_pays():
     from pipeline.models import codegen
 
-    assert not codegen.KernelExpressions(get_model("chain", "exact", 5).equations).structured  # off by default
-    monkeypatch.setattr(codegen, "STRUCTURED_SOLVE_MIN", codegen.STRUCTURED_SOLVE_CROSSOVER)
-
+    assert codegen.STRUCTURED_SOLVE_MIN == codegen.STRUCTURED_SOLVE_CROSSOVER  # on by default
     assert not codegen.has_cosine_structure(get_model("chain", "cubic", 5).equations)  # 1 - (q_i - q_j)^2 / 2
     assert not codegen.KernelExpressions(get_model("chain", "cubic", 5).equations).structured
     assert not codegen.KernelExpressions(get_model("chain", "exact", 4).equations).structured  # below the crossover

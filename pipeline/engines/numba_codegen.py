@@ -53,7 +53,6 @@ import numba
 from pipeline.engines import dense, windows
 from pipeline.engines.numpy_engine import weight_groups
 from pipeline.engines.tableau import RK4, ButcherTableau
-from pipeline.models.codegen import MASS_PIVOT_FLOOR
 
 #: numba fastmath flags of the kernel: fused multiply-adds, reassociation,
 #: reciprocals and approximate functions, but never 'nnan'/'ninf' (the escape test
@@ -208,19 +207,21 @@ def _maximum_chain(terms: list[str]) -> str:
 
 
 def ldl_source(n: int) -> str:
-    """``ldl_solve(scratch, n)``: M a = F for the symmetric M whose upper triangle is in
+    """``ldl_solve(scratch, n, floor)``: M a = F for the symmetric M whose upper triangle is in
     scratch[:, :n], F in scratch[:, n]; the solution replaces F. LDL^T without
     pivoting (M is positive definite): elimination on the upper triangle with the
-    forward substitution fused, then back substitution, n^3/6 multiply-adds."""
+    forward substitution fused, then back substitution, n^3/6 multiply-adds. A pivot
+    k at or below floor[k] (a tuple: the model's per-run floors, MASS_PIVOT_FLOOR x
+    the pivots of M0) makes the solution NaN."""
     if n <= LDL_UNROLL_MAX:
-        lines = ["@numba.njit(inline='always')", "def ldl_solve(scratch, n):"]
+        lines = ["@numba.njit(inline='always')", "def ldl_solve(scratch, n, floor):"]
         for i in range(n):
             for j in range(i, n):
                 lines.append(f"    s{i}_{j} = scratch[{i}, {j}]")
             lines.append(f"    f{i} = scratch[{i}, {n}]")
         for k in range(n):
             # a pivot at or below the floor (M singular or indefinite): NaN, an escape
-            valid = f"s{k}_{k} > {MASS_PIVOT_FLOOR!r} * scratch[{k}, {k}]"
+            valid = f"s{k}_{k} > floor[{k}]"
             lines.append(f"    r{k} = 1.0 / s{k}_{k} if {valid} else math.nan")
             for i in range(k + 1, n):
                 lines.append(f"    t = s{k}_{i} * r{k}")
@@ -234,13 +235,10 @@ def ldl_source(n: int) -> str:
         lines.append("    return None")
         return "\n".join(lines) + "\n"
     return f"""@numba.njit(inline='always')
-def ldl_solve(scratch, n):
-    diagonal = np.empty({n})
-    for k in range({n}):
-        diagonal[k] = scratch[k, k]
+def ldl_solve(scratch, n, floor):
     for k in range({n}):
         pivot = scratch[k, k]
-        r = 1.0 / pivot if pivot > {MASS_PIVOT_FLOOR!r} * diagonal[k] else math.nan
+        r = 1.0 / pivot if pivot > floor[k] else math.nan
         scratch[k, k] = r
         for i in range(k + 1, {n}):
             t = scratch[k, i] * r
@@ -612,7 +610,6 @@ from pipeline.engines import windows as _windows
 REPACK_FRACTION = {repack_fraction!r}
 REPACK_MIN_LANES = {repack_min}
 MODEL_KEY = {key!r}
-MASS_PIVOT_FLOOR = {mass_pivot_floor!r}
 FASTMATH = {fastmath}
 
 # The window arithmetic the numpy observers use, compiled as it is (scalar code).
@@ -856,7 +853,6 @@ def kernel_source(model, tableau: ButcherTableau = RK4) -> str:
     layout = header.layout
     return _TEMPLATE.format(
         key=model.key,
-        mass_pivot_floor=MASS_PIVOT_FLOOR,
         header=header.text,
         repack_fraction=REPACK_FRACTION,
         repack_min=REPACK_MIN_LANES,

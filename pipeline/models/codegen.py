@@ -14,20 +14,22 @@ Nothing here is hand-written physics: every function body is printed by sympy fr
   cos q_b by the angle-sum formula when the code computes those anyway
   (``expand_unit_trig``: the exact chain's follower force, 3N - 1 -> 2N libm calls).
 
-The mass matrix is solved numerically, never inverted symbolically: for N <= 2 by
-the closed-form 2x2 inverse (printed), for larger N by a batched dense solve
-(numpy) or an in-place LDL^T factorisation per lane (numba; M is symmetric
-positive definite for a valid state), O(N^3) per evaluation. A mass matrix of the
-chain's structure, M_ij(q) = M0_ij cos(q_i - q_j) with M0 = M(0) and M0^-1
-tridiagonal (the exact chain; ``has_cosine_structure`` checks the first on the
-derived equations, ``runtime.rest_inverse`` the second on each run's numbers), can
-be solved in O(N) (``runtime.solve_cosine``, printed for numba by tracing it,
-``traced_lines``) without forming M, from N = STRUCTURED_SOLVE_MIN links on. It is
-off by default (STRUCTURED_SOLVE_MIN None): alpha = M0^-1 is computed by inverting
-M0 numerically, which loses cond(M0) of accuracy (a heavy tip, tip_mass 1e3 at N = 5:
-1e-8 against the dense solve's 1e-12, and from tip_mass 1e4-1e6 the computed
-inverse is no longer tridiagonal to the check's tolerance); alpha in closed form
-from the masses is what would make it safe to switch on.
+The mass matrix M(q) is solved numerically, never inverted symbolically: for N <= 2
+by the closed-form 2x2 inverse (printed), for larger N by a batched dense solve
+(numpy) or an in-place LDL^T factorisation per lane (numba; M is symmetric positive
+definite for a valid state), O(N^3) per evaluation. A mass matrix of the chain's
+structure is solved in O(N) instead (``runtime.solve_cosine``, printed for numba by
+tracing it, ``traced_lines``; M is never formed), from N = STRUCTURED_SOLVE_MIN links
+on (5, where the operation counts cross): M_ij(q) = M0_ij cos(q_i - q_j), M0 = M(0)
+(``has_cosine_structure``, checked symbolically on the derived equations) with
+alpha = M0^-1 tridiagonal, derived in closed form from the derived M0
+(``rest_inverse``: K = D M0 D^T block diagonal, 1x1 blocks and at most a trailing
+2x2 block, D = P^-1 the bidiagonal difference; the exact chain with its tip mass and
+inertia). Its entries are printed as per-run constants, sums of positive terms over
+the blocks' pivots (no numerical inversion: accurate to rounding for any tip); a
+run whose M0 is not positive definite (a pivot <= 0: a user model's zero mass) gets
+NaN constants, so NaN accelerations, an escape, as in the dense solve. Any other M
+(the cubic chain's, a model whose M0 is not of that form) is solved densely.
 
 Where the mass matrix stops being positive definite the model means nothing (the
 cubic truncation's M(q) turns singular at large angle differences, near
@@ -41,6 +43,7 @@ never get there (their M is a Gram matrix, positive definite for every state).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import sympy
 from sympy.printing.numpy import NumPyPrinter
@@ -260,56 +263,142 @@ def expand_unit_trig(
     return [sympy.sympify(e).xreplace(mapping) for e in exprs]
 
 
-#: From this many links on, a mass matrix of the chain's structure would be solved in
-#: O(N) (``runtime.solve_cosine``, 29 N - 27 operations, M not formed) instead of
-#: formed and factored (LDL^T, n^3/3 + O(n^2), and N (N + 1) / 2 entries of about six
-#: operations each): the operation counts of ``bench_flops`` cross between N = 4
-#: (89 vs 86) and N = 5 (118 vs 145), so 5 where it is switched on; measured 1.95x at
-#: N = 20 and 5.9x at N = 40. None: off (see the module docstring: its M0^-1 is not
-#: accurate enough for heavy tips yet). Not part of the models' cache digest: a
-#: process that changes it must not use the shared cache (the tests print directly).
-STRUCTURED_SOLVE_MIN: int | None = None
-#: Where a test or the bench switches the structured solve on.
+#: Where the operation counts of one evaluation cross (``bench_flops``): the O(N)
+#: structured solve (``runtime.solve_cosine``, 29 N - 27 operations, M not formed)
+#: against forming and factoring M (LDL^T, n^3/3 + O(n^2), and N (N + 1) / 2 entries
+#: of about six operations each) cross between N = 4 (89 vs 86) and N = 5 (118 vs 145).
+#: Measured (numba engine, exact chain, one process, interleaved, pinned; 2026-12-15):
+#: 1.02x at N = 5, 2.2x at N = 10, 6.0x at N = 20 over the dense LDL^T.
 STRUCTURED_SOLVE_CROSSOVER = 5
+#: From this many links on a mass matrix of the chain's structure is solved in O(N)
+#: (None: never). Its run-time value enters the models' cache digest
+#: (``model.PRINTER_SETTINGS``): code printed with another value is cached apart.
+STRUCTURED_SOLVE_MIN: int | None = STRUCTURED_SOLVE_CROSSOVER
 
 
 def has_cosine_structure(eq: Equations) -> bool:
     """Whether every entry of the derived mass matrix is M0_ij cos(q_i - q_j), M0 the
     mass matrix at q = 0 (checked symbolically with the angle-sum formula)."""
     q = eq.lagrangian.coordinates
-    at_rest = {x: 0 for x in q}
+    at_rest = {x: sympy.Integer(0) for x in q}
     for i in range(len(q)):
         for j in range(i, len(q)):
             entry = eq.mass[i, j]
-            rest = sympy.expand(entry.subs(at_rest))
+            rest = sympy.expand(entry.xreplace(at_rest))
             if sympy.expand(sympy.expand_trig(entry - rest * sympy.cos(q[i] - q[j]))) != 0:
                 return False
     return True
 
 
-#: Parameter points at which M0^-1 must be tridiagonal for the structured solve
-#: (every parameter at each of these values): a structure of the model, checked on
-#: numbers at generation; ``runtime.rest_inverse`` checks every run's again (numpy).
-STRUCTURE_CHECK_VALUES = (0.37, 1.9)
+@dataclass(frozen=True)
+class RestInverse:
+    """alpha = M0^-1 in closed form, for the structured solve: tridiagonal, each entry
+    a polynomial in the parameters and the reciprocals ``symbols`` = 1 / ``pivots``
+    (the 1x1 blocks k_i of K = D M0 D^T and the determinant of its trailing 2x2
+    block, expanded). M0 (so M(q) at every q) is positive definite if and only if
+    every pivot and every one of ``checks`` (the 2x2 block's leading entry) is > 0."""
+
+    pivots: tuple[sympy.Expr, ...]
+    checks: tuple[sympy.Expr, ...]
+    symbols: tuple[sympy.Symbol, ...]
+    diagonal: tuple[sympy.Expr, ...]  # alpha_ii
+    upper: tuple[sympy.Expr, ...]  # alpha_i,i+1
 
 
-def _tridiagonal_at_rest(eq: Equations) -> bool:
-    """Whether M0^-1 is tridiagonal at the STRUCTURE_CHECK_VALUES parameter points."""
-    import numpy as np
+#: Exact rational parameter points (index t: parameter k takes (2 + 3 k + t) / (3 + k + 2 t))
+#: at which alpha M0 = I is verified with sympy Rationals; points where a pivot
+#: vanishes are skipped, and this many must remain.
+REST_INVERSE_CHECKS = 3
 
-    from pipeline.models.runtime import rest_inverse
 
+def rest_inverse(eq: Equations) -> RestInverse | None:
+    """alpha = M0^-1 derived symbolically (M0 the mass matrix at q = 0), when it is of
+    the chain's form, else None (the kernels then solve densely).
+
+    The rule: with D = P^-1 (1 on the diagonal, -1 on the superdiagonal; P the upper
+    triangle of ones), K = D M0 D^T (K_ij = M0_ij - M0_i+1,j - M0_i,j+1 + M0_i+1,j+1)
+    must be block diagonal with 1x1 blocks and at most one trailing 2x2 block, exactly
+    (expanded). That holds for M0 = P diag(m) P^T + J e_N e_N^T (masses m_i at the
+    joints of a chain of links, a rotary inertia J at its end: K = diag(m) plus J in
+    the trailing block). Then alpha = D^T K^-1 D with K^-1 blockwise (1 / k_i; the 2x2
+    inverse over its expanded determinant, m_N-1 m_N + J (m_N-1 + m_N) for the
+    chain: no cancellation), whose entries outside the tridiagonal band are verified
+    to be exactly zero, and alpha M0 = I is verified exactly at REST_INVERSE_CHECKS
+    rational parameter points. Nothing is inverted numerically: for the chain alpha's
+    entries are sums of terms of one sign, accurate to rounding for any tip."""
     q = eq.lagrangian.coordinates
     n = len(q)
-    rest = eq.mass.subs({x: 0 for x in q})
-    symbols = list(eq.lagrangian.parameters.values())
-    for value in STRUCTURE_CHECK_VALUES:
-        numbers = np.array(rest.subs({symbol: value for symbol in symbols}), dtype=float)
-        try:
-            rest_inverse([numbers[i, j] for i in range(n) for j in range(i, n)], n)
-        except (ValueError, np.linalg.LinAlgError):
-            return False
-    return True
+    if n < 2:
+        return None
+    at_rest = {x: sympy.Integer(0) for x in q}
+    rest = [[sympy.expand(eq.mass[min(i, j), max(i, j)].xreplace(at_rest)) for j in range(n)] for i in range(n)]
+
+    def m0(i: int, j: int) -> sympy.Expr:
+        return rest[i][j] if i < n and j < n else sympy.Integer(0)
+
+    k = [[sympy.expand(m0(i, j) - m0(i + 1, j) - m0(i, j + 1) + m0(i + 1, j + 1)) for j in range(n)] for i in range(n)]
+    trailing = k[n - 2][n - 1] != 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            if k[i][j] != 0 and not (i, j) == (n - 2, n - 1):
+                return None
+    singles = n - 2 if trailing else n
+    if any(k[i][i] == 0 for i in range(singles)):
+        return None
+    symbols = tuple(sympy.Symbol(f"rest_w{i}", real=True) for i in range(singles + (1 if trailing else 0)))
+    inverse: dict[tuple[int, int], sympy.Expr] = {(i, i): symbols[i] for i in range(singles)}
+    pivots = [k[i][i] for i in range(singles)]
+    checks: list[sympy.Expr] = []
+    if trailing:
+        a, b = n - 2, n - 1
+        determinant = sympy.expand(k[a][a] * k[b][b] - k[a][b] ** 2)
+        if determinant == 0:
+            return None
+        pivots.append(determinant)
+        checks.append(k[a][a])
+        r = symbols[-1]
+        inverse.update({(a, a): k[b][b] * r, (b, b): k[a][a] * r, (a, b): -k[a][b] * r, (b, a): -k[a][b] * r})
+
+    def w(i: int, j: int) -> sympy.Expr:
+        return inverse.get((i, j), sympy.Integer(0)) if i >= 0 and j >= 0 else sympy.Integer(0)
+
+    def alpha(i: int, j: int) -> sympy.Expr:  # (D^T W D)_ij, D_ii = 1, D_i,i+1 = -1
+        return sympy.collect(sympy.expand(w(i, j) - w(i - 1, j) - w(i, j - 1) + w(i - 1, j - 1)), symbols)
+
+    for i in range(n):  # outside the band: only where some entry of W enters
+        for j in range(i + 2, n):
+            if any(key in inverse for key in ((i, j), (i - 1, j), (i, j - 1), (i - 1, j - 1))) and alpha(i, j) != 0:
+                return None
+    result = RestInverse(tuple(pivots), tuple(checks), symbols, tuple(alpha(i, i) for i in range(n)),
+                         tuple(alpha(i, i + 1) for i in range(n - 1)))  # fmt: skip
+    return result if _inverts_at_rational_points(result, rest, list(eq.lagrangian.parameters.values())) else None
+
+
+def _inverts_at_rational_points(inverse: RestInverse, rest: list[list[sympy.Expr]], parameters: list) -> bool:
+    """Whether alpha M0 = I exactly at REST_INVERSE_CHECKS rational parameter points."""
+    n = len(rest)
+    checked, t = 0, 0
+    while checked < REST_INVERSE_CHECKS and t < 4 * REST_INVERSE_CHECKS:
+        point = {s: sympy.Rational(2 + 3 * k + t, 3 + k + 2 * t) for k, s in enumerate(parameters)}
+        t += 1
+        pivots = [sympy.sympify(p).xreplace(point) for p in inverse.pivots]
+        if any(p == 0 for p in pivots):
+            continue
+        point.update({s: 1 / p for s, p in zip(inverse.symbols, pivots, strict=True)})
+        d = [sympy.sympify(e).xreplace(point) for e in inverse.diagonal]
+        u = [sympy.sympify(e).xreplace(point) for e in inverse.upper]
+        m = [[sympy.sympify(e).xreplace(point) for e in row] for row in rest]
+        for i in range(n):
+            for j in range(n):
+                value = d[i] * m[i][j]
+                if i > 0:
+                    value += u[i - 1] * m[i - 1][j]
+                if i < n - 1:
+                    value += u[i] * m[i + 1][j]
+                if value != (1 if i == j else 0):
+                    return False
+        checked += 1
+    return checked == REST_INVERSE_CHECKS
 
 
 class _Traced:
@@ -367,9 +456,9 @@ def traced_lines(function, *arguments: Sequence[str]) -> tuple[list[str], list[s
 class KernelExpressions:
     """The accelerations' ingredients after hoisting: per-run constants k_i (from the
     parameters), the mass matrix (upper triangle) and forcing in the state and k.
-    With the chain's structure (``structured``) the mass matrix is not formed: its
-    rest values M0 (``rest_mass``, in the parameters) and cos q_i, sin q_i (``trig``)
-    are what the O(N) solve needs."""
+    With the chain's structure (``structured``) the mass matrix is not formed: alpha =
+    M0^-1 in closed form (``rest_inverse``, in the parameters) and cos q_i, sin q_i
+    (``trig``) are what the O(N) solve needs."""
 
     def __init__(self, eq: Equations):
         lagrangian = eq.lagrangian
@@ -387,17 +476,14 @@ class KernelExpressions:
             used = set().union(*(e.free_symbols for e in rewritten))
             arguments = [(symbol, form) for symbol, form in arguments if symbol in used]
         q = lagrangian.coordinates
-        self.structured = (
-            STRUCTURED_SOLVE_MIN is not None
-            and n >= STRUCTURED_SOLVE_MIN
-            and has_cosine_structure(eq)
-            and _tridiagonal_at_rest(eq)
-        )
-        self.rest_mass: list[sympy.Expr] = []
+        #: alpha = M0^-1 in closed form when the structured solve is used, else None.
+        self.rest_inverse: RestInverse | None = None
+        if STRUCTURED_SOLVE_MIN is not None and n >= STRUCTURED_SOLVE_MIN:
+            inverse = rest_inverse(eq)  # the cheap test first: K = D M0 D^T
+            self.rest_inverse = inverse if inverse is not None and has_cosine_structure(eq) else None
+        self.structured = self.rest_inverse is not None
         self.trig: list[sympy.Expr] = []
         if self.structured:
-            at_rest = {x: 0 for x in q}
-            self.rest_mass = [sympy.expand(eq.mass[i, j].subs(at_rest)) for i in range(n) for j in range(i, n)]
             self.trig = [sympy.cos(x) for x in q] + [sympy.sin(x) for x in q]
             upper = []
             used = set().union(*(e.free_symbols for e in forcing))
@@ -413,6 +499,22 @@ class KernelExpressions:
         self.constant_names = [str(symbol) for symbol, _ in self.constants]
         #: The per-run constants of the structured solve: alpha_ii, then alpha_i,i+1.
         self.alpha_names = [f"ad{i}" for i in range(n)] + [f"au{i}" for i in range(n - 1)] if self.structured else []
+        #: The dense solve's per-run pivot floors (``MASS_PIVOT_FLOOR`` x the pivots of
+        #: M0 = M(0), ``rest_pivot_floors``): one for N = 2 (of the determinant), N for N >= 3.
+        self.rest_upper: list[sympy.Expr] = []
+        self.floor_names: list[str] = []
+        if not self.structured and n >= 2:
+            at_rest = {x: 0 for x in q}
+            self.rest_upper = [sympy.expand(eq.mass[i, j].xreplace(at_rest)) for i in range(n) for j in range(i, n)]
+            self.floor_names = ["pf0"] if n == 2 else [f"pf{k}" for k in range(n)]
+        #: Every per-run constant of the solve, after ``constant_names``.
+        self.solve_names = self.alpha_names + self.floor_names
+
+    def determinant_floor(self) -> sympy.Expr:
+        """MASS_PIVOT_FLOOR x det M0 (two degrees of freedom), expanded: for a chain a
+        polynomial in the masses with positive terms, no cancellation."""
+        m00, m01, m11 = self.rest_upper
+        return sympy.Float(MASS_PIVOT_FLOOR) * sympy.expand(m00 * m11 - m01 * m01)
 
     def program(self) -> tuple[list[tuple[sympy.Symbol, sympy.Expr]], list[sympy.Expr]]:
         """The rate as assignments (the u_j, then the common subexpressions) and the
@@ -424,23 +526,43 @@ class KernelExpressions:
         return i * self.n - i * (i - 1) // 2 + (j - i)
 
 
-#: Smallest admissible LDL^T pivot of M(q), relative to its diagonal entry (for two
-#: links: 1 - m01^2 / (m00 m11)). Below it M is singular to working accuracy, or
-#: indefinite, and the state outside the model's validity: NaN accelerations. Small
-#: enough that no valid state of any admissible parameters comes near it (the
-#: reference configuration of a 40-link chain with a tip mass 1e3 x a link's has
-#: relative pivots of about 2e-3).
+#: Smallest admissible LDL^T pivot of M(q), relative to the same pivot of M0 = M(0)
+#: (for two links: det M(q) / det M0). Below it M is singular to working accuracy,
+#: or indefinite, and the state outside the model's validity: NaN accelerations.
+#: Relative to the rest pivots, not to M's diagonal: a heavy tip makes M nearly
+#: rank one at every state (relative pivots 1 / (2 N tip_mass) at rest: below 1e-6
+#: from tip_mass 1.25e4 at N = 40, and every such run was a false escape at t = 0).
 MASS_PIVOT_FLOOR = 1e-6
 
 _HEADER = [
     '"""Generated from the model\'s Lagrangian by pipeline.models.codegen: do not edit."""',
     "import math",
     "import numpy",
-    "from pipeline.models.runtime import full, matrices, rest_inverse, solve_batch, solve_cosine",
+    "from pipeline.models.runtime import full, matrices, positive_reciprocals, rest_pivot_floors",
+    "from pipeline.models.runtime import solve_batch, solve_cosine",
     "",
     f"MASS_PIVOT_FLOOR = {MASS_PIVOT_FLOOR!r}",
     "",
 ]
+
+
+#: Terms of a sum per printed line: Python's compiler recurses once per operator of an
+#: expression, and the 40-link chain's energy (~2000 terms) on one line exceeded its
+#: recursion limit (RecursionError when the kernel module was compiled).
+SUM_TERMS_PER_LINE = 200
+
+
+def _sum_lines(name: str, expr: sympy.Expr, printer) -> list[str]:
+    """``name = expr`` printed as one line, or, for a sum of more than
+    SUM_TERMS_PER_LINE terms, as a running sum over several lines."""
+    terms = sympy.Add.make_args(expr)
+    if len(terms) <= SUM_TERMS_PER_LINE:
+        return [f"{name} = {printer.doprint(expr)}"]
+    lines = []
+    for start in range(0, len(terms), SUM_TERMS_PER_LINE):
+        part = printer.doprint(sympy.Add(*terms[start : start + SUM_TERMS_PER_LINE]))
+        lines.append(f"{name} = {part}" if start == 0 else f"{name} = {name} + ({part})")
+    return lines
 
 
 def numpy_kernel_module(eq: Equations) -> str:
@@ -451,17 +573,32 @@ def numpy_kernel_module(eq: Equations) -> str:
     ke = KernelExpressions(eq)
     n = ke.n
     params = ke.parameters
-    names = ke.constant_names + ke.alpha_names
+    names = ke.constant_names + ke.solve_names
     out = [*_HEADER, f"N_DOF = {n}", f"PARAMETERS = {tuple(params)!r}", f"CONSTANTS = {tuple(names)!r}", ""]
-    lines, values = _cse_lines([definition for _, definition in ke.constants] + ke.rest_mass, printer, "c")
-    values, rest = values[: len(ke.constants)], values[len(ke.constants) :]
+    inverse = ke.rest_inverse
+    pivots = [*inverse.pivots, *inverse.checks] if inverse is not None else []
+    rest = [ke.determinant_floor()] if n == 2 and ke.floor_names else ke.rest_upper
+    lines, values = _cse_lines([definition for _, definition in ke.constants] + pivots + rest, printer, "c")
+    values, pivots, rest = (
+        values[: len(ke.constants)], values[len(ke.constants) : len(ke.constants) + len(pivots)],
+        values[len(ke.constants) + len(pivots) :],
+    )  # fmt: skip
     out.append("def constants(p):")
     out.append("    " + (_unpack(params, "p") or "pass"))
     out.append(_indent(lines))
-    if ke.structured:  # then alpha = M0^-1: its diagonal and superdiagonal
-        out.append(f"    return ({''.join(v + ', ' for v in values)}*rest_inverse([{', '.join(rest)}], {n}))")
-    else:
-        out.append(f"    return ({', '.join(values)}{',' if len(values) == 1 else ''})")
+    if n == 2 and ke.floor_names:
+        values = values + rest
+    elif ke.floor_names:  # MASS_PIVOT_FLOOR x the pivots of M0, numerically
+        out.append(f"    floors = rest_pivot_floors([{', '.join(rest)}], {n}, MASS_PIVOT_FLOOR)")
+        values = values + [f"floors[{k}]" for k in range(n)]
+    if inverse is not None:  # alpha = M0^-1 in closed form: its diagonal, its superdiagonal
+        count = len(inverse.pivots)
+        reciprocals = f"positive_reciprocals([{', '.join(pivots[:count])}], [{', '.join(pivots[count:])}])"
+        out.append("    " + _unpack([str(s) for s in inverse.symbols], reciprocals))
+        lines, alpha = _cse_lines([*inverse.diagonal, *inverse.upper], printer, "s")
+        out.append(_indent(lines))
+        values = values + alpha
+    out.append(f"    return ({', '.join(values)}{',' if len(values) == 1 else ''})")
     out.append("")
     lines, mass, forcing, trig = _rate_lines(ke, printer)
     out.append("def accelerations(y, k):")
@@ -481,18 +618,19 @@ def numpy_kernel_module(eq: Equations) -> str:
     elif n == 2:
         out.append(f"    m00, m01, m11 = {mass[0]}, {mass[1]}, {mass[2]}")
         out.append("    det = m00 * m11 - m01 * m01")
-        out.append("    r = numpy.where(det > MASS_PIVOT_FLOOR * m00 * m11, 1.0 / det, numpy.nan)")
+        out.append("    r = numpy.where(det > pf0, 1.0 / det, numpy.nan)")
         out.append("    return [full((m11 * f[0] - m01 * f[1]) * r, size), full((m00 * f[1] - m01 * f[0]) * r, size)]")
     else:
         out.append(f"    upper = [{', '.join(mass)}]")
-        out.append(f"    return solve_batch(upper, f, {n}, size, MASS_PIVOT_FLOOR)")
+        out.append(f"    return solve_batch(upper, f, {n}, size, [{', '.join(ke.floor_names)}])")
     out.append("")
-    lines, values = _cse_lines([eq.energy], printer)
+    replacements, (reduced,) = sympy.cse([eq.energy], symbols=sympy.numbered_symbols("x"), optimizations="basic")
+    lines = [line for symbol, value in replacements for line in _sum_lines(str(symbol), value, printer)]
     out.append("def energy(y, p):")
     out.append("    " + _unpack(ke.state, "y"))
     out.append("    " + _unpack(params, "p"))
-    out.append(_indent(lines))
-    out.append(f"    return full({values[0]}, y[0].shape)")
+    out.append(_indent(lines + _sum_lines("total", reduced, printer)))
+    out.append("    return full(total, y[0].shape)")
     return "\n".join(out) + "\n"
 
 
@@ -565,12 +703,14 @@ def numba_rate(eq: Equations) -> tuple[str, str, int]:
     out.append(_indent(lines))
     for index, value in enumerate(values):
         out.append(f"    w[row + {index}, lane] = {value}")
-    if ke.structured:
-        out += _rest_inverse_lines(ke, printer, len(values))
+    if ke.rest_inverse is not None:
+        out += _rest_inverse_lines(ke.rest_inverse, printer, len(values))
+    if ke.floor_names:
+        out += _rest_floor_lines(ke, printer, len(values))
     out.append("    return None")
     out.append("")
     lines, mass, forcing, trig = _rate_lines(ke, printer)
-    names = ke.constant_names + ke.alpha_names
+    names = ke.constant_names + ke.solve_names
     out.append("@numba.njit(inline='always')")
     out.append("def rate(w, lane, src, dst, konst, scratch):")
     for index, name in enumerate(ke.state):
@@ -601,7 +741,7 @@ def numba_rate(eq: Equations) -> tuple[str, str, int]:
         out.append(f"    m01 = {mass[1]}")
         out.append(f"    m11 = {mass[2]}")
         out.append("    det = m00 * m11 - m01 * m01")
-        out.append(f"    r = 1.0 / det if det > {MASS_PIVOT_FLOOR!r} * m00 * m11 else math.nan")
+        out.append("    r = 1.0 / det if det > pf0 else math.nan")
         out.append("    w[dst, lane] = (m11 * f0 - m01 * f1) * r")
         out.append("    w[dst + 1, lane] = (m00 * f1 - m01 * f0) * r")
     else:
@@ -609,43 +749,59 @@ def numba_rate(eq: Equations) -> tuple[str, str, int]:
             for j in range(i, n):
                 out.append(f"    scratch[{i}, {j}] = {mass[ke.mass_index(i, j)]}")
             out.append(f"    scratch[{i}, {n}] = f{i}")
-        out.append(f"    ldl_solve(scratch, {n})")
+        out.append(f"    ldl_solve(scratch, {n}, ({', '.join(ke.floor_names)}))")
         out.append(f"    for i in range({n}):")
         out.append(f"        w[dst + i, lane] = scratch[i, {n}]")
     out.append("    return None")
     out.append("")
-    names = ke.constant_names + ke.alpha_names
+    names = ke.constant_names + ke.solve_names
     return "\n".join(out), ", ".join(names), len(names)
 
 
-def _rest_inverse_lines(ke: KernelExpressions, printer, base: int) -> list[str]:
-    """lane_constants lines: M0 from the parameters, alpha = M0^-1 (Gauss-Jordan
-    without pivoting: M0 is positive definite), its diagonal and superdiagonal into
-    rows row + base.. (the order of ``alpha_names``). Once per run and lane."""
+def _rest_floor_lines(ke: KernelExpressions, printer, base: int) -> list[str]:
+    """lane_constants lines: the dense solve's pivot floors into rows row + base..
+    (the order of ``floor_names``): MASS_PIVOT_FLOOR x det M0 for N = 2, else
+    MASS_PIVOT_FLOOR x each LDL^T pivot of M0 (numerically, without pivoting; NaN
+    where M0 is not positive definite, so that every state's solve fails). Once per
+    run and lane."""
     n = ke.n
-    lines, values = _cse_lines(ke.rest_mass, printer, "r")
+    if n == 2:
+        lines, (value,) = _cse_lines([ke.determinant_floor()], printer, "r")
+        return [_indent(lines), f"    w[row + {base}, lane] = {value}"]
+    lines, values = _cse_lines(ke.rest_upper, printer, "r")
     out = [_indent(lines), f"    rest = np.empty(({n}, {n}))"]
     k = 0
     for i in range(n):
         for j in range(i, n):
-            out.append(f"    rest[{i}, {j}] = rest[{j}, {i}] = {values[k]}")
+            out.append(f"    rest[{i}, {j}] = {values[k]}")
             k += 1
     out += [
-        f"    inverse = np.eye({n})",
-        f"    for col in range({n}):",
-        "        r = 1.0 / rest[col, col]",
-        f"        for j in range({n}):",
-        "            rest[col, j] *= r",
-        "            inverse[col, j] *= r",
-        f"        for i in range({n}):",
-        "            if i != col:",
-        "                t = rest[i, col]",
-        f"                for j in range({n}):",
-        "                    rest[i, j] -= t * rest[col, j]",
-        "                    inverse[i, j] -= t * inverse[col, j]",
-        f"    for i in range({n}):",
-        f"        w[row + {base} + i, lane] = inverse[i, i]",
-        f"    for i in range({n - 1}):",
-        f"        w[row + {base + n} + i, lane] = inverse[i, i + 1]",
+        f"    for k in range({n}):",
+        "        pivot = rest[k, k]",
+        "        pivot = pivot if pivot > 0.0 else math.nan",
+        f"        w[row + {base} + k, lane] = {MASS_PIVOT_FLOOR!r} * pivot",
+        f"        for i in range(k + 1, {n}):",
+        "            t = rest[k, i] / pivot",
+        f"            for j in range(i, {n}):",
+        "                rest[i, j] -= t * rest[k, j]",
     ]
+    return out
+
+
+def _rest_inverse_lines(inverse: RestInverse, printer, base: int) -> list[str]:
+    """lane_constants lines: alpha = M0^-1 from its closed form (``rest_inverse``), its
+    diagonal and superdiagonal into rows row + base.. (the order of ``alpha_names``);
+    NaN for all of them where M0 is not positive definite (a pivot or check <= 0, or
+    NaN: no division is done there). Once per run and lane."""
+    count = len(inverse.pivots)
+    lines, values = _cse_lines([*inverse.pivots, *inverse.checks], printer, "r")
+    out = [_indent(lines), "    rest_ok = True"]
+    for value, expr in zip(values, [*inverse.pivots, *inverse.checks], strict=True):
+        if not (expr.is_Number and expr > 0):  # a positive number needs no check
+            out.append(f"    rest_ok = rest_ok and {value} > 0.0")
+    for symbol, value in zip(inverse.symbols, values[:count], strict=True):
+        out.append(f"    {symbol} = 1.0 / ({value}) if rest_ok else math.nan")
+    lines, alpha = _cse_lines([*inverse.diagonal, *inverse.upper], printer, "s")
+    out.append(_indent(lines))
+    out += [f"    w[row + {base + i}, lane] = {value}" for i, value in enumerate(alpha)]
     return out

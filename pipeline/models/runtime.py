@@ -10,7 +10,11 @@ g_i along and across link i this is the symmetric positive definite tridiagonal 
     sum_j alpha_ij cos(q_i - q_j) n_j = sum_j alpha_ij sin(q_i - q_j) F_j,
     a_i = sum_j alpha_ij (cos(q_i - q_j) F_j + sin(q_i - q_j) n_j),
 
-29 N - 27 operations, and M (O(N^2)) is never formed. Written on lists of per-lane
+29 N - 27 operations, and M (O(N^2)) is never formed. alpha's entries are per-run
+constants printed by ``pipeline.models.codegen`` from alpha's closed form (never a
+numerical inversion of M0), over ``positive_reciprocals`` of K = D M0 D^T's pivots
+(NaN for every entry where M0 is not positive definite, so NaN accelerations).
+T is positive definite for every state when M0 is. Written on lists of per-lane
 values, so that the same code runs on numpy arrays (a batch), on counting floats
 (``pipeline.bench_flops``) and on the tracer that prints it as numba lane code
 (``pipeline.models.codegen``).
@@ -29,33 +33,38 @@ def full(value, size: tuple[int, ...]) -> np.ndarray:
 
 
 def solve_batch(
-    upper: list, forcing: list[np.ndarray], n: int, size: tuple[int, ...], pivot_floor: float = 0.0
+    upper: list, forcing: list[np.ndarray], n: int, size: tuple[int, ...], pivot_floors: list | None = None
 ) -> list[np.ndarray]:
     """Solve M a = F per trajectory for the symmetric M given by its upper triangle
     (row by row); returns the n rows of a, each of shape ``size``. A trajectory
-    whose M has an LDL^T pivot at or below ``pivot_floor`` times its diagonal entry
-    (M is not safely positive definite: outside the model's validity) gets NaN."""
+    whose M has an LDL^T pivot k at or below ``pivot_floors[k]`` (scalars or arrays
+    of shape ``size``; default 0: M is not safely positive definite, outside the
+    model's validity) gets NaN."""
     mass = np.empty(size + (n, n))
     k = 0
     for i in range(n):
         for j in range(i, n):
             mass[..., i, j] = mass[..., j, i] = upper[k]
             k += 1
-    valid = _pivots_above(mass, pivot_floor)
+    floors = np.zeros(size + (n,))
+    for k, floor in enumerate(pivot_floors or ()):
+        floors[..., k] = floor
+    valid = _pivots_above(mass, floors)
     rhs = np.stack([full(f, size) for f in forcing], axis=-1)[..., None]
     safe = np.where(valid[..., None, None], mass, np.eye(n))
     solution = np.where(valid[..., None], np.linalg.solve(safe, rhs)[..., 0], np.nan)
     return [solution[..., i] for i in range(n)]
 
 
-def _pivots_above(mass: np.ndarray, floor: float) -> np.ndarray:
-    """Whether every LDL^T pivot of each M (..., n, n) exceeds floor x its diagonal
-    entry (the pivots are the squared diagonal of the Cholesky factor; NaN entries
+def _pivots_above(mass: np.ndarray, floors: np.ndarray) -> np.ndarray:
+    """Whether every LDL^T pivot k of each M (..., n, n) exceeds floors[..., k] (the
+    pivots are the squared diagonal of the Cholesky factor; NaN entries or floors
     fail)."""
     finite = np.isfinite(mass).all(axis=(-2, -1))
     clean = np.where(finite[..., None, None], mass, np.eye(mass.shape[-1]))
     try:
-        factor = np.linalg.cholesky(clean)
+        pivots = np.diagonal(np.linalg.cholesky(clean), axis1=-2, axis2=-1) ** 2
+        ok = np.ones(finite.shape, dtype=bool)
     except np.linalg.LinAlgError:  # some M not positive definite: one at a time
         flat = clean.reshape(-1, *clean.shape[-2:])
         ok = np.zeros(flat.shape[0], dtype=bool)
@@ -66,12 +75,29 @@ def _pivots_above(mass: np.ndarray, floor: float) -> np.ndarray:
                 ok[index] = True
             except np.linalg.LinAlgError:
                 pass
-        diagonal = np.diagonal(flat, axis1=-2, axis2=-1)
-        ok &= (pivots > floor * diagonal).all(axis=-1)
-        return finite & ok.reshape(finite.shape)
-    pivots = np.diagonal(factor, axis1=-2, axis2=-1) ** 2
-    diagonal = np.diagonal(clean, axis1=-2, axis2=-1)
-    return finite & (pivots > floor * diagonal).all(axis=-1)
+        ok, pivots = ok.reshape(finite.shape), pivots.reshape(finite.shape + pivots.shape[-1:])
+    return finite & ok & (pivots > floors).all(axis=-1)
+
+
+def rest_pivot_floors(upper: list, n: int, floor: float) -> list:
+    """``floor`` x each LDL^T pivot of the rest mass matrices M0 given by their upper
+    triangles (row by row; scalars or arrays): the dense solve's per-run pivot floors.
+    NaN for every pivot of an M0 that is not positive definite (no state of that run
+    then solves)."""
+    entries = np.broadcast_arrays(*[np.asarray(value, dtype=np.float64) for value in upper])
+    shape = entries[0].shape
+    rest = np.empty(shape + (n, n))
+    k = 0
+    for i in range(n):
+        for j in range(i, n):
+            rest[..., i, j] = rest[..., j, i] = entries[k]
+            k += 1
+    floors = np.full(shape + (n,), np.nan)
+    valid = _pivots_above(rest, np.zeros(shape + (n,)))
+    safe = np.where(valid[..., None, None], rest, np.eye(n))
+    pivots = np.diagonal(np.linalg.cholesky(safe), axis1=-2, axis2=-1) ** 2
+    floors = np.where(valid[..., None], floor * pivots, np.nan)
+    return [floors[..., k] for k in range(n)]
 
 
 def matrices(values: list, n: int, size: int) -> tuple[np.ndarray, ...]:
@@ -87,29 +113,14 @@ def matrices(values: list, n: int, size: int) -> tuple[np.ndarray, ...]:
     return tuple(blocks)
 
 
-#: Largest entry of M0^-1 outside its tridiagonal band, relative to its largest entry,
-#: for ``rest_inverse`` to accept it (float64 inversion of a 40 x 40 M0 leaves ~1e-15).
-BAND_TOLERANCE = 1e-10
-
-
-def rest_inverse(upper: list, n: int) -> list[np.ndarray]:
-    """alpha = M0^-1 of the mass matrices at rest M0 given by their upper triangles (row
-    by row; scalars or arrays): its diagonal (n values) then its superdiagonal (n - 1),
-    each a scalar or an array. ValueError when M0^-1 is not tridiagonal."""
-    entries = np.broadcast_arrays(*[np.asarray(value, dtype=np.float64) for value in upper])
-    shape = entries[0].shape
-    rest = np.empty(shape + (n, n))
-    k = 0
-    for i in range(n):
-        for j in range(i, n):
-            rest[..., i, j] = rest[..., j, i] = entries[k]
-            k += 1
-    alpha = np.linalg.inv(rest)
-    band = np.abs(np.subtract.outer(np.arange(n), np.arange(n))) <= 1
-    outside = np.where(band, 0.0, np.abs(alpha)).max(axis=(-2, -1))
-    if np.any(outside > BAND_TOLERANCE * np.abs(alpha).max(axis=(-2, -1))):
-        raise ValueError("M0^-1 is not tridiagonal: the O(N) chain solve does not apply")
-    return [alpha[..., i, i] for i in range(n)] + [alpha[..., i, i + 1] for i in range(n - 1)]
+def positive_reciprocals(values: list, checks: list) -> list[np.ndarray]:
+    """1 / value for each of ``values`` (scalars or arrays, broadcast together), NaN
+    for all of them wherever any value or any of ``checks`` is not > 0 (NaN included):
+    the reciprocals of the pivots of a matrix that must be positive definite, no
+    division by zero done."""
+    entries = np.broadcast_arrays(*[np.asarray(value, dtype=np.float64) for value in (*values, *checks)])
+    valid = np.logical_and.reduce([entry > 0.0 for entry in entries])
+    return [np.divide(1.0, entry, out=np.full(entry.shape, np.nan), where=valid) for entry in entries[: len(values)]]
 
 
 def solve_cosine(diagonal: list, upper: list, cos_q: list, sin_q: list, forcing: list) -> list:
