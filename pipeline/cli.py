@@ -421,6 +421,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from pipeline.study.sweep import run_sweep
 
     config = load_config(args.config, sweep_overrides(args))
+    if config.run.backend == "dask":
+        require_distributed("sweep")
     try:  # every output path is checked before any work
         if args.metrics:
             check_output(args.metrics, "metrics", force=args.force, inputs=(args.config, config.output))
@@ -429,6 +431,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         outcome = run_sweep(config, force=args.force, progress=False if args.quiet else None, inputs=(args.config,))
     except OutputPathError as err:
         raise UsageError(f"pipeline sweep: error: {err}") from None
+    except OSError as err:
+        if err.filename is None and config.run.backend == "dask" and config.run.scheduler:
+            raise UsageError(scheduler_unreachable("sweep", config.run.scheduler, err)) from None
+        raise
     counts = ", ".join(f"{label} {count}" for label, count in outcome.label_counts().items() if count)
     print(outcome.summary())
     print(f"labels: {counts}")
@@ -439,6 +445,30 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         path.parent.mkdir(parents=True, exist_ok=True)
         write_atomic_bytes(path, (json.dumps(outcome.metrics(), indent=2) + "\n").encode(), clean_stale=True)
     return EXIT_OK
+
+
+def require_distributed(command: str) -> None:
+    """Backend dask needs the ``dask`` extra (distributed); without it, one line
+    before any work rather than an ImportError once the chunks are due."""
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise UsageError(
+            f"pipeline {command}: error: --backend / run.backend dask: the distributed package is not installed "
+            "(pip install -e '.[dask]'); allowed: loky, threads, sequential, or dask with it installed"
+        ) from None
+
+
+def scheduler_unreachable(command: str, address: str, error: OSError) -> str:
+    """The one-line refusal of a dask scheduler address nothing answers at (the
+    client's OSError, e.g. "Timed out trying to connect ... after 30 s", or a
+    connection closed by the scheduler)."""
+    reason = " ".join(str(error).split()) or type(error).__name__
+    return (
+        f"pipeline {command}: error: --scheduler / run.scheduler {address}: cannot reach the scheduler ({reason}); "
+        "allowed: the address of a running dask scheduler (`dask scheduler` prints it), "
+        "or no scheduler for a local cluster"
+    )
 
 
 def compile_kernels(config, force: bool = False) -> bool:
@@ -667,6 +697,16 @@ def cmd_verify(args: argparse.Namespace) -> int:
             raise UsageError(
                 f"pipeline verify: error: command line: --figure {figure}: allowed: a .png, .svg or .pdf file"
             )
+        if figure is not None:
+            from pipeline.study.store import check_folder
+
+            try:  # its folder too, before any work (as basins --figure)
+                check_folder(figure.expanduser().resolve().parent)
+            except OutputPathError as err:
+                raise UsageError(
+                    f"pipeline verify: error: command line: --figure {figure}: {err}; "
+                    "allowed: a .png, .svg or .pdf file in a folder that can be written"
+                ) from None
         report = beck(out=Path(args.out or "results/beck.json"), simulate=not args.no_simulation)
         lines = beck_report_lines(report)
         if figure is not None:
@@ -734,6 +774,13 @@ def cmd_hopf(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- bench
 def cmd_bench(args: argparse.Namespace) -> int:
+    from pipeline.study.store import OutputPathError, check_output
+
+    if args.out:
+        try:  # before the benchmarks (minutes), not after them
+            check_output(args.out, "metrics")
+        except OutputPathError as err:
+            raise UsageError(f"pipeline bench: error: command line: --out {err}") from None
     from pipeline.bench import format_report, run_benchmarks
 
     report = run_benchmarks(quick=args.quick)
@@ -741,7 +788,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.out:
         from pipeline.study.store import write_atomic_bytes
 
-        write_atomic_bytes(Path(args.out), (json.dumps(report, indent=2) + "\n").encode())
+        path = Path(args.out)
+        path.parent.mkdir(parents=True, exist_ok=True)  # check_output allowed a folder to be made
+        write_atomic_bytes(path, (json.dumps(report, indent=2) + "\n").encode())
     return EXIT_OK
 
 
@@ -931,6 +980,13 @@ def _stdout_gone() -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line ``argv`` (default sys.argv[1:]); returns the exit status."""
+    from pipeline.study.store import SourceDateEpochError, pinned_epoch
+
+    try:
+        pinned_epoch()  # first: scipy's import of numpy.f2py reads it too, with a traceback
+    except SourceDateEpochError as err:
+        print(f"pipeline: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
     try:
         args, unused = build_parser().parse_known_args(argv)
         if unused:

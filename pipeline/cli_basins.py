@@ -57,7 +57,10 @@ def run(args: argparse.Namespace) -> int:
             check_folder(Path(args.figure).resolve().parent)  # before any work
         except OutputPathError as err:
             raise UsageError(f"pipeline basins: error: --figure {err}") from None
-    outcome = basins_study(config, basins, out, fresh=args.force)
+    try:  # its chunk cache folder is made (and refused) before any batch runs
+        outcome = basins_study(config, basins, out, fresh=args.force)
+    except OutputPathError as err:
+        raise UsageError(f"pipeline basins: error: {err}") from None
     chunks = outcome.computed_chunks + outcome.cached_chunks
     print(
         f"wrote {outcome.path}: {config.n_points} cells x {basins.samples} samples = {outcome.runs} runs "

@@ -188,6 +188,29 @@ MIN_STEPS_PER_RUN = 100
 MAX_STEPS_LIMIT = 1_000_000_000
 RUN_DEFAULTS: dict[str, Any] = {"chunk_size": 1024, "n_jobs": 1, "backend": "loky", "scheduler": None}
 REFINE_DEFAULTS: dict[str, Any] = {"levels": 0}
+
+
+def refine_level_limit(shape: Sequence[int]) -> int:
+    """Most ``refine.levels`` that change anything on a grid of ``shape`` (points per
+    axis): the first lattice takes every 2^K-th point, so once 2^K >= num - 1 of the
+    longer axis it is the grid's corners alone and further levels only repeat it
+    (at least 1, so that any grid of 2+ points per axis may be refined)."""
+    longest = max((int(n) for n in shape), default=2)
+    return max(1, (max(longest - 1, 1) - 1).bit_length())  # ceil(log2(num - 1))
+
+
+#: Most refine.levels of any grid: the longest axis within MAX_POINTS beside a second
+#: axis of 2 points has MAX_POINTS / 2 points, 2^24 >= 1e7 - 1 (see refine_level_limit).
+MAX_REFINE_LEVELS = refine_level_limit((MAX_POINTS // 2, 2))
+#: Scheduler address schemes a dask client connects through (distributed.comm's
+#: backends but inproc, which lives in one process only).
+SCHEDULER_SCHEMES: tuple[str, ...] = ("tcp", "tls", "ws", "wss", "ucx")
+#: 'SCHEME://HOST:PORT' (SCHEME optional, tcp) as distributed.comm.addressing parses
+#: it: a host name or IPv4 address, or an IPv6 address in brackets, and a port number.
+_SCHEDULER_PATTERN = re.compile(
+    rf"(?:(?P<scheme>{'|'.join(SCHEDULER_SCHEMES)})://)?"
+    r"(?P<host>[A-Za-z0-9](?:[A-Za-z0-9._-]*[A-Za-z0-9])?|\[[0-9A-Fa-f:.]+\]):(?P<port>[0-9]{1,5})"
+)
 _STUDY_PATTERN = re.compile(r"[A-Za-z0-9_.-]+")
 _DEFAULT_STUDY = "sweep"  # for configs built from a dict without a study name
 
@@ -1094,12 +1117,12 @@ def _run(given: Mapping[str, Any]) -> RunConfig:
     r = {**RUN_DEFAULTS, **given}
     backend = _choice("run.backend", r["backend"], BACKENDS)
     scheduler = r["scheduler"]
-    scheduler_allowed = "a dask scheduler address such as 'tcp://127.0.0.1:8786', only with backend dask"
     if scheduler is not None:
         if not isinstance(scheduler, str) or not scheduler.strip():
-            raise _Problem("run.scheduler", f"must be an address string, got {_show(scheduler)}", scheduler_allowed)
+            raise _Problem("run.scheduler", f"must be an address string, got {_show(scheduler)}", SCHEDULER_ALLOWED)
         if backend != "dask":
-            raise _Problem("run.scheduler", f"given with backend {backend!r}", scheduler_allowed)
+            raise _Problem("run.scheduler", f"given with backend {backend!r}", SCHEDULER_ALLOWED)
+        scheduler = _scheduler_address(scheduler)
     n_jobs = _integer("run.n_jobs", r["n_jobs"], 1, "an integer >= 1, or -1 for all cores", also=(-1,))
     return RunConfig(
         chunk_size=_integer("run.chunk_size", r["chunk_size"], 1, "an integer >= 1"),
@@ -1109,8 +1132,27 @@ def _run(given: Mapping[str, Any]) -> RunConfig:
     )
 
 
+#: What run.scheduler may be (see _SCHEDULER_PATTERN).
+SCHEDULER_ALLOWED = (
+    f"a dask scheduler address SCHEME://HOST:PORT such as 'tcp://127.0.0.1:8786' "
+    f"(SCHEME {', '.join(SCHEDULER_SCHEMES)}, default tcp; PORT 1 to 65535), only with backend dask"
+)
+
+
+def _scheduler_address(text: str) -> str:
+    """``text`` stripped if it is an address a dask client can parse (checked here, so
+    that a typo is refused before any work, and without importing distributed)."""
+    address = text.strip()
+    match = _SCHEDULER_PATTERN.fullmatch(address)
+    if match is None:
+        raise _Problem("run.scheduler", f"not a scheduler address: {_show(text)}", SCHEDULER_ALLOWED)
+    if not 1 <= int(match["port"]) <= 65535:
+        raise _Problem("run.scheduler", f"port {int(match['port'])} out of range in {_show(text)}", SCHEDULER_ALLOWED)
+    return address
+
+
 def _refine(given: Mapping[str, Any], axes: tuple[Axis, ...]) -> RefineConfig:
-    allowed = "0, or an integer >= 1 with exactly 2 grid axes of at least 2 points each"
+    allowed = f"0, or an integer from 1 to {MAX_REFINE_LEVELS} with exactly 2 grid axes of at least 2 points each"
     levels = _integer("refine.levels", given.get("levels", REFINE_DEFAULTS["levels"]), 0, allowed)
     if levels > 0:
         if len(axes) != 2:
@@ -1121,6 +1163,15 @@ def _refine(given: Mapping[str, Any], axes: tuple[Axis, ...]) -> RefineConfig:
         for axis in axes:
             if axis.num < 2:
                 raise _Problem("refine.levels", f"refinement needs 2+ points per axis, grid.{axis.name} has 1", allowed)
+        shape = tuple(axis.num for axis in axes)
+        limit = refine_level_limit(shape)
+        if levels > limit:
+            grid = " x ".join(str(n) for n in shape)
+            raise _Problem(
+                "refine.levels",
+                f"{_show(levels)} is more than this {grid} grid can use (at {limit} the first lattice is its corners)",
+                f"an integer from 0 to {limit} for this grid (at most {MAX_REFINE_LEVELS} for any grid)",
+            )
     return RefineConfig(levels=levels)
 
 
@@ -1376,6 +1427,8 @@ __all__ = [
     "Along",
     "along_names",
     "MAX_POINTS",
+    "MAX_REFINE_LEVELS",
+    "SCHEDULER_ALLOWED",
     "Axis",
     "ConfigError",
     "FixedValues",
@@ -1389,4 +1442,5 @@ __all__ = [
     "config_from_dict",
     "load_config",
     "load_yaml",
+    "refine_level_limit",
 ]

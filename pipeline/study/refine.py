@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.analysis.linear import linear_label, spectral_abscissa
-from pipeline.study.config import SweepConfig, axis_names
+from pipeline.study.config import SweepConfig, axis_names, refine_level_limit
 from pipeline.study.grid import Chunk, batch_inputs, grid_values
 from pipeline.study.store import columns_for
 
@@ -46,7 +46,10 @@ def refined_frame(config: SweepConfig, runner) -> pd.DataFrame:
     shape = config.shape
     if len(shape) != 2:
         raise ValueError("adaptive refinement needs exactly two grid axes")
-    spacing = 2**config.refine.levels
+    # Levels past the grid's limit only repeat its corners (config refuses them; a
+    # RefineConfig built by hand is clamped, so 2^levels never overflows an index).
+    levels = min(config.refine.levels, refine_level_limit(shape))
+    spacing = 2**levels
     size = config.run.chunk_size
     codes = np.full(shape, -1, dtype=np.int64)  # label code per grid point, -1 unknown
     source = np.full(shape, -1, dtype=np.int64)  # flat index of the row each point copies
@@ -65,8 +68,8 @@ def refined_frame(config: SweepConfig, runner) -> pd.DataFrame:
         source[index] = frame["point"].to_numpy()
         computed[index] = True
 
-    run(_flat(shape, lattice(shape[0], spacing), lattice(shape[1], spacing)), config.refine.levels)
-    level = config.refine.levels
+    run(_flat(shape, lattice(shape[0], spacing), lattice(shape[1], spacing)), levels)
+    level = levels
     while spacing > 1:
         i_lat, j_lat = lattice(shape[0], spacing), lattice(shape[1], spacing)
         finer = spacing // 2

@@ -339,6 +339,35 @@ def results_schema(schema: pa.Schema, config: Mapping) -> pa.Schema:
 
 #: The environment variable (reproducible-builds.org) that pins ``computed_at``: seconds since the epoch.
 SOURCE_DATE_EPOCH = "SOURCE_DATE_EPOCH"
+#: Largest SOURCE_DATE_EPOCH: 9999-12-31T23:59:59Z, the last second a datetime holds.
+MAX_SOURCE_DATE_EPOCH = 253_402_300_799
+SOURCE_DATE_EPOCH_ALLOWED = (
+    f"unset, or a whole number of seconds since 1970-01-01 UTC from 0 to {MAX_SOURCE_DATE_EPOCH} "
+    "(digits only, as `date +%s` prints)"
+)
+
+
+class SourceDateEpochError(ValueError):
+    """SOURCE_DATE_EPOCH is set to something else than SOURCE_DATE_EPOCH_ALLOWED;
+    ``str()`` is one line. (numpy.f2py, imported by scipy, reads it with int() too
+    and fails with a traceback, so the command line checks it first.)"""
+
+
+def pinned_epoch(environ: Mapping[str, str] | None = None) -> int | None:
+    """SOURCE_DATE_EPOCH of ``environ`` (default os.environ) in seconds, None when
+    unset; anything but SOURCE_DATE_EPOCH_ALLOWED (empty, 'abc', '1e10', '-1')
+    raises SourceDateEpochError."""
+    raw = (os.environ if environ is None else environ).get(SOURCE_DATE_EPOCH)
+    if raw is None:
+        return None
+    text = raw.strip()
+    # length first: int() of thousands of digits is refused (or slow) on its own
+    if not (text.isascii() and text.isdigit()) or len(text) > 12 or int(text) > MAX_SOURCE_DATE_EPOCH:
+        shown = repr(raw if len(raw) <= 40 else raw[:40] + "...")
+        raise SourceDateEpochError(
+            f"environment: {SOURCE_DATE_EPOCH}={shown}: not a time in seconds; allowed: {SOURCE_DATE_EPOCH_ALLOWED}"
+        )
+    return int(text)
 
 
 def provenance(config: Mapping, now: float | None = None) -> dict[str, str]:
@@ -360,8 +389,8 @@ def provenance(config: Mapping, now: float | None = None) -> dict[str, str]:
     except (ValueError, RuntimeError):
         engine = str(asked)
     if now is None:
-        pinned = os.environ.get(SOURCE_DATE_EPOCH, "").strip()
-        now = float(pinned) if pinned.isdigit() else time.time()
+        pinned = pinned_epoch()
+        now = float(pinned) if pinned is not None else time.time()
     stamp = datetime.fromtimestamp(now, UTC)
     return {"engine": engine, "computed_at": stamp.isoformat(timespec="seconds").replace("+00:00", "Z")}
 
@@ -704,9 +733,14 @@ def _is_json_file(path: Path) -> bool:
 REPLACEABLE = {"results": (".parquet", _is_results_file), "metrics": (".json", _is_json_file)}
 
 
+#: Name prefix of the empty file _check_writable makes and removes at once.
+WRITE_PROBE_PREFIX = ".pipeline-write-probe-"
+
+
 def _check_writable(path: str | os.PathLike, folder: Path) -> None:
     """``folder`` (resolved) can be made and written: its nearest existing ancestor is
-    a writable directory. Refused with OutputPathError naming ``path``."""
+    a directory that a file can be made in (tried: an empty file is made and removed).
+    Refused with OutputPathError naming ``path``."""
     ancestor = folder
     while not ancestor.exists():
         ancestor = ancestor.parent
@@ -714,6 +748,13 @@ def _check_writable(path: str | os.PathLike, folder: Path) -> None:
         raise OutputPathError(f"{path}: its folder {ancestor} is a file")
     if not os.access(ancestor, os.W_OK | os.X_OK):
         raise OutputPathError(f"{path}: cannot write in {ancestor}")
+    # access() says yes to root everywhere, /proc and /sys too: make (and remove) a file there
+    try:
+        fd, probe = tempfile.mkstemp(prefix=WRITE_PROBE_PREFIX, dir=ancestor)
+    except OSError as err:
+        raise OutputPathError(f"{path}: cannot write in {ancestor} ({err.strerror or err})") from None
+    os.close(fd)
+    os.unlink(probe)
 
 
 def check_folder(path: str | os.PathLike) -> Path:
