@@ -224,6 +224,14 @@ class _MemoryRunner:
         return frame_from_tables(tables, model)
 
 
+def _check_environment() -> None:
+    """SOURCE_DATE_EPOCH, when set, must be seconds (``store.pinned_epoch``): checked
+    before anything imports scipy, whose numpy.f2py fails on it with a traceback."""
+    from pipeline.study.store import pinned_epoch
+
+    pinned_epoch()
+
+
 def sweep(
     config: ConfigLike,
     *,
@@ -242,6 +250,7 @@ def sweep(
     all (``Study.path`` is None). ``progress``: a progress bar on stderr (and a note
     before numba compiles the model's kernel for the first time). Bad input
     raises ``ConfigError`` (one line naming the key and the allowed values)."""
+    _check_environment()
     chosen = _config_of(config, overrides)
     model = chosen.model.resolve()
     if progress:  # the bar and its ETA start after a first compilation, which is said
@@ -356,6 +365,7 @@ def simulate(
     rad. With ``out`` (a folder) the trajectory Parquet and the PNG figure are
     written there too, named after every value that differs from the defaults.
     Bad input raises ``ConfigError``."""
+    _check_environment()
     from pipeline.study.single import simulate_point
 
     section = {"name": model, "variant": variant, "n_links": n_links}

@@ -194,13 +194,13 @@ def test_a_bad_scheduler_is_refused_even_when_every_chunk_is_cached(tmp_path, ca
     assert not (tmp_path / "out").exists()
 
 
-def test_an_unreachable_scheduler_is_one_line(tmp_path, capsys):
+def test_an_unreachable_scheduler_is_one_line(tmp_path, capsys, monkeypatch):
     pytest.importorskip("distributed")
-    import dask
+    from pipeline.study import sweep
 
     path = write_yaml(tmp_path / "s.yaml", tiny(tmp_path))
-    with dask.config.set({"distributed.comm.timeouts.connect": "0.2s"}):  # 30 s by default
-        code = main(["sweep", str(path), "--backend", "dask", "--scheduler", "tcp://127.0.0.1:1", "--quiet"])
+    monkeypatch.setattr(sweep, "SCHEDULER_CONNECT_TIMEOUT", 0.2)  # 10 s in use
+    code = main(["sweep", str(path), "--backend", "dask", "--scheduler", "tcp://127.0.0.1:1", "--quiet"])
     assert code == 2
     err = one_line(capsys.readouterr().err)
     assert err.startswith("pipeline sweep: error: --scheduler / run.scheduler tcp://127.0.0.1:1: cannot reach")
@@ -321,3 +321,16 @@ def test_the_write_check_leaves_nothing_behind(tmp_path):
     check_output(tmp_path / "a" / "r.parquet", "results")
     check_folder(tmp_path / "b")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_api_refuses_a_bad_source_date_epoch_first(monkeypatch, tmp_path):
+    """pipeline.sweep and pipeline.simulate check SOURCE_DATE_EPOCH before any work
+    (a one-line SourceDateEpochError, a ValueError), as the command line does."""
+    import pipeline
+    from pipeline.study.store import SourceDateEpochError
+
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "abc")
+    with pytest.raises(SourceDateEpochError, match="SOURCE_DATE_EPOCH='abc'"):
+        pipeline.sweep(tiny(tmp_path), in_memory=True)
+    with pytest.raises(SourceDateEpochError, match="allowed: unset"):
+        pipeline.simulate("ziegler", lam=1.0)

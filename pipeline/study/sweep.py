@@ -352,6 +352,12 @@ def _compute(
     return chunk, None
 
 
+#: Seconds to wait for the dask scheduler of ``run.scheduler`` to answer (distributed's
+#: default is 30): a scheduler that is up answers in milliseconds, and a wrong address
+#: should be said, not waited for.
+SCHEDULER_CONNECT_TIMEOUT = 10.0
+
+
 @contextmanager
 def _backend(config: SweepConfig, n_jobs: int) -> Iterator[dict]:
     """joblib settings for the configured backend with ``n_jobs`` workers; a Dask
@@ -362,7 +368,7 @@ def _backend(config: SweepConfig, n_jobs: int) -> Iterator[dict]:
         from distributed import Client, LocalCluster
 
         if run.scheduler:
-            client = Client(run.scheduler)
+            client = Client(run.scheduler, timeout=SCHEDULER_CONNECT_TIMEOUT)
             cluster = None
         else:
             cluster = LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True, dashboard_address=None)
