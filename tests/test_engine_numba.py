@@ -308,19 +308,19 @@ def test_the_fused_stage_loop_equals_the_per_stage_loops(monkeypatch):
     once); the per-stage loops give the same observations bit for bit, escapes
     included. Chains keep the per-stage loops (there the fused loop is not SIMD)."""
     model = ziegler("cubic")
-    assert "for stage in range(STAGES)" in numba_codegen.kernel_source(model)
-    assert "for stage in range(STAGES)" not in numba_codegen.kernel_source(chain(3))
+    assert "for stage in range(STAGES)" not in numba_codegen.kernel_source(model)  # off by default
     rng = np.random.default_rng(8)
     n = 150
     params, y0 = batch(model, n, rng, lam_scale=6.0, amplitude=0.3)
     schedule = Schedule(dt=rng.uniform(0.02, 0.05, n), n_steps=rng.integers(100, 2000, n))
-    fused = numba_engine(model, params, y0, schedule, REQUEST)
-    assert np.isfinite(fused["escape_time"]).any() and np.isnan(fused["escape_time"]).any()
+    per_stage = numba_engine(model, params, y0, schedule, REQUEST)
+    assert np.isfinite(per_stage["escape_time"]).any() and np.isnan(per_stage["escape_time"]).any()
     default = kernel_module(model)
-    monkeypatch.setattr(numba_codegen, "FUSED_STAGES_MAX", None)
+    monkeypatch.setattr(numba_codegen, "FUSED_STAGES_MAX", numba_codegen.FUSED_STAGES_TRIAL)
     assert kernel_module(model) is not default
-    assert "for stage in range(STAGES)" not in numba_codegen.kernel_source(model)
-    assert_same(numba_engine(model, params, y0, schedule, REQUEST), fused, rtol=0.0)
+    assert "for stage in range(STAGES)" in numba_codegen.kernel_source(model)
+    assert "for stage in range(STAGES)" not in numba_codegen.kernel_source(chain(3))
+    assert_same(numba_engine(model, params, y0, schedule, REQUEST), per_stage, rtol=0.0)
 
 
 @pytest.mark.slow

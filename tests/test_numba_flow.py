@@ -199,10 +199,10 @@ def test_the_fused_stage_loop_equals_the_per_stage_loops(monkeypatch):
 
     model = _models()["ziegler-exact"]
     params, y0, h = _batch(model, 70)
+    assert "for stage in range(STAGES)" not in numba_flow.flow_source(model)  # off by default
+    per_stage = _compiled(model, params, y0, h, 200, 50)
+    monkeypatch.setattr(numba_codegen, "FUSED_STAGES_MAX", numba_codegen.FUSED_STAGES_TRIAL)
     assert "for stage in range(STAGES)" in numba_flow.flow_source(model)
     fused = _compiled(model, params, y0, h, 200, 50)
-    monkeypatch.setattr(numba_codegen, "FUSED_STAGES_MAX", None)
-    assert "for stage in range(STAGES)" not in numba_flow.flow_source(model)
-    per_stage = _compiled(model, params, y0, h, 200, 50)
     for a, b in zip(fused, per_stage, strict=True):
         np.testing.assert_array_equal(a, b)

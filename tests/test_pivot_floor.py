@@ -89,3 +89,17 @@ def test_numba_and_numpy_agree_on_a_heavy_tip_dense_chain():
     for run in (numpy_run, numba_run):
         assert not np.isfinite(run["escape_time"]).any()
     np.testing.assert_allclose(numba_run["y"], numpy_run["y"], rtol=1e-9, atol=1e-12)
+
+
+def test_a_parameter_free_rest_matrix_prints_its_floors_as_numbers():
+    """ziegler's M0 holds no parameter: its floor is the number MASS_PIVOT_FLOOR x det M0
+    in the code (no per-run constant); the chain's depends on the tip and is one."""
+    ziegler = get_model("ziegler", "cubic")
+    rest = np.array(ziegler.equations.mass.subs({q: 0 for q in ziegler.equations.lagrangian.coordinates}), dtype=float)
+    source = ziegler.numba_source()[0]
+    floor = MASS_PIVOT_FLOOR * np.linalg.det(rest)
+    (line,) = [line for line in source.splitlines() if "det >" in line]
+    assert "pf0" not in source
+    assert float(line.split("det > ")[1].split()[0]) == pytest.approx(floor, rel=1e-12)
+    chain_source = get_model("chain", "exact", 2).numba_source()[0]
+    assert "det > pf0" in chain_source

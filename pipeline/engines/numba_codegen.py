@@ -21,9 +21,10 @@ The kernel (see ``numba_engine`` for the design): trajectories in blocks of
 ``BLOCK`` lanes, each block's state, constants, stage slopes and observer
 accumulators in one (FIELDS, BLOCK) array; one loop over the lanes per stage and
 one for the update, escape test and observers, with selects instead of branches
-so that LLVM vectorises them across lanes. For N = 2 (``FUSED_STAGES_MAX``) the
-stages run in one lane loop with the stage loop inside it (rate typed and lowered
-once, then unrolled by LLVM: about 15-20 % less compile time, as fast); for large N
+so that LLVM vectorises them across lanes. (A variant, off: ``FUSED_STAGES_MAX``,
+the stages in one lane loop with the stage loop inside it, rate typed and lowered
+once and unrolled by LLVM, 15-20 % less compile time and as fast only while LLVM
+unrolls it.) For large N
 (``SINGLE_SITE_MIN``) the stages share one lane loop calling rate once, which cuts
 the compile time about fourfold (rate is inlined once instead of once per stage).
 
@@ -77,7 +78,14 @@ SINGLE_SITE_MIN = 9
 #: (paired rounds in one process). Not for chains: at N = 3 and 5 the fused lane loop
 #: (with the LDL^T solve) is not vectorised, 0.20x and 0.30x the per-stage loops
 #: (compile 9.3 -> 6.1 s, 16.7 -> 9.0 s). None: per-stage loops for every N.
-FUSED_STAGES_MAX: int | None = 2
+#: Off (None): the gain depends on LLVM fully unrolling the stage loop, which it does
+#: only while the inlined rate stays under its unrolling threshold: one more per-run
+#: constant read in the two-bar rate (a pivot floor) made the same kernel 0.18x the
+#: per-stage loops (35 vs 190 M trajectory-steps/s), the two-bar chain 0.21x
+#: (25 vs 120). A model's size must not decide between 1x and 0.2x silently.
+FUSED_STAGES_MAX: int | None = None
+#: Where the tests and the bench switch the fused loop on.
+FUSED_STAGES_TRIAL = 2
 #: The update of a lane in a step where some velocity reverses, q1 crosses zero
 #: upwards or the lane escapes (about 1 step in 250 per lane on the workload) is
 #: deferred to a scalar, not inlined function (``_rare_update``); the SIMD loop of

@@ -24,8 +24,7 @@ Why it is fast: the numpy engine makes many passes over the whole batch per step
 Here trajectories are processed in blocks of ``BLOCK`` lanes (64 for N <= 3). A
 block's state, per-run constants, stage slopes and accumulators live in one small
 (fields, BLOCK) array that stays in cache, and each step is one loop over the
-lanes per stage (for N = 2 one for all stages, ``numba_codegen.FUSED_STAGES_MAX``)
-and one for the update, escape test and observers, whose bodies
+lanes per stage and one for the update, escape test and observers, whose bodies
 have no lane-dependent branches, only selects, so LLVM vectorises them across
 trajectories (SIMD). Lanes that escaped, finished or decayed
 (``ObservationRequest``) leave the active lanes (compaction: once fewer than half

@@ -501,12 +501,23 @@ class KernelExpressions:
         self.alpha_names = [f"ad{i}" for i in range(n)] + [f"au{i}" for i in range(n - 1)] if self.structured else []
         #: The dense solve's per-run pivot floors (``MASS_PIVOT_FLOOR`` x the pivots of
         #: M0 = M(0), ``rest_pivot_floors``): one for N = 2 (of the determinant), N for N >= 3.
+        #: Where M0 holds no parameter the floors are numbers, printed as literals
+        #: (``floors``: what the solve compares with, names or numbers).
         self.rest_upper: list[sympy.Expr] = []
         self.floor_names: list[str] = []
+        self.floors: list[str] = []
         if not self.structured and n >= 2:
             at_rest = {x: 0 for x in q}
             self.rest_upper = [sympy.expand(eq.mass[i, j].xreplace(at_rest)) for i in range(n) for j in range(i, n)]
-            self.floor_names = ["pf0"] if n == 2 else [f"pf{k}" for k in range(n)]
+            if any(e.free_symbols for e in self.rest_upper):
+                self.floor_names = ["pf0"] if n == 2 else [f"pf{k}" for k in range(n)]
+                self.floors = list(self.floor_names)
+            elif n == 2:
+                self.floors = [repr(float(self.determinant_floor()))]
+            else:
+                from pipeline.models.runtime import rest_pivot_floors
+
+                self.floors = [repr(float(f)) for f in rest_pivot_floors(self.rest_upper, n, MASS_PIVOT_FLOOR)]
         #: Every per-run constant of the solve, after ``constant_names``.
         self.solve_names = self.alpha_names + self.floor_names
 
@@ -577,7 +588,7 @@ def numpy_kernel_module(eq: Equations) -> str:
     out = [*_HEADER, f"N_DOF = {n}", f"PARAMETERS = {tuple(params)!r}", f"CONSTANTS = {tuple(names)!r}", ""]
     inverse = ke.rest_inverse
     pivots = [*inverse.pivots, *inverse.checks] if inverse is not None else []
-    rest = [ke.determinant_floor()] if n == 2 and ke.floor_names else ke.rest_upper
+    rest = ([ke.determinant_floor()] if n == 2 else ke.rest_upper) if ke.floor_names else []
     lines, values = _cse_lines([definition for _, definition in ke.constants] + pivots + rest, printer, "c")
     values, pivots, rest = (
         values[: len(ke.constants)], values[len(ke.constants) : len(ke.constants) + len(pivots)],
@@ -618,11 +629,11 @@ def numpy_kernel_module(eq: Equations) -> str:
     elif n == 2:
         out.append(f"    m00, m01, m11 = {mass[0]}, {mass[1]}, {mass[2]}")
         out.append("    det = m00 * m11 - m01 * m01")
-        out.append("    r = numpy.where(det > pf0, 1.0 / det, numpy.nan)")
+        out.append(f"    r = numpy.where(det > {ke.floors[0]}, 1.0 / det, numpy.nan)")
         out.append("    return [full((m11 * f[0] - m01 * f[1]) * r, size), full((m00 * f[1] - m01 * f[0]) * r, size)]")
     else:
         out.append(f"    upper = [{', '.join(mass)}]")
-        out.append(f"    return solve_batch(upper, f, {n}, size, [{', '.join(ke.floor_names)}])")
+        out.append(f"    return solve_batch(upper, f, {n}, size, [{', '.join(ke.floors)}])")
     out.append("")
     replacements, (reduced,) = sympy.cse([eq.energy], symbols=sympy.numbered_symbols("x"), optimizations="basic")
     lines = [line for symbol, value in replacements for line in _sum_lines(str(symbol), value, printer)]
@@ -741,7 +752,7 @@ def numba_rate(eq: Equations) -> tuple[str, str, int]:
         out.append(f"    m01 = {mass[1]}")
         out.append(f"    m11 = {mass[2]}")
         out.append("    det = m00 * m11 - m01 * m01")
-        out.append("    r = 1.0 / det if det > pf0 else math.nan")
+        out.append(f"    r = 1.0 / det if det > {ke.floors[0]} else math.nan")
         out.append("    w[dst, lane] = (m11 * f0 - m01 * f1) * r")
         out.append("    w[dst + 1, lane] = (m00 * f1 - m01 * f0) * r")
     else:
@@ -749,7 +760,7 @@ def numba_rate(eq: Equations) -> tuple[str, str, int]:
             for j in range(i, n):
                 out.append(f"    scratch[{i}, {j}] = {mass[ke.mass_index(i, j)]}")
             out.append(f"    scratch[{i}, {n}] = f{i}")
-        out.append(f"    ldl_solve(scratch, {n}, ({', '.join(ke.floor_names)}))")
+        out.append(f"    ldl_solve(scratch, {n}, ({', '.join(ke.floors)},))")
         out.append(f"    for i in range({n}):")
         out.append(f"        w[dst + i, lane] = scratch[i, {n}]")
     out.append("    return None")
