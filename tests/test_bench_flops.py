@@ -72,14 +72,14 @@ def test_transcendental_calls_are_counted():
 
 
 def _ldl_operations(n: int) -> int:
-    """LDL^T without pivoting, counted from the algorithm: per pivot k a reciprocal
-    (its floor is a per-run constant, compared, not computed); per row i > k the
-    multiplier and a multiply-add per entry j >= i and for the right-hand side; back
-    substitution: a multiply-add per entry above the diagonal and a scaling per row
-    (n^3/3 + O(n^2) in all)."""
+    """LDL^T without pivoting, counted from the algorithm: per pivot k a reciprocal and
+    its relative floor (floor x diagonal; the rest-pivot floor is a per-run constant,
+    compared, not computed); per row i > k the multiplier and a multiply-add per entry
+    j >= i and for the right-hand side; back substitution: a multiply-add per entry
+    above the diagonal and a scaling per row (n^3/3 + O(n^2) in all)."""
     elimination = sum(1 + 2 * (n - i) + 2 for k in range(n) for i in range(k + 1, n))
     back = sum(2 * (n - 1 - i) + 1 for i in range(n))
-    return n + elimination + back
+    return 2 * n + elimination + back
 
 
 def test_solve_count_is_the_algorithms_unrolled_and_looped(monkeypatch):

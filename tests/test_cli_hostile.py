@@ -64,13 +64,21 @@ def test_refine_level_limit_is_where_the_first_lattice_is_the_corners():
     assert MAX_REFINE_LEVELS == refine_level_limit((MAX_POINTS // 2, 2)) == 24
 
 
-@pytest.mark.parametrize("levels", [2, 5, 62, 63, 64, 2**70])
-def test_refine_levels_beyond_the_grid_are_refused(tmp_path, levels):
+@pytest.mark.parametrize("levels", [25, 62, 63, 64, 2**70])
+def test_refine_levels_beyond_any_grid_are_refused(tmp_path, levels):
     with pytest.raises(ConfigError) as caught:
         config_from_dict(tiny(tmp_path, refine={"levels": levels}))
     message = str(caught.value)
-    assert "refine.levels" in message and "allowed: an integer from 0 to 1 for this grid" in message
+    assert "refine.levels" in message and f"allowed: 0, or an integer from 1 to {MAX_REFINE_LEVELS}" in message
     assert "\n" not in message and len(message) < 300
+
+
+@pytest.mark.parametrize("levels", [2, 5, MAX_REFINE_LEVELS])
+def test_refine_levels_beyond_this_grid_are_accepted_and_clamped(tmp_path, levels):
+    """More levels than a 3 x 3 grid can use only repeat its corners: accepted (a
+    results file of an earlier version may store such a config), clamped where the
+    lattice is made."""
+    assert config_from_dict(tiny(tmp_path, refine={"levels": levels})).refine.levels == levels
 
 
 def test_refine_levels_63_on_the_command_line_and_the_api(tmp_path, capsys):
@@ -79,7 +87,7 @@ def test_refine_levels_63_on_the_command_line_and_the_api(tmp_path, capsys):
     path = write_yaml(tmp_path / "r.yaml", tiny(tmp_path, refine={"levels": 63}))
     assert main(["sweep", str(path)]) == 2
     err = one_line(capsys.readouterr().err)
-    assert f"{path}: refine.levels: 63" in err and "allowed: an integer from 0 to 1" in err
+    assert f"{path}: refine.levels: 63" in err and f"allowed: 0, or an integer from 1 to {MAX_REFINE_LEVELS}" in err
     with pytest.raises(ConfigError, match="refine.levels"):
         pipeline.sweep(tiny(tmp_path, refine={"levels": 1}), levels=63)
     assert not (tmp_path / "out").exists()

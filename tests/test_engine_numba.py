@@ -408,10 +408,14 @@ def test_ldl_solve_solves_symmetric_systems():
         scratch[:, n] = f
         namespace["run"](scratch, n, no_floor)
         assert np.isnan(scratch[:, n]).any()
-        # A positive pivot at or below its floor (the model's per-run floors) too.
-        last_pivot = np.linalg.det(m) / np.linalg.det(m[:-1, :-1])
+        # A positive pivot at or below both its floor (the model's per-run floors) and
+        # 1e-6 of its diagonal entry too: M = L D L^T with a last pivot of 1e-9.
+        lower = np.tril(rng.normal(size=(n, n)), -1) * (0.3 / n) + np.eye(n)  # mild: the pivot computes to 1e-12
+        last_pivot = 1e-9
+        near = lower @ np.diag([1.0] * (n - 1) + [last_pivot]) @ lower.T
+        assert last_pivot < numba_codegen.MASS_PIVOT_FLOOR * near[-1, -1]
         for floor, solved in ((0.999 * last_pivot, True), (1.001 * last_pivot, False)):
-            scratch[:, :n] = np.triu(m)
+            scratch[:, :n] = np.triu(near)
             scratch[:, n] = f
             namespace["run"](scratch, n, (0.0,) * (n - 1) + (floor,))
             assert np.isfinite(scratch[:, n]).all() == solved, (n, floor)

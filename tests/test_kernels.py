@@ -47,9 +47,9 @@ def test_a_failed_child_leaves_the_kernel_to_this_process(smoke_dict, monkeypatc
 def test_no_children_without_a_second_core_or_a_sendable_model(monkeypatch):
     from pipeline.models import get_model
 
-    monkeypatch.setattr(kernels.os, "cpu_count", lambda: 1)
+    monkeypatch.setattr(kernels, "_usable_cores", lambda: 1)
     assert kernels._start_children(get_model("ziegler", "cubic"), ("flow",)) == []
-    monkeypatch.setattr(kernels.os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(kernels, "_usable_cores", lambda: 2)
     assert kernels._start_children(lambda: None, ("flow",)) == []  # a lambda cannot be pickled
 
 

@@ -98,8 +98,68 @@ def test_a_parameter_free_rest_matrix_prints_its_floors_as_numbers():
     rest = np.array(ziegler.equations.mass.subs({q: 0 for q in ziegler.equations.lagrangian.coordinates}), dtype=float)
     source = ziegler.numba_source()[0]
     floor = MASS_PIVOT_FLOOR * np.linalg.det(rest)
-    (line,) = [line for line in source.splitlines() if "det >" in line]
+    (line,) = [line for line in source.splitlines() if "valid = (det > " in line]
     assert "pf0" not in source
-    assert float(line.split("det > ")[1].split()[0]) == pytest.approx(floor, rel=1e-12)
+    assert float(line.split("valid = (det > ")[1].split(")")[0]) == pytest.approx(floor, rel=1e-12)
     chain_source = get_model("chain", "exact", 2).numba_source()[0]
-    assert "det > pf0" in chain_source
+    assert "valid = (det > pf0)" in chain_source
+
+
+def _two_dof_model(name: str, kinetic_of) -> object:
+    """A user model of two coordinates with kinetic energy ``kinetic_of(q, v, p)``."""
+    from pathlib import Path
+
+    from pipeline.models.model import Definition, Model
+    from pipeline.models.spec import Lagrangian, ParameterSpec, coordinate_symbols, parameter_symbols
+
+    specs = (ParameterSpec("a", "a", "", 1.0, "inertia", lower=-1e6, upper=1e6),)
+
+    def lagrangian(n: int) -> Lagrangian:
+        q, v = coordinate_symbols(n)
+        p = parameter_symbols(specs)
+        potential = q[1] ** 2 / 2  # no force on q1: a valid state at rest stays at rest
+        dissipation = (v[0] ** 2 + v[1] ** 2) / 20
+        return Lagrangian(tuple(q), tuple(v), p, kinetic_of(q, v, p), potential, dissipation, (0, 0))
+
+    definition = Definition(name=name, description=name, parameters=specs, lagrangian=lagrangian,
+                            initial=lambda n: {"q1_0": 0.01, "q2_0": 0.0, "v1_0": 0.0, "v2_0": 0.0},
+                            n_links_range=(2, 2), default_n_links=2, source=Path(__file__))  # fmt: skip
+    return Model(definition, "exact", 2)
+
+
+def _both_engines(model, params, y):
+    """Accelerations of the numpy kernel and the first RK4 slope of the numba engine's
+    run (its escape time: finite where the solve gave NaN)."""
+    request = ObservationRequest(4, 0.1, 0.5, 10.0)
+    schedule = Schedule.from_step(0.02, 0.01).for_batch(len(params))
+    engines = ["numpy"] + (["numba"] if resolve_engine("auto") == "numba" else [])
+    return model.accelerations(params, y), [get_engine(e)(model, params, y, schedule, request) for e in engines]
+
+
+def test_a_model_that_loses_inertia_away_from_rest_is_not_refused():
+    """T = 1/2 (a + cos^2 q1) q1'^2 + 1/2 q2'^2 with a = 1e-7: M is positive definite at
+    every state, its first pivot 1e7 below its rest value at q1 = pi/2; that pivot is
+    still far above 1e-6 of its own diagonal entry, so the state is solved (at rest,
+    with no force on q1, the run stays there: no escape)."""
+    model = _two_dof_model("losing", lambda q, v, p: (p["a"] + sympy.cos(q[0]) ** 2) * v[0] ** 2 / 2 + v[1] ** 2 / 2)
+    params = model.batch(2, a=np.array([1e-7, 1.0]))
+    y = np.array([[np.pi / 2 - 1e-4] * 2, [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    accelerations, runs = _both_engines(model, params, y)
+    assert np.isfinite(accelerations).all() and np.all(accelerations[0] == 0.0)
+    np.testing.assert_allclose(accelerations[1], -y[1], rtol=1e-12)
+    for run in runs:
+        assert not np.isfinite(run["escape_time"]).any()
+
+
+def test_a_rest_mass_matrix_that_is_not_positive_definite_gives_nan():
+    """a < 0 makes M0 = diag(a + 1, 1) + coupling indefinite: every solve of that run
+    is NaN (an escape at the first step), never a number; a > 0 solves."""
+    model = _two_dof_model(
+        "indefinite", lambda q, v, p: (p["a"] + 1) * v[0] ** 2 / 2 + v[0] * v[1] + v[1] ** 2 / 2
+    )  # M0 = [[a + 1, 1], [1, 1]]: det M0 = a
+    params = model.batch(2, a=np.array([-0.5, 0.5]))
+    y = np.array([[0.1, 0.1], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    accelerations, runs = _both_engines(model, params, y)
+    assert np.isnan(accelerations[:, 0]).all() and np.isfinite(accelerations[:, 1]).all()
+    for run in runs:
+        assert np.isfinite(run["escape_time"][0]) and not np.isfinite(run["escape_time"][1])

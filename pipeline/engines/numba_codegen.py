@@ -54,6 +54,7 @@ import numba
 from pipeline.engines import dense, windows
 from pipeline.engines.numpy_engine import weight_groups
 from pipeline.engines.tableau import RK4, ButcherTableau
+from pipeline.models.codegen import MASS_PIVOT_FLOOR
 
 #: numba fastmath flags of the kernel: fused multiply-adds, reassociation,
 #: reciprocals and approximate functions, but never 'nnan'/'ninf' (the escape test
@@ -219,8 +220,9 @@ def ldl_source(n: int) -> str:
     scratch[:, :n], F in scratch[:, n]; the solution replaces F. LDL^T without
     pivoting (M is positive definite): elimination on the upper triangle with the
     forward substitution fused, then back substitution, n^3/6 multiply-adds. A pivot
-    k at or below floor[k] (a tuple: the model's per-run floors, MASS_PIVOT_FLOOR x
-    the pivots of M0) makes the solution NaN."""
+    k at or below both floor[k] (a tuple: the model's per-run floors, MASS_PIVOT_FLOOR
+    x the pivots of M0; NaN for an M0 that is not positive definite) and
+    MASS_PIVOT_FLOOR x its diagonal entry makes the solution NaN."""
     if n <= LDL_UNROLL_MAX:
         lines = ["@numba.njit(inline='always')", "def ldl_solve(scratch, n, floor):"]
         for i in range(n):
@@ -229,7 +231,8 @@ def ldl_source(n: int) -> str:
             lines.append(f"    f{i} = scratch[{i}, {n}]")
         for k in range(n):
             # a pivot at or below the floor (M singular or indefinite): NaN, an escape
-            valid = f"s{k}_{k} > floor[{k}]"
+            relative = f"s{k}_{k} > {MASS_PIVOT_FLOOR!r} * scratch[{k}, {k}]"
+            valid = f"(s{k}_{k} > floor[{k}]) | ((floor[{k}] > 0.0) & ({relative}))"
             lines.append(f"    r{k} = 1.0 / s{k}_{k} if {valid} else math.nan")
             for i in range(k + 1, n):
                 lines.append(f"    t = s{k}_{i} * r{k}")
@@ -244,9 +247,13 @@ def ldl_source(n: int) -> str:
         return "\n".join(lines) + "\n"
     return f"""@numba.njit(inline='always')
 def ldl_solve(scratch, n, floor):
+    diagonal = np.empty({n})
+    for k in range({n}):
+        diagonal[k] = scratch[k, k]
     for k in range({n}):
         pivot = scratch[k, k]
-        r = 1.0 / pivot if pivot > floor[k] else math.nan
+        valid = (pivot > floor[k]) | ((floor[k] > 0.0) & (pivot > {MASS_PIVOT_FLOOR!r} * diagonal[k]))
+        r = 1.0 / pivot if valid else math.nan
         scratch[k, k] = r
         for i in range(k + 1, {n}):
             t = scratch[k, i] * r

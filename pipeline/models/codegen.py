@@ -34,7 +34,7 @@ NaN constants, so NaN accelerations, an escape, as in the dense solve. Any other
 Where the mass matrix stops being positive definite the model means nothing (the
 cubic truncation's M(q) turns singular at large angle differences, near
 |q1 - q2| = sqrt(2 (1 + sqrt 3)) = 2.34 rad for the two-bar column): every elimination pivot must stay
-above ``MASS_PIVOT_FLOOR`` times its diagonal entry, else the accelerations are NaN
+above ``MASS_PIVOT_FLOOR`` times either the same pivot of M(0) or its diagonal entry, else the accelerations are NaN
 and the engines report the run as escaped (divergent). A step that jumps across the
 singular set meets a negative pivot, so it cannot slip through. The exact models
 never get there (their M is a Gram matrix, positive definite for every state).
@@ -513,11 +513,14 @@ class KernelExpressions:
                 self.floor_names = ["pf0"] if n == 2 else [f"pf{k}" for k in range(n)]
                 self.floors = list(self.floor_names)
             elif n == 2:
-                self.floors = [repr(float(self.determinant_floor()))]
+                m00 = float(self.rest_upper[0])
+                floor = float(self.determinant_floor())
+                self.floors = [repr(floor) if m00 > 0 and floor > 0 else "math.nan"]
             else:
                 from pipeline.models.runtime import rest_pivot_floors
 
-                self.floors = [repr(float(f)) for f in rest_pivot_floors(self.rest_upper, n, MASS_PIVOT_FLOOR)]
+                numbers = [float(f) for f in rest_pivot_floors(self.rest_upper, n, MASS_PIVOT_FLOOR)]
+                self.floors = [repr(f) if f == f else "math.nan" for f in numbers]  # NaN: M0 not definite
         #: Every per-run constant of the solve, after ``constant_names``.
         self.solve_names = self.alpha_names + self.floor_names
 
@@ -537,12 +540,16 @@ class KernelExpressions:
         return i * self.n - i * (i - 1) // 2 + (j - i)
 
 
-#: Smallest admissible LDL^T pivot of M(q), relative to the same pivot of M0 = M(0)
-#: (for two links: det M(q) / det M0). Below it M is singular to working accuracy,
-#: or indefinite, and the state outside the model's validity: NaN accelerations.
-#: Relative to the rest pivots, not to M's diagonal: a heavy tip makes M nearly
-#: rank one at every state (relative pivots 1 / (2 N tip_mass) at rest: below 1e-6
-#: from tip_mass 1.25e4 at N = 40, and every such run was a false escape at t = 0).
+#: Smallest admissible LDL^T pivot of M(q): a pivot passes above this fraction of
+#: either the same pivot of M0 = M(0) (for two links det M(q) / det M0) or its own
+#: diagonal entry of M(q) (for two links 1 - m01^2 / (m00 m11)). Below both, M is
+#: singular to working accuracy, or indefinite, and the state outside the model's
+#: validity: NaN accelerations. Either suffices: a heavy tip makes M nearly rank one
+#: at every state (relative pivots 1 / (2 N tip_mass): below 1e-6 from tip_mass
+#: 1.25e4 at N = 40, every such run a false escape at t = 0, when only the diagonal
+#: counted), and a model may lose inertia away from rest (a pivot 1e7 below its rest
+#: value at a valid state) where only the rest pivots would count. An M0 that is not
+#: positive definite (a user model's parameters) makes every solve of the run NaN.
 MASS_PIVOT_FLOOR = 1e-6
 
 _HEADER = [
@@ -588,7 +595,7 @@ def numpy_kernel_module(eq: Equations) -> str:
     out = [*_HEADER, f"N_DOF = {n}", f"PARAMETERS = {tuple(params)!r}", f"CONSTANTS = {tuple(names)!r}", ""]
     inverse = ke.rest_inverse
     pivots = [*inverse.pivots, *inverse.checks] if inverse is not None else []
-    rest = ([ke.determinant_floor()] if n == 2 else ke.rest_upper) if ke.floor_names else []
+    rest = ([ke.determinant_floor(), ke.rest_upper[0]] if n == 2 else ke.rest_upper) if ke.floor_names else []
     lines, values = _cse_lines([definition for _, definition in ke.constants] + pivots + rest, printer, "c")
     values, pivots, rest = (
         values[: len(ke.constants)], values[len(ke.constants) : len(ke.constants) + len(pivots)],
@@ -597,8 +604,9 @@ def numpy_kernel_module(eq: Equations) -> str:
     out.append("def constants(p):")
     out.append("    " + (_unpack(params, "p") or "pass"))
     out.append(_indent(lines))
-    if n == 2 and ke.floor_names:
-        values = values + rest
+    if n == 2 and ke.floor_names:  # NaN where M0 is not positive definite
+        out.append(f"    pf0 = numpy.where(({rest[1]} > 0.0) & ({rest[0]} > 0.0), {rest[0]}, numpy.nan)")
+        values = values + ["pf0"]
     elif ke.floor_names:  # MASS_PIVOT_FLOOR x the pivots of M0, numerically
         out.append(f"    floors = rest_pivot_floors([{', '.join(rest)}], {n}, MASS_PIVOT_FLOOR)")
         values = values + [f"floors[{k}]" for k in range(n)]
@@ -629,11 +637,14 @@ def numpy_kernel_module(eq: Equations) -> str:
     elif n == 2:
         out.append(f"    m00, m01, m11 = {mass[0]}, {mass[1]}, {mass[2]}")
         out.append("    det = m00 * m11 - m01 * m01")
-        out.append(f"    r = numpy.where(det > {ke.floors[0]}, 1.0 / det, numpy.nan)")
+        floor = ke.floors[0].replace("math.", "numpy.")
+        out.append(f"    valid = (det > {floor}) | (({floor} > 0.0) & (det > MASS_PIVOT_FLOOR * m00 * m11))")
+        out.append("    r = numpy.where(valid, 1.0 / det, numpy.nan)")
         out.append("    return [full((m11 * f[0] - m01 * f[1]) * r, size), full((m00 * f[1] - m01 * f[0]) * r, size)]")
     else:
         out.append(f"    upper = [{', '.join(mass)}]")
-        out.append(f"    return solve_batch(upper, f, {n}, size, [{', '.join(ke.floors)}])")
+        floors = ", ".join(ke.floors).replace("math.", "numpy.")
+        out.append(f"    return solve_batch(upper, f, {n}, size, [{floors}], MASS_PIVOT_FLOOR)")
     out.append("")
     replacements, (reduced,) = sympy.cse([eq.energy], symbols=sympy.numbered_symbols("x"), optimizations="basic")
     lines = [line for symbol, value in replacements for line in _sum_lines(str(symbol), value, printer)]
@@ -752,7 +763,9 @@ def numba_rate(eq: Equations) -> tuple[str, str, int]:
         out.append(f"    m01 = {mass[1]}")
         out.append(f"    m11 = {mass[2]}")
         out.append("    det = m00 * m11 - m01 * m01")
-        out.append(f"    r = 1.0 / det if det > {ke.floors[0]} else math.nan")
+        floor = ke.floors[0]
+        out.append(f"    valid = (det > {floor}) | (({floor} > 0.0) & (det > {MASS_PIVOT_FLOOR!r} * m00 * m11))")
+        out.append("    r = 1.0 / det if valid else math.nan")
         out.append("    w[dst, lane] = (m11 * f0 - m01 * f1) * r")
         out.append("    w[dst + 1, lane] = (m00 * f1 - m01 * f0) * r")
     else:
@@ -777,8 +790,8 @@ def _rest_floor_lines(ke: KernelExpressions, printer, base: int) -> list[str]:
     run and lane."""
     n = ke.n
     if n == 2:
-        lines, (value,) = _cse_lines([ke.determinant_floor()], printer, "r")
-        return [_indent(lines), f"    w[row + {base}, lane] = {value}"]
+        lines, (value, m00) = _cse_lines([ke.determinant_floor(), ke.rest_upper[0]], printer, "r")
+        return [_indent(lines), f"    w[row + {base}, lane] = {value} if {m00} > 0.0 and {value} > 0.0 else math.nan"]
     lines, values = _cse_lines(ke.rest_upper, printer, "r")
     out = [_indent(lines), f"    rest = np.empty(({n}, {n}))"]
     k = 0
@@ -816,3 +829,8 @@ def _rest_inverse_lines(inverse: RestInverse, printer, base: int) -> list[str]:
     out.append(_indent(lines))
     out += [f"    w[row + {base + i}, lane] = {value}" for i, value in enumerate(alpha)]
     return out
+
+
+#: The printer's run-time switches as this source sets them (``model.PRINTER_SETTINGS``:
+#: code printed under other values is cached under another digest).
+PRINTER_DEFAULTS = {"STRUCTURED_SOLVE_MIN": STRUCTURED_SOLVE_MIN, "EXPAND_UNIT_TRIG": EXPAND_UNIT_TRIG}

@@ -14,6 +14,7 @@ v1..vN (rad/s), one column per trajectory.
 from __future__ import annotations
 
 import inspect
+import sys
 from dataclasses import dataclass
 from functools import cached_property, partial
 from importlib.metadata import version
@@ -72,8 +73,14 @@ PRINTER_SETTINGS = ("STRUCTURED_SOLVE_MIN", "EXPAND_UNIT_TRIG")
 
 
 def _printer_settings() -> str:
-    codegen = _codegen()
-    return repr({name: getattr(codegen, name) for name in PRINTER_SETTINGS})
+    """'' while the switches are as the printer's source sets them (its text is in the
+    digest already; an unimported printer has them so, and sympy is not imported to
+    look), else their values."""
+    codegen = sys.modules.get("pipeline.models.codegen")
+    if codegen is None:
+        return ""
+    current = {name: getattr(codegen, name) for name in PRINTER_SETTINGS}
+    return "" if current == codegen.PRINTER_DEFAULTS else repr(current)
 
 
 class Model:

@@ -33,13 +33,19 @@ def full(value, size: tuple[int, ...]) -> np.ndarray:
 
 
 def solve_batch(
-    upper: list, forcing: list[np.ndarray], n: int, size: tuple[int, ...], pivot_floors: list | None = None
+    upper: list,
+    forcing: list[np.ndarray],
+    n: int,
+    size: tuple[int, ...],
+    pivot_floors: list | None = None,
+    relative_floor: float = 0.0,
 ) -> list[np.ndarray]:
     """Solve M a = F per trajectory for the symmetric M given by its upper triangle
     (row by row); returns the n rows of a, each of shape ``size``. A trajectory
-    whose M has an LDL^T pivot k at or below ``pivot_floors[k]`` (scalars or arrays
-    of shape ``size``; default 0: M is not safely positive definite, outside the
-    model's validity) gets NaN."""
+    whose M has an LDL^T pivot k at or below both ``pivot_floors[k]`` (scalars or
+    arrays of shape ``size``; default 0) and ``relative_floor`` x its diagonal entry
+    (M is not safely positive definite, outside the model's validity), or a NaN
+    floor, gets NaN."""
     mass = np.empty(size + (n, n))
     k = 0
     for i in range(n):
@@ -49,17 +55,17 @@ def solve_batch(
     floors = np.zeros(size + (n,))
     for k, floor in enumerate(pivot_floors or ()):
         floors[..., k] = floor
-    valid = _pivots_above(mass, floors)
+    valid = _pivots_above(mass, floors, relative_floor)
     rhs = np.stack([full(f, size) for f in forcing], axis=-1)[..., None]
     safe = np.where(valid[..., None, None], mass, np.eye(n))
     solution = np.where(valid[..., None], np.linalg.solve(safe, rhs)[..., 0], np.nan)
     return [solution[..., i] for i in range(n)]
 
 
-def _pivots_above(mass: np.ndarray, floors: np.ndarray) -> np.ndarray:
-    """Whether every LDL^T pivot k of each M (..., n, n) exceeds floors[..., k] (the
-    pivots are the squared diagonal of the Cholesky factor; NaN entries or floors
-    fail)."""
+def _pivots_above(mass: np.ndarray, floors: np.ndarray, relative_floor: float = 0.0) -> np.ndarray:
+    """Whether every LDL^T pivot k of each M (..., n, n) exceeds floors[..., k] or,
+    with a positive floor, relative_floor x its diagonal entry (the pivots are the
+    squared diagonal of the Cholesky factor; NaN entries or floors fail)."""
     finite = np.isfinite(mass).all(axis=(-2, -1))
     clean = np.where(finite[..., None, None], mass, np.eye(mass.shape[-1]))
     try:
@@ -76,7 +82,9 @@ def _pivots_above(mass: np.ndarray, floors: np.ndarray) -> np.ndarray:
             except np.linalg.LinAlgError:
                 pass
         ok, pivots = ok.reshape(finite.shape), pivots.reshape(finite.shape + pivots.shape[-1:])
-    return finite & ok & (pivots > floors).all(axis=-1)
+    diagonal = np.diagonal(clean, axis1=-2, axis2=-1)
+    above = (pivots > floors) | ((floors > 0.0) & (pivots > relative_floor * diagonal))
+    return finite & ok & above.all(axis=-1)
 
 
 def rest_pivot_floors(upper: list, n: int, floor: float) -> list:

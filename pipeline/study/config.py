@@ -1163,15 +1163,12 @@ def _refine(given: Mapping[str, Any], axes: tuple[Axis, ...]) -> RefineConfig:
         for axis in axes:
             if axis.num < 2:
                 raise _Problem("refine.levels", f"refinement needs 2+ points per axis, grid.{axis.name} has 1", allowed)
-        shape = tuple(axis.num for axis in axes)
-        limit = refine_level_limit(shape)
-        if levels > limit:
-            grid = " x ".join(str(n) for n in shape)
-            raise _Problem(
-                "refine.levels",
-                f"{_show(levels)} is more than this {grid} grid can use (at {limit} the first lattice is its corners)",
-                f"an integer from 0 to {limit} for this grid (at most {MAX_REFINE_LEVELS} for any grid)",
-            )
+        # Levels past what this grid can use (refine_level_limit) only repeat its corner
+        # lattice: accepted (results files of earlier versions store such configs) and
+        # clamped where the lattice is made (refine.refined_frame); past the limit of
+        # any grid, refused (2^levels would overflow an index).
+        if levels > MAX_REFINE_LEVELS:
+            raise _Problem("refine.levels", f"{_show(levels)} is more than any grid can use", allowed)
     return RefineConfig(levels=levels)
 
 

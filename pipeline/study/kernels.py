@@ -90,8 +90,8 @@ CHILD_TIMEOUT = 1800.0
 #: would put its working directory first, where another copy may be), then load the
 #: model (pickled on stdin) and warm one kernel.
 _CHILD = (
-    "import pickle, sys; sys.path.insert(0, sys.argv[2]); from pipeline.study.kernels import load_kernels_of; "
-    "load_kernels_of(pickle.load(sys.stdin.buffer), (sys.argv[1],))"
+    "import pickle, sys; sys.path.insert(0, sys.argv[2]); from pipeline.study.kernels import child_compile; "
+    "child_compile(sys.argv[1])"
 )
 
 
@@ -108,6 +108,22 @@ def load_kernels_of(model, kinds: tuple[str, ...]) -> None:
     warm = {"kernel": numba_engine.warm_up, "flow": numba_flow.warm_up}
     for kind in kinds:
         warm[kind]((model,))
+
+
+def child_compile(kind: str) -> None:
+    """A child process's work (``_CHILD``): the model pickled on stdin, then compile
+    its kernel ``kind``; the parent keeps stdin open while it waits, so its end (the
+    parent killed, by any signal) ends the child too, not minutes later."""
+    import threading
+
+    model = pickle.load(sys.stdin.buffer)
+
+    def exit_with_the_parent() -> None:
+        sys.stdin.buffer.read()  # returns at end of file: the parent closed it or died
+        os._exit(1)
+
+    threading.Thread(target=exit_with_the_parent, daemon=True).start()
+    load_kernels_of(model, (kind,))
 
 
 def compile_side_by_side(config: SweepConfig, kinds: tuple[str, ...]) -> None:
@@ -127,6 +143,9 @@ def compile_side_by_side(config: SweepConfig, kinds: tuple[str, ...]) -> None:
         for child in children:  # interrupted: no child outlives this process's compile
             if child.poll() is None:
                 child.kill()
+                child.wait()
+            if child.stdin is not None:
+                child.stdin.close()
     load_kernels_of(model, kinds[1:])
 
 
@@ -136,7 +155,7 @@ def _start_children(model, kinds: tuple[str, ...]) -> list[subprocess.Popen]:
     sent (a model defined where a child cannot import it)."""
     from pipeline.models.codecache import cache_root
 
-    if (os.cpu_count() or 1) < 2:
+    if _usable_cores() < 2:
         return []
     try:
         message = pickle.dumps(model)
@@ -146,18 +165,29 @@ def _start_children(model, kinds: tuple[str, ...]) -> list[subprocess.Popen]:
     package_root = str(Path(pipeline.__file__).resolve().parent.parent)
     children = []
     for kind in kinds:
-        child = subprocess.Popen(
-            [sys.executable, "-c", _CHILD, kind, package_root],
-            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
-        )  # fmt: skip
+        try:
+            child = subprocess.Popen(
+                [sys.executable, "-c", _CHILD, kind, package_root],
+                stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+            )  # fmt: skip
+        except (OSError, ValueError):  # no interpreter to start: this process compiles it
+            continue
         try:
             child.stdin.write(message)
-            child.stdin.close()
+            child.stdin.flush()  # stdin stays open: the child ends when it closes
         except OSError:  # the child died at once: this process compiles the kernel
             child.kill()
+            child.wait()
             continue
         children.append(child)
     return children
+
+
+def _usable_cores() -> int:
+    """Cores this process may run on (its affinity, where the system tells)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 def compile_kernels(
