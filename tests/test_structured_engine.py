@@ -60,11 +60,11 @@ def test_structured_chain_kernel_agrees_with_the_numpy_engine(n_links):
 @pytest.mark.parametrize("n_links", [5, 8])
 def test_heavy_tips_run_and_agree_to_their_conditioning(n_links):
     """tip_mass in {1e3, 1e6} x tip_inertia in {0, 1e3, 1e6} (the ranges' top): no
-    traceback, no NaN, the same escapes and counts, and the states to the accuracy
-    the problem allows: each acceleration is only defined to about cond(M0) eps
-    relative (cond(M0) up to 1e9 here), and two engines rounding differently drift
-    apart by at most that per step, n_steps cond(M0) eps in all (the project's 1e-9
-    holds where cond(M0) eps n_steps is below it: the test above)."""
+    traceback, no NaN, the same escapes and counts, and the states to the project's
+    1e-9 relative: both engines take the same O(N) solve with the same closed-form
+    alpha, so their difference is rounding in the same operations (a reviewer
+    measured 4e-11 at N = 5), not the conditioning of M0 (up to 1e9 here), which
+    bounds each one's distance from the exact solution instead."""
     model = get_model("chain", "exact", n_links)
     rng = np.random.default_rng(26 + n_links)
     n = 24
@@ -76,9 +76,8 @@ def test_heavy_tips_run_and_agree_to_their_conditioning(n_links):
     np.testing.assert_array_equal(np.isfinite(fast["escape_time"]), np.isfinite(slow["escape_time"]))
     for name in ("crossings", "turns"):
         np.testing.assert_array_equal(fast[name], slow[name], err_msg=name)
-    bound = schedule.n_steps * np.linalg.cond(model.linear_matrices(params)[0]) * np.finfo(float).eps
     scale = np.abs(slow["y"]).max(axis=0)
-    assert np.all(np.abs(fast["y"] - slow["y"]).max(axis=0) <= bound * scale)
+    assert np.all(np.abs(fast["y"] - slow["y"]).max(axis=0) <= 1e-9 * scale)
 
 
 @pytest.mark.slow  # one numba compilation of a user model's 5-link kernel
