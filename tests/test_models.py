@@ -385,21 +385,12 @@ def test_an_unwritable_cache_directory_falls_back_with_one_line(tmp_path, monkey
         codecache.cache_root.cache_clear()
 
 
-def _numpy_accelerations_printed(model, expand: bool, params, y) -> np.ndarray:
+def _numpy_accelerations_printed(model, expand: bool, params, y) -> tuple[np.ndarray, str]:
     """The numpy kernel of ``model`` printed with codegen.EXPAND_UNIT_TRIG = expand (not
-    cached), evaluated at (params, y)."""
-    from pipeline.models import codegen
+    cached), evaluated at (params, y), and its source."""
+    from printed_kernels import printed_accelerations
 
-    saved = codegen.EXPAND_UNIT_TRIG
-    codegen.EXPAND_UNIT_TRIG = expand
-    try:
-        source = codegen.numpy_kernel_module(model.equations)
-    finally:
-        codegen.EXPAND_UNIT_TRIG = saved
-    namespace: dict = {}
-    exec(compile(source, f"<{model.key} expand={expand}>", "exec"), namespace)
-    konst = namespace["constants"](params.arrays(model.parameter_names))
-    return np.array(namespace["accelerations"](list(y), konst)), source
+    return printed_accelerations(model, params, y, EXPAND_UNIT_TRIG=expand)
 
 
 @pytest.mark.parametrize("n_links", [3, 4])
@@ -442,19 +433,12 @@ def test_unit_trig_is_kept_where_expanding_it_would_add_calls():
 def _numpy_accelerations(model, params, y, structured_from: int | None) -> np.ndarray:
     """The numpy kernel of ``model`` printed (not cached) with the structured solve
     from ``structured_from`` links on (None: the dense solve), evaluated at y."""
-    from pipeline.models import codegen
+    from printed_kernels import printed_accelerations
 
-    saved = codegen.STRUCTURED_SOLVE_MIN
-    codegen.STRUCTURED_SOLVE_MIN = structured_from
-    try:
-        source = codegen.numpy_kernel_module(model.equations)
-    finally:
-        codegen.STRUCTURED_SOLVE_MIN = saved
+    accelerations, source = printed_accelerations(model, params, y, STRUCTURED_SOLVE_MIN=structured_from)
     structured = "solve_cosine(" in source.split("def energy")[0]
     assert structured == (structured_from is not None and model.n_dof >= structured_from)
-    namespace: dict = {}
-    exec(compile(source, f"<{model.key} {'structured' if structured else 'dense'}>", "exec"), namespace)
-    return np.array(namespace["accelerations"](list(y), namespace["constants"](params.arrays(model.parameter_names))))
+    return accelerations
 
 
 @pytest.mark.parametrize("n_links", [5, 6])

@@ -76,6 +76,7 @@ def test_the_floors_are_the_rest_pivots_scaled_and_nan_for_an_indefinite_rest_ma
 
 
 @pytest.mark.skipif(resolve_engine("auto") != "numba", reason="numba is not installed")
+@pytest.mark.slow  # compiles a numba kernel of its own (5-12 s cold)
 def test_numba_and_numpy_agree_on_a_heavy_tip_dense_chain():
     """The compiled kernel's floors (printed LDL^T of M0 per run) decide as the numpy
     engine's (Cholesky of M0): no run escapes, states agree to 1e-9."""
@@ -136,6 +137,7 @@ def _both_engines(model, params, y):
     return model.accelerations(params, y), [get_engine(e)(model, params, y, schedule, request) for e in engines]
 
 
+@pytest.mark.slow  # compiles a numba kernel of its own (5-12 s cold)
 def test_a_model_that_loses_inertia_away_from_rest_is_not_refused():
     """T = 1/2 (a + cos^2 q1) q1'^2 + 1/2 q2'^2 with a = 1e-7: M is positive definite at
     every state, its first pivot 1e7 below its rest value at q1 = pi/2; that pivot is
@@ -151,6 +153,7 @@ def test_a_model_that_loses_inertia_away_from_rest_is_not_refused():
         assert not np.isfinite(run["escape_time"]).any()
 
 
+@pytest.mark.slow  # compiles a numba kernel of its own (5-12 s cold)
 def test_a_rest_mass_matrix_that_is_not_positive_definite_gives_nan():
     """a < 0 makes M0 = diag(a + 1, 1) + coupling indefinite: every solve of that run
     is NaN (an escape at the first step), never a number; a > 0 solves."""

@@ -26,16 +26,11 @@ TIPS = (0.0, 1e3, 1e6)
 
 def _dense_accelerations(model, params, y) -> np.ndarray:
     """The numpy kernel printed (not cached) with the dense solve, at the states y."""
-    saved = codegen.STRUCTURED_SOLVE_MIN
-    codegen.STRUCTURED_SOLVE_MIN = None
-    try:
-        source = codegen.numpy_kernel_module(model.equations)
-    finally:
-        codegen.STRUCTURED_SOLVE_MIN = saved
+    from printed_kernels import printed_accelerations
+
+    accelerations, source = printed_accelerations(model, params, y, STRUCTURED_SOLVE_MIN=None)
     assert "solve_cosine(" not in source.split("def energy")[0]
-    namespace: dict = {}
-    exec(compile(source, f"<{model.key} dense>", "exec"), namespace)
-    return np.array(namespace["accelerations"](list(y), namespace["constants"](params.arrays(model.parameter_names))))
+    return accelerations
 
 
 def _reference(model, params, y) -> tuple[np.ndarray, np.ndarray]:

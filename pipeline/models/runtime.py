@@ -46,12 +46,7 @@ def solve_batch(
     arrays of shape ``size``; default 0) and ``relative_floor`` x its diagonal entry
     (M is not safely positive definite, outside the model's validity), or a NaN
     floor, gets NaN."""
-    mass = np.empty(size + (n, n))
-    k = 0
-    for i in range(n):
-        for j in range(i, n):
-            mass[..., i, j] = mass[..., j, i] = upper[k]
-            k += 1
+    mass = symmetric(upper, n, size)
     floors = np.zeros(size + (n,))
     for k, floor in enumerate(pivot_floors or ()):
         floors[..., k] = floor
@@ -60,6 +55,18 @@ def solve_batch(
     safe = np.where(valid[..., None, None], mass, np.eye(n))
     solution = np.where(valid[..., None], np.linalg.solve(safe, rhs)[..., 0], np.nan)
     return [solution[..., i] for i in range(n)]
+
+
+def symmetric(upper: list, n: int, size: tuple[int, ...]) -> np.ndarray:
+    """The symmetric (size..., n, n) matrices whose upper triangles are ``upper`` (row
+    by row; scalars or arrays broadcasting to ``size``)."""
+    matrix = np.empty(size + (n, n))
+    k = 0
+    for i in range(n):
+        for j in range(i, n):
+            matrix[..., i, j] = matrix[..., j, i] = upper[k]
+            k += 1
+    return matrix
 
 
 def _pivots_above(mass: np.ndarray, floors: np.ndarray, relative_floor: float = 0.0) -> np.ndarray:
@@ -94,13 +101,7 @@ def rest_pivot_floors(upper: list, n: int, floor: float) -> list:
     then solves)."""
     entries = np.broadcast_arrays(*[np.asarray(value, dtype=np.float64) for value in upper])
     shape = entries[0].shape
-    rest = np.empty(shape + (n, n))
-    k = 0
-    for i in range(n):
-        for j in range(i, n):
-            rest[..., i, j] = rest[..., j, i] = entries[k]
-            k += 1
-    floors = np.full(shape + (n,), np.nan)
+    rest = symmetric(entries, n, shape)
     valid = _pivots_above(rest, np.zeros(shape + (n,)))
     safe = np.where(valid[..., None, None], rest, np.eye(n))
     pivots = np.diagonal(np.linalg.cholesky(safe), axis1=-2, axis2=-1) ** 2
