@@ -26,7 +26,14 @@ from scipy.integrate import solve_ivp
 
 from pipeline.analysis.hopf import hopf_point
 from pipeline.analysis.linear import flutter_load
-from pipeline.analysis.periodic import STATUSES, CycleSettings, _halvings, _hermite_peaks, find_cycles
+from pipeline.analysis.periodic import (
+    STATUSES,
+    CycleSettings,
+    _halvings,
+    _hermite_peaks,
+    find_cycles,
+    shooting_steps,
+)
 from pipeline.models import get_model
 
 RTOL, ATOL = 1e-10, 1e-12
@@ -271,6 +278,44 @@ def test_bad_input_and_settings(ziegler):
     result = find_cycles(ziegler, params, y0, np.array([10.0, np.nan]))
     assert list(result["cycle_status"]) == ["failed", "equilibrium"]
     assert set(result["cycle_status"]) <= set(STATUSES)
+
+
+def _newton_steps(period: float, fastest: float, dim: int, settings: CycleSettings) -> int:
+    """The shooting's cost as its settings state it: steps_per_period doubled until
+    fastest x h <= max_step_rate, over max_iterations + 1 flows of 2 dim + 1 lanes."""
+    steps = settings.steps_per_period
+    while fastest * period / steps > settings.max_step_rate:
+        steps *= 2
+    return (settings.max_iterations + 1) * (2 * dim + 1) * steps
+
+
+def test_shooting_steps_is_what_newton_integrates(ziegler):
+    settings = CycleSettings()
+    for period, fastest in ((10.8, 3.0), (10.8, 30.0), (39270.0, 5.6), (1.0, 0.0)):
+        expected = _newton_steps(period, fastest, 4, settings)
+        assert shooting_steps(np.array([period]), np.array([fastest]), 4, settings)[0] == expected
+    # The heavy-tip chain of the issue: 2 ** 10 doublings of 500 steps over 21 lanes.
+    assert _newton_steps(39270.0, 5.6, 10, settings) == 16 * 21 * 500 * 2**10
+
+
+def test_a_run_beyond_the_step_budget_is_not_shot(ziegler, paper_cycle):
+    """The paper's cycle (T = 10.8 s) from the start state: with a budget one step short
+    of its Newton it is 'too_long' (not shot, NaN columns); with exactly its Newton's
+    steps it converges to the same orbit as without a budget."""
+    params = ziegler.batch(1, **PAPER_CYCLE)
+    y0 = ziegler.initial_state(1, q1_0=0.01, q2_0=0.01)
+    settings = CycleSettings()
+    fastest = np.abs(np.linalg.eigvals(ziegler.jacobian(params))).max(axis=1)
+    need = shooting_steps(paper_cycle["cycle_period"], fastest, 4, settings)[0]
+    assert need == _newton_steps(paper_cycle["cycle_period"][0], fastest[0], 4, settings)
+    short = find_cycles(ziegler, params, y0, np.array([np.nan]), settings=CycleSettings(step_budget=need - 1))
+    assert short["cycle_status"][0] == "too_long" and not short["cycle_converged"][0]
+    assert np.isnan(short["cycle_period"][0]) and short["iterations"][0] == 0
+    enough = find_cycles(ziegler, params, y0, np.array([np.nan]), settings=CycleSettings(step_budget=need))
+    assert enough["cycle_status"][0] == "converged"
+    assert enough["cycle_period"][0] == paper_cycle["cycle_period"][0]
+    with pytest.raises(ValueError, match="step_budget"):
+        CycleSettings(step_budget=0)
 
 
 def test_escaping_run_fails_quietly(ziegler):

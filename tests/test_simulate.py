@@ -266,3 +266,17 @@ def test_certification_can_be_switched_off():
     solver = SolverConfig(**{**SOLVER.__dict__, "engine": "auto", "certify": False})
     out = run_batch(params, initial_state(1, 0.01, 0.01), solver, Thresholds())
     assert out["label"][0] == "limit_cycle" and not out["certified"][0] and np.isnan(out["floquet_max"][0])
+
+
+def test_certification_is_skipped_beyond_the_runs_step_budget():
+    """Certifying a run costs at most about its own step budget: with solver.max_steps
+    below what the paper cycle's Newton takes (16 iterations x 9 lanes x 500 steps =
+    72,000) the run keeps its label, uncertified; at the default budget it certifies."""
+    params = CUBIC.batch(lam=4.0, mu=2.0)
+    y0 = initial_state(1, 0.01, 0.01)
+    tight = SolverConfig(**{**SOLVER.__dict__, "engine": "auto", "max_steps": 71_999})
+    out = run_batch(params, y0, tight, Thresholds())
+    assert out["label"][0] == "limit_cycle" and not out["certified"][0] and np.isnan(out["cycle_period"][0])
+    roomy = SolverConfig(**{**SOLVER.__dict__, "engine": "auto", "max_steps": 72_000})
+    out = run_batch(params, y0, roomy, Thresholds())
+    assert out["label"][0] == "limit_cycle" and out["certified"][0] and 0 < out["floquet_max"][0] < 1

@@ -59,6 +59,10 @@ multipliers' error: the finite differences' and the RK4 map's). An orbit
 whose oscillation (half the peak-to-peak range of every q_i) is below
 ``amplitude_floor`` is the equilibrium, not a cycle.
 
+A run whose Newton would need more RK4 steps than ``CycleSettings.step_budget`` (an
+orbit of a very slow mode beside a fast one: many steps per period) is not shot
+(``shooting_steps``; a sweep's budget is the run's own solver.max_steps).
+
 ``cycle_status`` says what happened to each run (``STATUSES``); every other column is
 NaN where the run did not converge.
 
@@ -93,6 +97,7 @@ STATUSES: dict[str, str] = {
     "no_period": "no period guess was given and none could be measured (q1 did not oscillate)",
     "failed": "the flow left the finite numbers, the Newton matrix was singular or T left its range",
     "not_converged": "Newton did not bring the residual below the tolerance (max_iterations, or stalled)",
+    "too_long": "not shot: its Newton would take more RK4 steps than CycleSettings.step_budget",
 }
 
 
@@ -176,6 +181,15 @@ class CycleSettings:
     refine_tolerance: float = 1e-6
     #: Most doublings of steps_per_period for ``refine_tolerance``.
     refinements: int = 3
+    #: Most RK4 steps of one state the Newton iteration of one run may take: its
+    #: max_iterations + 1 flows of 2 * 2N + 1 lanes over one period, at the run's step
+    #: count (``shooting_steps``); a run beyond it is not shot (status 'too_long'),
+    #: checked at the period guess and again at the settled one. None: no bound. A
+    #: sweep sets it to the run's own solver.max_steps, so that certifying a run costs
+    #: about what running it may: an orbit of a very slow mode beside a fast one (a
+    #: 5-link chain under a tip mass 1e6: T = 39,000 s, |s| = 5.6 1/s, 512,000 steps
+    #: per period, 1.7e8 steps of Newton) would otherwise take minutes per run.
+    step_budget: float | None = None
 
     def __post_init__(self):
         positive = (
@@ -197,6 +211,8 @@ class CycleSettings:
         for name in ("settle_periods", "stability_margin", "amplitude_floor"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"CycleSettings.{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.step_budget is not None and not self.step_budget > 0:
+            raise ValueError(f"CycleSettings.step_budget must be > 0 or None, got {self.step_budget!r}")
         if not self.measure_periods >= 2:
             raise ValueError(f"CycleSettings.measure_periods must be >= 2, got {self.measure_periods!r}")
         if not self.extrapolation_factor > 1:
@@ -376,6 +392,16 @@ def _steps(period: np.ndarray, fastest: np.ndarray, minimum: int, rate: float) -
         doublings = np.ceil(np.log2(period * fastest / (rate * minimum)))
     doublings = np.clip(np.where(np.isfinite(doublings), doublings, 0), 0, 30)
     return (minimum * 2**doublings).astype(int)
+
+
+def shooting_steps(period: np.ndarray, fastest: np.ndarray, dim: int, settings: CycleSettings) -> np.ndarray:
+    """RK4 steps of one state (m,) that the Newton iteration of runs of period
+    ``period`` (m,) s and fastest linear rate ``fastest`` (m,) 1/s takes at most in a
+    state space of ``dim`` = 2N: max_iterations + 1 flows of the run and its 2 dim
+    perturbed copies over one period (``_steps``). Settling, the first-return search
+    and backtracking add a few per cent (single lanes, fewer steps per period)."""
+    counts = _steps(period, fastest, settings.steps_per_period, settings.max_step_rate)
+    return (settings.max_iterations + 1) * (2 * dim + 1) * counts.astype(float)
 
 
 def _groups(steps: np.ndarray):
@@ -698,7 +724,12 @@ def _find_cycles(
     half_range = np.abs(y_start)
     finite = np.isfinite(y_start).all(axis=0)
     unknown = np.isnan(guess) & finite
-    settle = np.flatnonzero(finite & (unknown | (settings.settle_periods > 0)))
+    first_guess = guess
+    if settings.step_budget is not None and unknown.any():
+        first_guess = np.where(unknown, _least_stable_period(model, params), guess)
+    within = _within_budget(first_guess, fastest, dim, settings)
+    status[finite & ~within] = "too_long"
+    settle = np.flatnonzero(finite & within & (unknown | (settings.settle_periods > 0)))
     if settle.size:
         start_period = np.where(unknown[settle], _least_stable_period(model, params.take(settle)), guess[settle])
         ok = np.isfinite(start_period)
@@ -720,6 +751,7 @@ def _find_cycles(
         status[settle[~np.isfinite(state).all(axis=0)]] = "failed"
     status[np.isnan(period) & (status == "not_converged")] = "no_period"
     status[~finite] = "failed"
+    status[(status == "not_converged") & ~_within_budget(period, fastest, dim, settings)] = "too_long"
     active = np.flatnonzero(status == "not_converged")
     f_ref = np.full_like(y_ref, np.nan)
     if active.size:
@@ -731,6 +763,10 @@ def _find_cycles(
         period[active] = _recurrence_period(
             lambda index: field_of(active[index]), y_ref[:, active], period[active], fastest[active], settings
         )
+    if active.size and settings.step_budget is not None:  # the first return may be a longer period
+        costly = ~_within_budget(period[active], fastest[active], dim, settings)
+        status[active[costly]] = "too_long"
+        active = active[~costly]
     centre = period.copy()  # the range T must stay in is about the settled guess
 
     y0 = y_ref.copy()
@@ -866,6 +902,14 @@ def _find_cycles(
         bound = result["floquet_max"] + result["floquet_trivial_error"]
         result["cycle_stable"] = result["cycle_converged"] & (bound < 1.0 - settings.stability_margin)
     return result
+
+
+def _within_budget(period: np.ndarray, fastest: np.ndarray, dim: int, settings: CycleSettings) -> np.ndarray:
+    """(m,) bool: the runs whose Newton fits ``settings.step_budget`` (all of them when it
+    is None; a NaN period fits: it is not shot for another reason)."""
+    if settings.step_budget is None:
+        return np.ones(period.shape, dtype=bool)
+    return ~(shooting_steps(period, fastest, dim, settings) > settings.step_budget)
 
 
 def _refine(

@@ -12,6 +12,8 @@ same result however it is cut into chunks.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from pipeline.analysis.linear import eigenvalues, spectral_abscissa
@@ -285,7 +287,8 @@ def _run_with_steps(
         todo = todo[(labels[todo] == Label.UNDETERMINED) & (t_end[todo] < longest[todo])]
         t_end[todo] = np.minimum(2.0 * t_end[todo], longest[todo])
     if certify_cycles and solver.certify:
-        labels = _certify(model, params, final_state, columns, labels, damping, slow_period, thresholds, solver.engine)
+        shot = (final_state, columns, labels, damping, slow_period, thresholds)
+        labels = _certify(model, params, *shot, engine=solver.engine, step_budget=solver.max_steps)
     else:
         columns.update(_no_cycles(len(params)))
     if solver.certify:  # the step check's finer runs (not shot) too, so that they compare alike
@@ -327,10 +330,13 @@ def _certify(
     slow_period: np.ndarray,
     thresholds: Thresholds,
     engine: str = "numpy",
+    step_budget: float | None = None,
 ) -> np.ndarray:
     """Shoot for a periodic orbit from the final state of every run a cycle can
     decide; fill CYCLE_COLUMNS and return the labels after ``certify``. ``engine``:
-    the study's solver.engine, which also integrates the shooting's flows."""
+    the study's solver.engine, which also integrates the shooting's flows;
+    ``step_budget``: CycleSettings.step_budget, the study's solver.max_steps (a run
+    whose Newton needs more steps is not shot: it keeps its label, uncertified)."""
     columns.update(_no_cycles(len(params)))
     candidates = certification_candidates(labels, damping, columns)
     if not candidates.any():
@@ -343,10 +349,12 @@ def _certify(
     # length, so it is as close to its attractor as the run's own step took it. An
     # undetermined run that did not converge so then integrates towards its attractor
     # (settling, with the secant step that speeds up a slow approach) and shoots again.
-    cycles = _shoot(model, params, final_state, index, guess, np.ones(index.size, dtype=bool), SETTLED_CYCLES, engine)
-    retry = (labels[index] == Label.UNDETERMINED) & ~cycles["cycle_converged"]
+    settled = dataclasses.replace(SETTLED_CYCLES, step_budget=step_budget)
+    cycles = _shoot(model, params, final_state, index, guess, np.ones(index.size, dtype=bool), settled, engine)
+    retry = (labels[index] == Label.UNDETERMINED) & ~cycles["cycle_converged"] & ~cycles["too_long"]
     if retry.any():
-        again = _shoot(model, params, final_state, index, guess, retry, CycleSettings(), engine)
+        settling = CycleSettings(step_budget=step_budget)
+        again = _shoot(model, params, final_state, index, guess, retry, settling, engine)
         for name, values in cycles.items():
             values[retry] = again[name][retry]
     labels, certified = certify(labels, cycles, candidates, thresholds)
@@ -379,6 +387,8 @@ def _shoot(
         values = found[name]
         cycles[name] = np.zeros(index.size, dtype=bool) if values.dtype == bool else np.full(index.size, np.nan)
         cycles[name][mask] = values
+    cycles["too_long"] = np.zeros(index.size, dtype=bool)
+    cycles["too_long"][mask] = found["cycle_status"] == "too_long"
     return cycles
 
 
