@@ -76,3 +76,38 @@ print(sum(flow.cache_hits.values()), sum(flow.cache_misses.values()), sum(kernel
     )
     flow_hits, flow_misses, kernel_misses = map(int, done.stdout.split())
     assert (flow_hits, flow_misses, kernel_misses) == (1, 0, 1)
+
+
+@needs_numba
+@pytest.mark.slow
+def test_a_model_of_ones_own_on_a_path_added_at_run_time_compiles_in_the_child(tmp_path):
+    """The child is given this process's import path: a user's model module found only
+    on a path the caller added at run time (not the working directory, not PYTHONPATH)
+    is compiled by the child and loaded here from numba's disk cache."""
+    import shutil
+    from pathlib import Path
+
+    models = tmp_path / "models"
+    models.mkdir()
+    shutil.copy(Path(__file__).parent / "models_example" / "pendulum.py", models / "my_pendulum_child.py")
+    script = f"""
+import sys
+sys.path.insert(0, {str(models)!r})
+from pipeline.study import kernels
+from pipeline.study.config import config_from_dict
+from pipeline.engines import numba_flow
+config = config_from_dict({{
+    "model": {{"name": "pendulum", "variant": "exact", "module": "my_pendulum_child"}},
+    "grid": {{"lam": {{"values": [0.5, 1.0]}}}},
+    "solver": {{"t_end": 200, "engine": "numba"}},
+    "output": {str(tmp_path / "p.parquet")!r},
+}})
+kernels.compile_side_by_side(config, ("kernel", "flow"))
+flow = numba_flow.flow_module(config.model.resolve())._flow.stats
+print(sum(flow.cache_hits.values()), sum(flow.cache_misses.values()))
+"""
+    env = {"PIPELINE_CACHE_DIR": str(tmp_path / "pipeline"), "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, env=os.environ | env, cwd=tmp_path, check=True
+    )
+    assert tuple(map(int, done.stdout.split())) == (1, 0)

@@ -87,8 +87,10 @@ PARALLEL_COMPILE = True
 #: (a two-bar kernel takes ~5 s; a 40-link chain minutes): past it, compile here.
 CHILD_TIMEOUT = 1800.0
 #: What a child process runs: this process's pipeline first on its path (``python -c``
-#: would put its working directory first, where another copy may be), then load the
-#: model (pickled on stdin) and warm one kernel.
+#: would put its working directory first, where another copy may be), then this
+#: process's import path and the model (both pickled on stdin: a model of one's own
+#: is found where this process found it, even on a path added at run time), and warm
+#: one kernel.
 _CHILD = (
     "import pickle, sys; sys.path.insert(0, sys.argv[2]); from pipeline.study.kernels import child_compile; "
     "child_compile(sys.argv[1])"
@@ -111,11 +113,14 @@ def load_kernels_of(model, kinds: tuple[str, ...]) -> None:
 
 
 def child_compile(kind: str) -> None:
-    """A child process's work (``_CHILD``): the model pickled on stdin, then compile
-    its kernel ``kind``; the parent keeps stdin open while it waits, so its end (the
-    parent killed, by any signal) ends the child too, not minutes later."""
+    """A child process's work (``_CHILD``): the parent's import path and the model
+    pickled on stdin, then compile its kernel ``kind``; the parent keeps stdin open
+    while it waits, so its end (the parent killed, by any signal) ends the child too,
+    not minutes later."""
     import threading
 
+    parent_path = pickle.load(sys.stdin.buffer)
+    sys.path[1:1] = [entry for entry in parent_path if entry not in sys.path]
     model = pickle.load(sys.stdin.buffer)
 
     def exit_with_the_parent() -> None:
@@ -158,7 +163,7 @@ def _start_children(model, kinds: tuple[str, ...]) -> list[subprocess.Popen]:
     if _usable_cores() < 2:
         return []
     try:
-        message = pickle.dumps(model)
+        message = pickle.dumps(list(sys.path)) + pickle.dumps(model)
     except (pickle.PicklingError, AttributeError, TypeError):
         return []
     env = os.environ | {"PIPELINE_CACHE_DIR": str(cache_root().parent)}
