@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import pandas as pd
 import pytest
 
@@ -226,3 +228,42 @@ def test_a_sweep_along_a_direction_writes_and_rereads_its_amplitude_axis(tmp_pat
     pq.write_table(moved, tmp_path / "moved.parquet")
     with pytest.raises(ResultsError, match="q2_0"):
         read_results(tmp_path / "moved.parquet", grid=True)
+
+
+def test_only_a_failed_connection_is_an_unreachable_scheduler(smoke_dict, tmp_path, monkeypatch):
+    """The client's OSError at connect time becomes SchedulerUnreachable (the CLI's
+    one-line refusal); an OSError raised while the sweep runs on the cluster passes
+    as itself, not as a wrong address."""
+    distributed = pytest.importorskip("distributed")
+    from pipeline.study import sweep
+
+    config = config_from_dict(
+        {
+            **smoke_dict,
+            "run": {"backend": "dask", "scheduler": "tcp://127.0.0.1:8786"},
+            "output": str(tmp_path / "s.parquet"),
+        }
+    )
+
+    def refused(address, timeout):
+        raise OSError(f"Timed out trying to connect to {address} after {timeout} s")
+
+    monkeypatch.setattr(distributed, "Client", refused)
+    with pytest.raises(sweep.SchedulerUnreachable, match="Timed out") as caught:
+        with sweep._backend(config, 2):
+            pass
+    assert caught.value.address == "tcp://127.0.0.1:8786"
+
+    class Connected:
+        def __init__(self, address, timeout):
+            pass
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(distributed, "Client", Connected)
+    monkeypatch.setattr(sweep.joblib, "parallel_config", lambda **settings: contextlib.nullcontext())
+    with pytest.raises(OSError) as caught:
+        with sweep._backend(config, 2):
+            raise ConnectionResetError("the scheduler went away mid-sweep")
+    assert not isinstance(caught.value, sweep.SchedulerUnreachable)

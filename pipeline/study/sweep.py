@@ -358,6 +358,16 @@ def _compute(
 SCHEDULER_CONNECT_TIMEOUT = 10.0
 
 
+class SchedulerUnreachable(OSError):
+    """The dask scheduler at run.scheduler did not answer when the sweep connected
+    (an OSError, as distributed's own; one that fails later, mid-sweep, is not this)."""
+
+    def __init__(self, address: str, cause: OSError):
+        super().__init__(str(cause) or type(cause).__name__)
+        self.address = address
+        self.cause = cause
+
+
 @contextmanager
 def _backend(config: SweepConfig, n_jobs: int) -> Iterator[dict]:
     """joblib settings for the configured backend with ``n_jobs`` workers; a Dask
@@ -368,7 +378,10 @@ def _backend(config: SweepConfig, n_jobs: int) -> Iterator[dict]:
         from distributed import Client, LocalCluster
 
         if run.scheduler:
-            client = Client(run.scheduler, timeout=SCHEDULER_CONNECT_TIMEOUT)
+            try:
+                client = Client(run.scheduler, timeout=SCHEDULER_CONNECT_TIMEOUT)
+            except OSError as err:  # distributed's TimeoutError and CommClosedError are OSErrors
+                raise SchedulerUnreachable(run.scheduler, err) from err
             cluster = None
         else:
             cluster = LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True, dashboard_address=None)
