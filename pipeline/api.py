@@ -34,6 +34,7 @@ from pipeline.study.config import (
     SOLVER_KEYS,
     ConfigError,
     SweepConfig,
+    check_no_basins,
     config_from_dict,
     load_config,
 )
@@ -145,6 +146,19 @@ def sweep_overrides(overrides: Mapping[str, object]) -> dict[str, object]:
     section), or else a parameter or initial value of the model (``mu=0.3``,
     ``q1_0=0.02``: fixed values). A double underscore is a dot: ``solver__t_end=100``.
     ``None`` means "not given"."""
+    dotted: dict[str, object] = {}
+    for name, value in overrides.items():
+        key = name.replace("__", ".") if "__" in name else bare_key(name)
+        if key == "output" and value is not None:
+            value = str(value)
+        dotted[key] = value
+    return dotted
+
+
+def bare_keys() -> dict[str, str]:
+    """The dotted config key of each bare name that is not a parameter or an initial
+    value: solver, run and classifier keys, ``levels``, ``model`` / ``variant`` /
+    ``n_links`` and ``study`` / ``description`` / ``output`` / ``grid``."""
     from pipeline.classification.classify import Thresholds
 
     keys: dict[str, str] = {name: f"solver.{name}" for name in SOLVER_KEYS if name != "model"}
@@ -153,18 +167,16 @@ def sweep_overrides(overrides: Mapping[str, object]) -> dict[str, object]:
     keys.update({name: name for name in TOP_OVERRIDES})
     keys.update(MODEL_OVERRIDES)
     keys.update(REFINE_OVERRIDES)
-    dotted: dict[str, object] = {}
-    for name, value in overrides.items():
-        if "__" in name:
-            key = name.replace("__", ".")
-        elif name in keys:
-            key = keys[name]
-        else:
-            key = f"{'initial' if _INITIAL.fullmatch(name) else 'parameters'}.{name}"
-        if key == "output" and value is not None:
-            value = str(value)
-        dotted[key] = value
-    return dotted
+    return keys
+
+
+def bare_key(name: str) -> str:
+    """The dotted config key of the bare override ``name`` (``bare_keys``; any other
+    name: ``initial.NAME`` for q1_0 / v2_0 ..., else ``parameters.NAME``)."""
+    keys = bare_keys()
+    if name in keys:
+        return keys[name]
+    return f"{'initial' if _INITIAL.fullmatch(name) else 'parameters'}.{name}"
 
 
 def _in_memory_frame(config: SweepConfig, progress: bool) -> pd.DataFrame:
@@ -252,6 +264,7 @@ def sweep(
     raises ``ConfigError`` (one line naming the key and the allowed values)."""
     _check_environment()
     chosen = _config_of(config, overrides)
+    check_no_basins(chosen)
     model = chosen.model.resolve()
     if progress:  # the bar and its ETA start after a first compilation, which is said
         from pipeline.study.kernels import compile_kernels
@@ -353,6 +366,7 @@ def simulate(
     escape_radius: float = SOLVER_DEFAULTS["escape_radius"],
     engine: str = "numpy",
     out: str | os.PathLike | None = None,
+    force: bool = False,
     **values: Any,
 ) -> Simulation:
     """Run one parameter point of ``model`` ('ziegler' or 'chain'; ``variant`` 'cubic'
@@ -363,7 +377,9 @@ def simulate(
     rad/s); the rest take the model's defaults. ``t_end`` s (undecided runs are
     extended up to ``t_max``, default 4 x t_end), ``dt`` s or 'auto', ``escape_radius``
     rad. With ``out`` (a folder) the trajectory Parquet and the PNG figure are
-    written there too, named after every value that differs from the defaults.
+    written there too, named after every value that differs from the defaults; an
+    existing file there that is not an earlier output of ``simulate`` is replaced only
+    with ``force`` (else ``store.OutputPathError``, before any work).
     Bad input raises ``ConfigError``."""
     _check_environment()
     from pipeline.study.single import simulate_point
@@ -374,6 +390,11 @@ def simulate(
     if out is not None:
         import pandas as pd
 
+        from pipeline.study.figure_files import check_replaceable
+
+        trajectory_path, figure_path = point_files(point_config(section, parameters, initial, solver), out)
+        check_replaceable(trajectory_path, "trajectory", force=force)
+        check_replaceable(figure_path, "figure", force=force)
         summary, written = simulate_point(parameters, initial, solver=solver, out_dir=Path(out), model=section)
         trajectory = pd.read_parquet(written[0])
         chosen = get_model(str(summary["model_name"]), str(summary["model"]), int(summary["n_links"]))
@@ -381,11 +402,9 @@ def simulate(
     return _simulate_in_memory(section, parameters, initial, solver)
 
 
-def _simulate_in_memory(section: dict, parameters: dict, initial: dict, solver: dict) -> Simulation:
-    """``single.simulate_point`` without its files: the same one-point config (a grid
-    over lam of one value), run, classification and summary."""
-    import pandas as pd
-
+def point_config(section: Mapping, parameters: Mapping, initial: Mapping, solver: Mapping) -> SweepConfig:
+    """The one-point config ``single.simulate_point`` runs (a grid over lam of one
+    value; None values: not given), validated (``ConfigError`` on bad values)."""
     from pipeline.models import REGISTRY
     from pipeline.models.spec import LOAD
     from pipeline.study.single import COMMAND_LINE
@@ -401,13 +420,34 @@ def _simulate_in_memory(section: dict, parameters: dict, initial: dict, solver: 
         "study": "simulate",
         "grid": {LOAD: {"values": [load]}},
         "parameters": parameters,
-        "initial": initial,
+        "initial": {k: v for k, v in initial.items() if v is not None},
         "solver": {k: v for k, v in solver.items() if v is not None},
         "model": chosen_section,
     }
+    return config_from_dict(raw, source=COMMAND_LINE)
+
+
+def point_files(config: SweepConfig, out: str | os.PathLike) -> tuple[Path, Path]:
+    """The trajectory (.parquet) and figure (.png) paths ``single.simulate_point``
+    writes for the one-point ``config`` into the folder ``out`` (``single.point_name``)."""
+    from pipeline.study.config import axis_names
+    from pipeline.study.grid import grid_values
+    from pipeline.study.single import point_name
+
+    model = config.model.resolve()
+    values = grid_values(config)
+    stem = point_name(model, {name: float(values[name][0]) for name in axis_names(model)})
+    return Path(out) / f"{stem}.parquet", Path(out) / f"{stem}.png"
+
+
+def _simulate_in_memory(section: dict, parameters: dict, initial: dict, solver: dict) -> Simulation:
+    """``single.simulate_point`` without its files: the same one-point config (a grid
+    over lam of one value), run, classification and summary."""
+    import pandas as pd
+
     from pipeline.study.single import run_point
 
-    config = config_from_dict(raw, source=COMMAND_LINE)
+    config = point_config(section, parameters, initial, solver)
     model = config.model.resolve()
     summary, t, y = run_point(config)
     trajectory = pd.DataFrame({"t": t, **{name: y[:, i] for i, name in enumerate(model.state_names)}})

@@ -42,7 +42,24 @@ class _Parser(argparse.ArgumentParser):
             close = difflib.get_close_matches(given[1], options, n=1) if given else []
             if close:
                 message = f"{message}; did you mean {close[0]!r}?"
+        elif "allowed:" not in message:  # argparse's own words name the option, not what it takes
+            message = f"{message}; allowed: {_argparse_allowed(message, self.prog)}"
         raise UsageError(f"{self.prog}: error: {message}")
+
+
+#: What an argparse type error's value must be, by the type's name in its message.
+ARGPARSE_TYPES = {"int": "an integer", "float": "a number"}
+
+
+def _argparse_allowed(message: str, prog: str) -> str:
+    """The "allowed:" part of an argparse error: the value's type (invalid int value),
+    else the command's help, which lists its arguments and their forms."""
+    import re
+
+    kind = re.search(r"invalid (\w+) value", message)
+    if kind and kind[1] in ARGPARSE_TYPES:
+        return ARGPARSE_TYPES[kind[1]]
+    return f"the arguments in `{prog} --help`"
 
 
 def _json_value(value: object) -> object:
@@ -125,13 +142,17 @@ def _all_parameters() -> dict[str, tuple[object, tuple[str, ...]]]:
 
 
 def _parse_assignment(text: str, command: str) -> tuple[str, object]:
+    """(NAME, VALUE) of ``--set NAME=VALUE``, VALUE read as YAML by the sweep files'
+    loader (a plain 1e-3 is a number, a quoted '5' a string, which a number refuses)."""
     import yaml
+
+    from pipeline.study.config import load_yaml
 
     name, sep, value = text.partition("=")
     if not sep or not name.strip() or not value.strip():  # "mu=" would silently mean the default
         raise UsageError(f"pipeline {command}: error: --set {text!r}; allowed: NAME=VALUE, e.g. --set q3_0=0.02")
     try:
-        parsed = yaml.safe_load(value)
+        parsed = load_yaml(value)
     except yaml.YAMLError:
         parsed = value
     if parsed is None:  # YAML null (null, ~, Null): an override of None would mean "not given"
@@ -140,6 +161,18 @@ def _parse_assignment(text: str, command: str) -> tuple[str, object]:
             f"(to keep the default, leave {name.strip()} out of --set and of the file)"
         )
     return name.strip(), parsed
+
+
+def _dt_option(text: str | None, command: str) -> float | str | None:
+    """--dt: 'auto' (kept as the word), a step in seconds (a float), None (not given)."""
+    if text is None or text.strip() == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise UsageError(
+            f"pipeline {command}: error: command line: --dt {text!r}; allowed: auto, or a step in seconds > 0"
+        ) from None
 
 
 def _is_initial(name: str) -> bool:
@@ -244,7 +277,43 @@ def point_inputs(args: argparse.Namespace) -> tuple[dict, dict, dict]:
     return section, parameters, initial
 
 
+#: simulate's options for the keys of its one-point config (``api.point_config``):
+#: its errors name the option the user typed, not the config key behind it.
+SIMULATE_OPTIONS: dict[str, str] = {
+    "grid.lam": "--lam",
+    "solver.t_end": "--t-end",
+    "solver.t_max": "--t-max",
+    "solver.dt": "--dt",
+    "solver.escape_radius": "--escape-radius",
+    "model.name": "--model",
+    "model.variant": "--variant",
+    "model.n_links": "--n-links",
+    "model": "--model / --variant / --n-links",
+}
+
+
+def simulate_option(key: str) -> str:
+    """The simulate option behind the config key ``key`` of a ConfigError (e.g.
+    grid.lam.values[0] -> --lam, parameters.tip_mass -> --tip-mass, initial.q2_0 ->
+    --q0 / --set q2_0); a key no option sets is returned as it is."""
+    import re
+
+    base = re.split(r"\[", key, maxsplit=1)[0]
+    for prefix in sorted(SIMULATE_OPTIONS, key=len, reverse=True):
+        if base == prefix or base.startswith(prefix + "."):
+            return SIMULATE_OPTIONS[prefix]
+    section, _, name = base.partition(".")
+    name = name.split(".")[0]
+    if section == "parameters" and name:  # a flag of some model's parameter, else only --set gave it
+        return f"--{name.replace('_', '-')}" if name in _all_parameters() else f"--set {name}"
+    if section == "initial" and _is_initial(name):
+        return f"--{name[0]}0 / --set {name}"
+    return key
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from pipeline.api import point_config, point_files
+    from pipeline.study.figure_files import check_replaceable
     from pipeline.study.single import simulate_point
     from pipeline.study.store import OutputPathError, check_folder
 
@@ -253,19 +322,26 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     except OutputPathError as err:
         raise UsageError(f"pipeline simulate: error: command line: --out {err}") from None
     section, parameters, initial = point_inputs(args)
-    summary, written = simulate_point(
-        parameters,
-        initial,
-        solver={
-            "t_end": args.t_end,
-            "t_max": args.t_max,
-            "dt": args.dt,
-            "escape_radius": args.escape_radius,
-            "engine": "numpy",
-        },
-        out_dir=Path(args.out),
-        model=section,
-    )
+    solver = {
+        "t_end": args.t_end,
+        "t_max": args.t_max,
+        "dt": _dt_option(args.dt, "simulate"),
+        "escape_radius": args.escape_radius,
+        "engine": "numpy",
+    }
+    try:
+        trajectory, figure = point_files(point_config(section, parameters, initial, solver), args.out)
+        try:  # the two files it writes, before any work: only its own earlier ones are replaced
+            check_replaceable(trajectory, "trajectory", force=args.force)
+            check_replaceable(figure, "figure", force=args.force)
+        except OutputPathError as err:
+            raise UsageError(f"pipeline simulate: error: command line: --out {err}") from None
+        summary, written = simulate_point(parameters, initial, solver=solver, out_dir=Path(args.out), model=section)
+    except ConfigError as err:
+        raise UsageError(
+            f"pipeline simulate: error: command line: {simulate_option(err.key)}: "
+            f"{err.problem.replace('set model.name', 'set --model')}; allowed: {err.allowed}"
+        ) from None
     if args.json:
         _print_json(summary)
     else:
@@ -328,6 +404,12 @@ def cmd_boundary(args: argparse.Namespace) -> int:
     given = {name: value for name, value in vars(args).items() if name.startswith("param_") and value is not None}
     given = {name[len("param_") :]: value for name, value in given.items()}
     links = args.n_links or [None]
+    repeated = sorted({n for n in links if links.count(n) > 1})
+    if repeated:  # each N is one block of rows: twice would print it twice
+        raise UsageError(
+            f"pipeline boundary: error: command line: --n-links {' '.join(map(str, args.n_links))}: "
+            f"{repeated[0]} given twice; allowed: each number of links once"
+        )
     rows: dict[str, list] = {}
     axis_names: list[str] = []
     for n_links in links:
@@ -393,22 +475,48 @@ SWEEP_OVERRIDES = {
     "scheduler": "run.scheduler",
     "t_end": "solver.t_end",
     "t_max": "solver.t_max",
-    "dt": "solver.dt",
     "engine": "solver.engine",
 }
 
 
+def set_key(name: str) -> str:
+    """The dotted config key of a bare ``--set NAME=...``, as ``pipeline.sweep``'s
+    keywords read it (``api.bare_key``: t_end -> solver.t_end, model -> model.name,
+    output -> output, q1_0 -> initial.q1_0, mu -> parameters.mu), and any other
+    top-level key of a sweep file (a whole section, e.g. solver) as itself."""
+    from pipeline.api import bare_key, bare_keys
+    from pipeline.study.config import TOP_KEYS
+
+    if name in TOP_KEYS and name not in bare_keys():
+        return name
+    return bare_key(name)
+
+
+def _unknown_set(err: ConfigError, bare: Sequence[str]) -> ConfigError:
+    """A bare ``--set NAME`` the model does not have: the config's refusal (allowed:
+    the model's parameters) also names the other keys ``--set`` takes."""
+    if err.key not in bare or "unknown key" not in err.problem:
+        return err
+    from pipeline.study.config import TOP_KEYS
+
+    return ConfigError(
+        err.source, err.key, err.problem,
+        f"{err.allowed}; or a top-level key ({', '.join(TOP_KEYS)}), or a dotted key such as solver.t_end",
+    )  # fmt: skip
+
+
 def sweep_overrides(args: argparse.Namespace) -> dict[str, object]:
     """The dotted-key config overrides of sweep's flags (None: not given): the
-    SWEEP_OVERRIDES flags, --model/--variant/--n-links as model.*, and each --set
+    SWEEP_OVERRIDES flags, --dt (a number, or auto), --model/--variant/--n-links as model.*, and each --set
     KEY=VALUE (a dotted key such as solver.t_end, or a bare parameter / initial value
     name for parameters.NAME / initial.NAME; VALUE is read as YAML)."""
     overrides: dict[str, object] = {key: getattr(args, flag) for flag, key in SWEEP_OVERRIDES.items()}
     overrides.update({f"model.{key}": value for key, value in model_section(args, "sweep").items()})
+    overrides["solver.dt"] = _dt_option(args.dt, "sweep")
     for text in args.set:
         key, value = _parse_assignment(text, "sweep")
         if "." not in key:
-            key = f"{'initial' if _is_initial(key) else 'parameters'}.{key}"
+            key = set_key(key)
         if overrides.get(key) is not None:
             raise UsageError(f"pipeline sweep: error: {key} given twice (--set {text}); allowed: each key once")
         overrides[key] = value
@@ -416,11 +524,17 @@ def sweep_overrides(args: argparse.Namespace) -> dict[str, object]:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from pipeline.study.config import load_config
+    from pipeline.study.config import check_no_basins, load_config
     from pipeline.study.store import OutputPathError, check_output
-    from pipeline.study.sweep import run_sweep
+    from pipeline.study.sweep import SchedulerUnreachable, run_sweep
 
-    config = load_config(args.config, sweep_overrides(args))
+    overrides = sweep_overrides(args)
+    bare = [set_key(text.partition("=")[0].strip()) for text in args.set if "." not in text.partition("=")[0]]
+    try:
+        config = load_config(args.config, overrides)
+    except ConfigError as err:
+        raise _unknown_set(err, bare) from None
+    check_no_basins(config, args.config)
     if config.run.backend == "dask":
         require_distributed("sweep")
     try:  # every output path is checked before any work
@@ -431,10 +545,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         outcome = run_sweep(config, force=args.force, progress=False if args.quiet else None, inputs=(args.config,))
     except OutputPathError as err:
         raise UsageError(f"pipeline sweep: error: {err}") from None
-    except OSError as err:
-        if err.filename is None and config.run.backend == "dask" and config.run.scheduler:
-            raise UsageError(scheduler_unreachable("sweep", config.run.scheduler, err)) from None
-        raise
+    except SchedulerUnreachable as err:  # only a failed connect: a scheduler dying mid-sweep is not a wrong address
+        raise UsageError(scheduler_unreachable("sweep", err.address, err.cause)) from None
     counts = ", ".join(f"{label} {count}" for label, count in outcome.label_counts().items() if count)
     print(outcome.summary())
     print(f"labels: {counts}")
@@ -512,7 +624,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     except OutputPathError as err:
         raise UsageError(f"pipeline export: error: command line: --out {err}") from None
     except (ResultsError, ConfigError) as err:
-        raise UsageError(f"pipeline export: error: {' '.join(str(err).split())}") from None
+        raise _results_error("export", err) from None
     except ValueError as err:  # the Dataset refuses the table (e.g. netCDF3 cannot hold a value)
         raise UsageError(f"pipeline export: error: {results}: {' '.join(str(err).split())}") from None
     except RuntimeError as err:  # no netCDF writer installed
@@ -530,7 +642,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     try:
         info = results_info(results)
     except (ResultsError, ConfigError) as err:
-        raise UsageError(f"pipeline info: error: {' '.join(str(err).split())}") from None
+        raise _results_error("info", err) from None
     if args.json:
         print(json.dumps(info, indent=2, default=str))
     else:
@@ -608,45 +720,112 @@ def cmd_cache(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- plot
-def cmd_plot(args: argparse.Namespace) -> int:
-    from pipeline.report.charts import write_charts
-    from pipeline.study.store import ResultsError
+#: The --at values that are words, not numbers (the table's model column).
+AT_WORDS = ("model",)
 
-    results = results_file("plot", args.results)
-    folder = Path(args.figures_dir) if args.figures_dir else None
+
+def _at_values(items: Sequence[str]) -> dict[str, float | str]:
+    """--at NAME=VALUE pairs: a number for an axis, a word for model."""
     at: dict[str, float | str] = {}
-    for item in args.at:
+    for item in items:
         name, sep, value = item.partition("=")
         if not sep or not name:
             raise UsageError(f"pipeline plot: error: command line: --at {item!r}: allowed: NAME=VALUE, e.g. kappa=2")
+        if name in AT_WORDS:
+            at[name] = value
+            continue
         try:
             at[name] = float(value)
         except ValueError:
-            at[name] = value
+            raise UsageError(
+                f"pipeline plot: error: command line: --at {item}: {value!r} is not a number; "
+                "allowed: NAME=NUMBER for an axis, e.g. --at kappa=2 (or model=cubic|exact)"
+            ) from None
+    return at
+
+
+def _check_figures(paths: Sequence[Path], force: bool, flag: str) -> None:
+    """Each figure path may be written (``figure_files.check_replaceable``): before
+    any file is saved, so a refusal leaves nothing written."""
+    from pipeline.study.figure_files import check_replaceable
+    from pipeline.study.store import OutputPathError
+
+    for path in paths:
+        try:
+            check_replaceable(path, "figure", force=force)
+        except OutputPathError as err:
+            raise UsageError(f"pipeline plot: error: command line: {flag} {err}") from None
+
+
+def _figure_flag(args: argparse.Namespace) -> str:
+    """The option that chose plot's chart paths (for its messages)."""
+    return "--out" if args.out else "--figures-dir" if args.figures_dir else "the default figures folder:"
+
+
+def _results_error(command: str, err: Exception) -> UsageError:
+    """The one-line refusal of a results file that cannot be read: the reader's
+    message (it names the file) and, unless it says it, what is expected."""
+    message = " ".join(str(err).split())
+    if "allowed:" not in message:
+        message = f"{message}; {RESULTS_EXPECTED}"
+    return UsageError(f"pipeline {command}: error: {message}")
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from pipeline.report.charts import chart_paths
+    from pipeline.study.store import OutputPathError, ResultsError, check_folder
+
+    results = results_file("plot", args.results)
+    folder = Path(args.figures_dir) if args.figures_dir else None
+    at = _at_values(args.at)
     if args.dpi is not None and not (0 < args.dpi <= 2400):
         raise UsageError(f"pipeline plot: error: command line: --dpi {args.dpi:g}: allowed: 0 < dpi <= 2400")
     if args.figsize is not None and not all(0 < v <= 100 for v in args.figsize):
         raise UsageError("pipeline plot: error: command line: --figsize: allowed: two sizes in (0, 100] inches")
+    out = Path(args.out) if args.out else None
+    if out is not None:  # the first chart's path, before any work (the others follow from it)
+        if out.suffix and out.suffix.lower() not in (".png", ".svg", ".pdf"):
+            raise UsageError(
+                f"pipeline plot: error: command line: --out {out}: allowed: a .png, .svg or .pdf file "
+                "(or a name without suffix: --format's)"
+            )
+        _check_figures(list(chart_paths(results, ["first"], out, args.format).values()), args.force, "--out")
+    elif folder is not None:
+        try:
+            check_folder(folder)
+        except OutputPathError as err:
+            raise UsageError(f"pipeline plot: error: command line: --figures-dir {err}") from None
     references = {"auto": "auto", "on": True, "off": False}[args.references]
     try:
         from pipeline.study.store import is_basins_table, read_metadata
 
         if is_basins_table(read_metadata(results)):
             written = _plot_basins(args, results, folder)
-            for path in written:
-                print(f"wrote {path}")
-            return EXIT_OK
-        # write_charts reads with read_results(grid=True): rows checked against the stored config
-        written = write_charts(
-            results, out=Path(args.out) if args.out else None, fmt=args.format, folder=folder, dpi=args.dpi,
-            figsize=tuple(args.figsize) if args.figsize else None, style=args.style, at=at or None,
-            column=args.column, references=references,
-        )  # fmt: skip
-    except (ResultsError, ValueError) as err:  # the charts' own refusals are one line too
+        else:
+            written = _plot_charts(args, results, folder, at or None, references)
+    except ResultsError as err:
+        raise _results_error("plot", err) from None
+    except ValueError as err:  # the charts' own refusals are one line too
         raise UsageError(f"pipeline plot: error: {' '.join(str(err).split())}") from None
     for path in written:
         print(f"wrote {path}")
     return EXIT_OK
+
+
+def _plot_charts(
+    args: argparse.Namespace, results: Path, folder: Path | None, at: dict | None, references: bool | str
+) -> list[Path]:
+    """``report.charts.write_charts`` with every chart's path checked once the charts
+    (and so their names) are known, before the first is saved: an existing file that
+    is not an earlier figure is replaced only with --force."""
+    from pipeline.report.charts import write_charts
+
+    # write_charts reads with read_results(grid=True): rows checked against the stored config
+    return write_charts(
+        results, out=Path(args.out) if args.out else None, fmt=args.format, folder=folder, dpi=args.dpi,
+        figsize=tuple(args.figsize) if args.figsize else None, style=args.style, at=at, column=args.column,
+        references=references, check=lambda paths: _check_figures(paths, args.force, _figure_flag(args)),
+    )  # fmt: skip
 
 
 def _plot_basins(args: argparse.Namespace, results: Path, folder: Path | None) -> list[Path]:
@@ -662,7 +841,7 @@ def _plot_basins(args: argparse.Namespace, results: Path, folder: Path | None) -
     if unused:
         raise UsageError(
             f"pipeline plot: error: command line: {unused[0]}: not used for a basins table ({results}); "
-            "allowed: --out --format --figures-dir --dpi --figsize --style"
+            "allowed: --out --format --figures-dir --dpi --figsize --style --force"
         )
     table = read_basins_table(results)
     axes = [axis.name for axis in table.config.axes if axis.num > 1]
@@ -670,6 +849,7 @@ def _plot_basins(args: argparse.Namespace, results: Path, folder: Path | None) -
         raise ValueError(f"{results}: nothing is swept, so there is no chart to draw")
     rc = {"figure.figsize": tuple(args.figsize)} if args.figsize is not None else {}
     paths = chart_paths(results, ["basins"], Path(args.out) if args.out else None, args.format, folder)
+    _check_figures([paths["basins"]], args.force, _figure_flag(args))
     with plot_style(args.style, **rc):
         figure = basins_chart(table.frame, axes=axes[:2], figsize=tuple(args.figsize) if args.figsize else None)
         return [save_figure(figure, paths["basins"], args.format, dpi=args.dpi)]
@@ -810,6 +990,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--escape-radius", type=float, default=SOLVER_DEFAULTS["escape_radius"], help="rad (default 2 pi, as in sweeps)"
     )
     p.add_argument("--out", default="results/simulate", help="output folder (default results/simulate)")
+    p.add_argument("--force", action="store_true",
+                   help="replace files at the point's names that are not earlier simulate outputs")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(handler=cmd_simulate)
 
@@ -856,8 +1038,9 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override any config key, e.g. --set solver.escape_radius=3 or --set mu=0.3 "
-        "(a bare parameter / initial value name: parameters.NAME / initial.NAME; VALUE is YAML, null is "
+        help="override any config key, e.g. --set solver.escape_radius=3, --set output=r.parquet or --set mu=0.3 "
+        "(a bare name as pipeline.sweep's keywords read it: a top-level key, a solver / run / classifier key, "
+        "else parameters.NAME / initial.NAME; VALUE is YAML, null is "
         "refused: leave a key out to keep its default; repeatable)",
     )
     p.add_argument("--force", action="store_true", help="recompute cached chunks")
@@ -878,6 +1061,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--at", action="append", default=[], metavar="NAME=VALUE",
                    help="the slice of a sweep over more than two axes, e.g. --at kappa=2 (repeatable)")  # fmt: skip
     p.add_argument("--column", default=None, help="any column of the table to map instead of the label")
+    p.add_argument("--force", action="store_true",
+                   help="replace existing files at the charts' paths that are not earlier figures")  # fmt: skip
     p.add_argument("--references", choices=("auto", "on", "off"), default="auto",
                    help="lines at the undamped and vanishing-damping loads "
                    "(default auto: if damping is an axis)")  # fmt: skip

@@ -24,7 +24,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--figure", default=None, metavar="PATH", help="also draw the fractions chart into this file")
     p.add_argument("--outcome", default=None, help="2-D grids: the label whose fraction is mapped (default stable)")
     p.add_argument(
-        "--force", action="store_true", help="recompute cached chunks; replace an existing file that is not a table"
+        "--force",
+        action="store_true",
+        help="recompute cached chunks; replace an existing --out that is not a table, a --figure that is not a figure",
     )
     p.set_defaults(handler=run)
     return p
@@ -51,10 +53,10 @@ def run(args: argparse.Namespace) -> int:
     if args.figure is not None and Path(args.figure).suffix.lower() not in (".png", ".svg", ".pdf"):
         raise UsageError(f"pipeline basins: error: --figure {args.figure}: must end in .png, .svg or .pdf")
     if args.figure is not None:
-        from pipeline.study.store import check_folder
+        from pipeline.study.figure_files import check_replaceable
 
-        try:
-            check_folder(Path(args.figure).resolve().parent)  # before any work
+        try:  # before any work: its folder, and only an earlier figure is replaced without --force
+            check_replaceable(args.figure, "figure", force=args.force)
         except OutputPathError as err:
             raise UsageError(f"pipeline basins: error: --figure {err}") from None
     try:  # its chunk cache folder is made (and refused) before any batch runs

@@ -85,6 +85,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="figures: the grids to compute, e.g. configs/pfluger.yaml (default: the package's)",
     )
     p.add_argument("--out", default=None, metavar="PATH", help="also write the JSON report there")
+    p.add_argument("--force", action="store_true",
+                   help="figures: replace files of the figures' names that are not earlier figures")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print the JSON report instead of the table")
     p.set_defaults(handler=run)
     return p
@@ -122,14 +124,15 @@ def check(args: argparse.Namespace) -> None:
         "curve": {"alpha", "n_links", "continuum"},
         "lyapunov": {"alpha", "n_links", "tip_inertia", "ratio", "mu_beck"},
         "umbrella": {"alpha", "n_links", "tip_inertia", "angle"},
-        "figures": {"figures_dir", "config"},
+        "figures": {"figures_dir", "config", "force"},
     }[args.study]
-    for name in ("alpha", "n_links", "continuum", "tip_inertia", "ratio", "mu_beck", "angle", "figures_dir", "config"):
+    for name in ("alpha", "n_links", "continuum", "tip_inertia", "ratio", "mu_beck", "angle", "figures_dir", "config",
+                 "force"):  # fmt: skip
         if name not in used and getattr(args, name) not in (None, False):
             others = [s for s, names in (("curve", {"alpha", "n_links", "continuum"}),
                                          ("lyapunov", {"tip_inertia", "ratio", "mu_beck", "alpha", "n_links"}),
                                          ("umbrella", {"angle", "tip_inertia", "alpha", "n_links"}),
-                                         ("figures", {"figures_dir", "config"})) if name in names]  # fmt: skip
+                                         ("figures", {"figures_dir", "config", "force"})) if name in names]  # fmt: skip
             raise _usage(f"--{name.replace('_', '-')}: not used by `pfluger {args.study}`; allowed with: "
                          f"{', '.join(others)}")  # fmt: skip
     if (
@@ -296,14 +299,17 @@ def run(args: argparse.Namespace) -> int:
         except OutputPathError as err:
             raise _usage(f"--out {err}") from None
     if args.study == "figures":
-        from pipeline.report.pfluger_charts import write_figures
+        from pipeline.report.pfluger_charts import FILES, write_figures
+        from pipeline.study.figure_files import check_replaceable
         from pipeline.study.pfluger_config import defaults, load_settings
         from pipeline.study.store import check_folder
 
         settings = load_settings(args.config) if args.config is not None else defaults()  # ConfigError: exit 2
         folder = Path(args.figures_dir)
-        try:  # before any work
+        try:  # before any work: only earlier figures are replaced without --force
             check_folder(folder)
+            for name in FILES.values():
+                check_replaceable(folder / name, "figure", force=args.force)
             folder.mkdir(parents=True, exist_ok=True)
         except OutputPathError as err:
             raise _usage(f"--figures-dir {err}") from None

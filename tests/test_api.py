@@ -121,6 +121,20 @@ def test_simulate_in_memory_matches_the_written_point(tmp_path):
     assert memory.chart().axes  # a matplotlib Figure
 
 
+def test_simulate_out_keeps_a_foreign_file_at_the_points_name(tmp_path, monkeypatch):
+    import pipeline.study.single
+    from pipeline.api import point_config, point_files
+    from pipeline.study.store import OutputPathError
+
+    monkeypatch.setattr(pipeline.study.single, "simulate_point", lambda *a, **k: pytest.fail("ran before the check"))
+    trajectory, figure = point_files(point_config({}, {"lam": 4.0, "mu": 2.0}, {}, {}), tmp_path)
+    assert (trajectory.name, figure.name) == ("ziegler-cubic_lam4_mu2.parquet", "ziegler-cubic_lam4_mu2.png")
+    figure.write_text("keep me")
+    with pytest.raises(OutputPathError, match="exists and is not an earlier figure"):
+        pipeline.simulate(lam=4.0, mu=2.0, out=tmp_path)
+    assert [p.name for p in tmp_path.iterdir()] == [figure.name] and figure.read_text() == "keep me"
+
+
 def test_simulate_refuses_bad_values():
     with pytest.raises(ConfigError, match="q0"):
         pipeline.simulate(q0=[0.1, 0.2, 0.3])

@@ -84,6 +84,7 @@ def test_fraction_columns_count_each_cell_and_sum_to_one():
         ({"box": {"q1_0": [1, 0]}}, "basins.box.q1_0"),
         ({"box": {"q1_0": [0, 4]}}, "basins.box.q1_0"),
         ({"box": {"q1_0": [0, "x"]}}, "basins.box.q1_0[1]"),
+        ({"box": {"q1_0": [0, "0.5"]}}, "basins.box.q1_0[1]"),  # a quoted number, as in sweep files
         ({"box": {"q1_0": [0, 1, 2]}}, "basins.box.q1_0"),
         ({"box": {"q3_0": [0, 1]}}, "basins.box.q3_0"),
         ({"box": {"lam": [0, 1]}}, "basins.box.lam"),

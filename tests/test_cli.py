@@ -105,7 +105,7 @@ def test_bad_flag_is_one_line(capsys):
 def test_negative_damping_on_the_command_line(capsys, tmp_path):
     assert main(["simulate", "--mu", "-1", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert "parameters.mu" in err and ">= 0" in err
+    assert "command line: --mu: " in err and ">= 0" in err  # the option, not the config key parameters.mu
     assert list(tmp_path.iterdir()) == []
 
 
@@ -151,7 +151,7 @@ def test_model_flags_and_the_legacy_variant_spelling():
                    "--tip-mass", "0.5", "--set", "eta=1e-2"])  # fmt: skip
     section, parameters, initial = point_inputs(args)
     assert section == {"name": "chain", "variant": None, "n_links": 3}
-    assert parameters == {"tip_mass": 0.5, "eta": "1e-2"}  # numeric strings are the config's to read
+    assert parameters == {"tip_mass": 0.5, "eta": 0.01}  # a plain 1e-2 is a number (YAML 1.2), as in a file
     assert initial == {"q1_0": 0.1, "q2_0": 0.1, "q3_0": 0.1, "v3_0": 0.05}
     with pytest.raises(UsageError, match="q3_0 given twice"):
         point_inputs(_parse(["simulate", "--model", "chain", "--q0", "0.1", "--set", "q3_0=0.05"]))
@@ -174,10 +174,10 @@ def test_model_flags_and_the_legacy_variant_spelling():
     ("argv", "needles"),
     [
         (["simulate", "--model", "exact", "--variant", "cubic"], ("legacy spelling of --variant",)),
-        (["simulate", "--eta", "0.1"], ("parameters.eta", "a parameter of model chain", "allowed")),
+        (["simulate", "--eta", "0.1"], ("command line: --eta:", "a parameter of model chain", "allowed")),
         (["simulate", "--q0", "0.1", "0.2", "0.3"], ("--q0 takes 2 values",)),
-        (["simulate", "--model", "chain", "--n-links", "41"], ("model.n_links", "from 1 to 40")),
-        (["simulate", "--set", "q3_0=0.1"], ("initial.q3_0", "model ziegler has 2 links")),
+        (["simulate", "--model", "chain", "--n-links", "41"], ("command line: --n-links:", "from 1 to 40")),
+        (["simulate", "--set", "q3_0=0.1"], ("--set q3_0:", "model ziegler has 2 links")),
         (["simulate", "--set", "mu"], ("NAME=VALUE",)),
         (["simulate", "--variant", "quintic"], ("cubic", "exact")),
         (["sweep", str(ROOT / "configs" / "smoke.yaml"), "--n-links", "3"], ("model.n_links", "from override")),

@@ -342,3 +342,220 @@ def test_the_api_refuses_a_bad_source_date_epoch_first(monkeypatch, tmp_path):
         pipeline.sweep(tiny(tmp_path), in_memory=True)
     with pytest.raises(SourceDateEpochError, match="allowed: unset"):
         pipeline.simulate("ziegler", lam=1.0)
+
+
+# --- 7. outputs that are not ours: plot --out, simulate --out, basins --figure ------
+def _matplotlib_figure(path: Path) -> Path:
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(1, 1))
+    figure.add_subplot().plot([0, 1])
+    figure.savefig(path)
+    return path
+
+
+def test_figures_matplotlib_wrote_are_ours_other_files_are_not(tmp_path):
+    from pipeline.study.figure_files import is_our_figure
+
+    for suffix in ("png", "svg", "pdf"):
+        assert is_our_figure(_matplotlib_figure(tmp_path / f"m.{suffix}")), suffix
+    (tmp_path / "notes.png").write_text("someone's notes\n")
+    (tmp_path / "other.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 100)  # a PNG, not matplotlib's
+    (tmp_path / "m.png").rename(tmp_path / "renamed.svg")  # matplotlib's, but not the format its name says
+    for name in ("notes.png", "other.png", "renamed.svg", "missing.png"):
+        assert not is_our_figure(tmp_path / name), name
+
+
+def test_a_trajectory_simulate_wrote_is_ours(tmp_path):
+    import pandas as pd
+
+    from pipeline.study.figure_files import is_our_trajectory
+    from pipeline.study.single import _trajectory_parquet
+
+    ours = tmp_path / "t.parquet"
+    ours.write_bytes(_trajectory_parquet(pd.DataFrame({"t": [0.0], "q1": [0.01]}), {"label": "stable"}))
+    plain = tmp_path / "plain.parquet"
+    pd.DataFrame({"t": [0.0]}).to_parquet(plain)
+    (tmp_path / "text.parquet").write_text("x")
+    assert is_our_trajectory(ours)
+    assert not any(is_our_trajectory(tmp_path / n) for n in ("plain.parquet", "text.parquet", "none.parquet"))
+
+
+def test_plot_out_does_not_replace_a_foreign_file_without_force(tmp_path, capsys, monkeypatch):
+    from test_export import basins_file
+
+    import pipeline.study.basins_file
+    from pipeline.study.figure_files import check_replaceable
+
+    results = basins_file(tmp_path)
+    sentinel = tmp_path / "chart.svg"
+    sentinel.write_text("someone's drawing\n")
+    read = pipeline.study.basins_file.read_basins_table
+    monkeypatch.setattr(pipeline.study.basins_file, "read_basins_table", lambda *a: pytest.fail("read before --out"))
+    assert main(["plot", str(results), "--out", str(sentinel)]) == 2
+    err = one_line(capsys.readouterr().err)
+    assert err.startswith(f"pipeline plot: error: command line: --out {sentinel}: exists and is not an earlier figure")
+    assert "(--force replaces it)" in err and sentinel.read_text() == "someone's drawing\n"
+    assert main(["plot", str(results), "--out", str(tmp_path / "notes.txt")]) == 2
+    assert "allowed: a .png, .svg or .pdf file" in one_line(capsys.readouterr().err)
+    monkeypatch.setattr(pipeline.study.basins_file, "read_basins_table", read)
+    assert main(["plot", str(results), "--out", str(sentinel), "--force"]) == 0  # one chart drawn (~1 s)
+    assert sentinel.read_bytes().startswith(b"<?xml")
+    assert check_replaceable(sentinel, "figure") == sentinel  # now our own earlier figure: replaced without --force
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.parquet", "chart.svg"]
+
+
+def test_plot_figures_dir_does_not_replace_a_foreign_chart(tmp_path, capsys):
+    from test_export import basins_file
+
+    results = basins_file(tmp_path)
+    figures = tmp_path / "fig"
+    figures.mkdir()
+    (figures / "b-basins.png").write_text("keep me")
+    assert main(["plot", str(results), "--figures-dir", str(figures)]) == 2
+    err = one_line(capsys.readouterr().err)
+    assert f"--figures-dir {figures / 'b-basins.png'}: exists and is not an earlier figure" in err
+    assert [p.name for p in figures.iterdir()] == ["b-basins.png"]
+    assert (figures / "b-basins.png").read_text() == "keep me"
+
+
+def test_simulate_does_not_replace_a_foreign_file_at_the_points_names(tmp_path, capsys, monkeypatch):
+    import pipeline.study.single
+
+    monkeypatch.setattr(pipeline.study.single, "simulate_point", lambda *a, **k: pytest.fail("ran before --out"))
+    for name in ("ziegler-cubic_lam4_mu2.png", "ziegler-cubic_lam4_mu2.parquet"):
+        folder = tmp_path / name.split(".")[1]
+        folder.mkdir()
+        (folder / name).write_text("keep me")
+        assert main(["simulate", "--lam", "4", "--mu", "2", "--out", str(folder)]) == 2
+        err = one_line(capsys.readouterr().err)
+        assert err.startswith(f"pipeline simulate: error: command line: --out {folder / name}: exists and is not")
+        assert "(--force replaces it)" in err
+        assert [p.name for p in folder.iterdir()] == [name] and (folder / name).read_text() == "keep me"
+
+
+def test_basins_figure_does_not_replace_a_foreign_file(tmp_path, capsys, monkeypatch):
+    import pipeline.study.basins
+
+    monkeypatch.setattr(pipeline.study.basins, "basins_study", lambda *a, **k: pytest.fail("ran before --figure"))
+    data = {"study": "hb", "grid": {"lam": {"values": [1.0, 2.0]}}, "solver": {"t_end": 20, "engine": "numpy"},
+            "basins": {"samples": 2, "seed": 1, "box": {"q1_0": [-0.1, 0.1]}},
+            "output": str(tmp_path / "out" / "b.parquet")}  # fmt: skip
+    path = write_yaml(tmp_path / "b.yaml", data)
+    sentinel = tmp_path / "f.png"
+    sentinel.write_text("keep me")
+    assert main(["basins", str(path), "--figure", str(sentinel)]) == 2
+    err = one_line(capsys.readouterr().err)
+    assert f"--figure {sentinel}: exists and is not an earlier figure" in err and "--force replaces it" in err
+    assert sentinel.read_text() == "keep me" and not (tmp_path / "out").exists()
+
+
+# --- 8. sweep files: a basins section, quoted numbers, null keys, --set of a top-level key
+@pytest.mark.parametrize(
+    ("sections", "needles"),
+    [({"basins": {"samples": 2, "seed": 1, "box": {"q1_0": [-0.1, 0.1]}}},
+      ("basins: a basins: section belongs to `pipeline basins` configs", "run this one with `pipeline basins")),
+     ({"solver": {"t_end": "1500", "engine": "numpy"}}, ("solver.t_end: must be a number, not a string",)),
+     ({"grid": {"lam": {"start": 1, "stop": 2, "num": "50"}}}, ("grid.lam.num: must be an integer, not a string",)),
+     ({"output": None}, ("output: is null (empty)", "allowed: a non-empty path string")),
+     ({"parameters": None}, ("parameters: is null (empty)", "allowed: a mapping of parameter names")),
+     ({"run": None}, ("run: is null (empty)", "allowed: a mapping with keys chunk_size")),
+     ({"grid": None}, ("grid: no grid axes given", "allowed: a mapping of axis names"))],
+)  # fmt: skip
+def test_sweep_files_the_sweep_would_misread_are_refused(tmp_path, capsys, monkeypatch, sections, needles):
+    monkeypatch.chdir(tmp_path)  # output: null used to write results/<file stem>.parquet here
+    path = write_yaml(tmp_path / "output_null.yaml", tiny(tmp_path, **sections))
+    assert main(["sweep", str(path), "--quiet"]) == 2
+    err = one_line(capsys.readouterr().err)
+    assert err.startswith(f"pipeline: error: {path}: ")
+    for needle in needles:
+        assert needle in err, (needle, err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["output_null.yaml"]
+
+
+def test_set_takes_top_level_keys_and_names_them_when_a_name_is_unknown(tmp_path, capsys):
+    from pipeline.cli import build_parser, sweep_overrides
+
+    given = ["output=r.parquet", "study=s", "t_end=1e2", "mu=0.3", "solver={dt: 0.1}"]
+    args = build_parser().parse_args(["sweep", "x.yaml", *(part for text in given for part in ("--set", text))])
+    overrides = {k: v for k, v in sweep_overrides(args).items() if v is not None}
+    assert overrides == {"output": "r.parquet", "study": "s", "solver.t_end": 100.0, "parameters.mu": 0.3,
+                         "solver": {"dt": 0.1}}  # fmt: skip
+    foreign = tmp_path / "foreign.parquet"
+    foreign.write_text("keep me")
+    path = write_yaml(tmp_path / "s.yaml", tiny(tmp_path))
+    assert main(["sweep", str(path), "--set", f"output={foreign}"]) == 2  # the output, not a parameter
+    assert "exists and is not an earlier results file" in one_line(capsys.readouterr().err)
+    assert main(["sweep", str(path), "--set", "outptu=x.parquet"]) == 2
+    err = one_line(capsys.readouterr().err)
+    assert "parameters.outptu: unknown key" in err and "or a top-level key (study, description, model" in err
+    assert main(["sweep", str(path), "--set", "t_end='5'"]) == 2
+    assert "solver.t_end: must be a number, not a string" in one_line(capsys.readouterr().err)
+    assert foreign.read_text() == "keep me" and not (tmp_path / "out").exists()
+
+
+# --- 9. one-line refusals of the command line itself ---------------------------------
+@pytest.mark.parametrize(
+    ("argv", "needles"),
+    [(["plot", "{r}", "--at", "lam=abc"], ("command line: --at lam=abc: 'abc' is not a number",
+                                           "allowed: NAME=NUMBER")),
+     (["simulate", "--lam", "nan"], ("command line: --lam: must be finite", "allowed:")),
+     (["simulate", "--t-end", "-1"], ("command line: --t-end: must be > 0",)),
+     (["simulate", "--q0", "9"], ("command line: --q0 / --set q1_0: must be <= 3.14159",)),
+     (["simulate", "--dt", "abc"], ("command line: --dt 'abc'; allowed: auto, or a step in seconds",)),
+     (["sweep", "{s}", "--dt", "abc"], ("command line: --dt 'abc'; allowed: auto",)),
+     (["boundary", "--model", "chain", "--n-links", "2", "3", "2"], ("--n-links 2 3 2: 2 given twice",
+                                                                      "allowed: each number of links once")),
+     (["plot"], ("required: results", "allowed: the arguments in `pipeline plot --help`")),
+     (["boundary", "--n-links", "x"], ("invalid int value: 'x'", "allowed: an integer")),
+     (["simulate", "--mu", "abc"], ("invalid float value: 'abc'", "allowed: a number")),
+     (["export", "{r}", "--to", "xml"], ("invalid choice: 'xml' (choose from",)),
+     (["info", "{foreign}"], ("{foreign}: not a readable Parquet file",
+                              "allowed: a results .parquet file written by `pipeline sweep`")),
+     (["info", "{cut}"], ("{cut}: ", "allowed: a results .parquet file")),
+     (["plot", "{plain}"], ("{plain}: not a pipeline results file", "allowed: a results .parquet file"))],
+)  # fmt: skip
+def test_command_line_mistakes_are_one_line_with_what_is_allowed(tmp_path, capsys, monkeypatch, argv, needles):
+    import pandas as pd
+    from test_export import basins_file
+
+    monkeypatch.chdir(tmp_path)
+    results = basins_file(tmp_path)
+    (tmp_path / "foreign.parquet").write_text("someone's notes\n")
+    (tmp_path / "cut.parquet").write_bytes(results.read_bytes()[:200])  # a truncated results file
+    pd.DataFrame({"a": [1.0]}).to_parquet(tmp_path / "plain.parquet")
+    names = {"r": str(results), "s": str(write_yaml(tmp_path / "s.yaml", tiny(tmp_path)))}
+    names.update({key: str(tmp_path / f"{key}.parquet") for key in ("foreign", "cut", "plain")})
+    before = sorted(p.name for p in tmp_path.iterdir())
+    assert main([part.format(**names) for part in argv]) == 2
+    err = one_line(capsys.readouterr().err)
+    assert err.startswith("pipeline")
+    for needle in needles:
+        assert needle.format(**names) in err, (needle, err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_simulate_options_behind_config_keys():
+    from pipeline.cli import simulate_option
+
+    assert simulate_option("grid.lam.values[0]") == "--lam"
+    assert simulate_option("parameters.tip_mass") == "--tip-mass"
+    assert simulate_option("parameters.output") == "--set output"  # no flag: it came from --set
+    assert simulate_option("initial.v2_0") == "--v0 / --set v2_0"
+    assert simulate_option("solver.escape_radius") == "--escape-radius"
+    assert simulate_option("model.n_links") == "--n-links"
+    assert simulate_option("classifier.growth_tol") == "classifier.growth_tol"  # no option sets it
+
+
+def test_pfluger_figures_do_not_replace_foreign_files(tmp_path, capsys, monkeypatch):
+    import pipeline.report.pfluger_charts
+
+    monkeypatch.setattr(pipeline.report.pfluger_charts, "write_figures", lambda *a: pytest.fail("drew before check"))
+    (tmp_path / "umbrella.png").write_text("keep me")
+    assert main(["pfluger", "figures", "--figures-dir", str(tmp_path)]) == 2
+    err = one_line(capsys.readouterr().err)
+    assert f"--figures-dir {tmp_path / 'umbrella.png'}: exists and is not an earlier figure" in err
+    assert [p.name for p in tmp_path.iterdir()] == ["umbrella.png"]
+    assert (tmp_path / "umbrella.png").read_text() == "keep me"
+    assert main(["pfluger", "curve", "--force"]) == 2
+    assert "--force: not used by `pfluger curve`; allowed with: figures" in one_line(capsys.readouterr().err)

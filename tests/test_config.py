@@ -136,7 +136,8 @@ def test_non_finite_is_refused_everywhere(where: str, bad: object) -> None:
     else:
         section, name = where.split(".")
         data = base(**{section: {name: bad}})
-    assert_message(error_for(data), where, "must be finite", "a finite number")
+    problem = "must be a number, not a string" if isinstance(bad, str) else "must be finite"  # quoted 'nan': text
+    assert_message(error_for(data), where, problem, "a finite number")
 
 
 @pytest.mark.parametrize("grid", [None, {}, "missing"])
@@ -265,10 +266,15 @@ def test_defaults_and_resolution() -> None:
     assert cfg.output == Path("results") / "study.parquet"
 
 
-def test_numbers_as_ints_and_numeric_strings() -> None:
-    cfg = config_from_dict(base(solver={"t_end": "1e2", "dt": "2.5e-2"}, parameters={"c": 2}))
+def test_numbers_as_ints_and_plain_exponents(tmp_path: Path) -> None:
+    """A plain 1e2 in a file is a number (YAML 1.2; PyYAML's 1.1 reads it as a string)."""
+    path = tmp_path / "e.yaml"
+    path.write_text(
+        "grid: {lam: {values: [1, 2]}}\nsolver: {t_end: 1e2, dt: 2.5e-2, max_steps: 2E6}\nparameters: {c: 2}\n"
+    )
+    cfg = load_config(path)
     assert cfg.solver.t_end == 100.0 and cfg.solver.dt == 0.025 and cfg.fixed["c"] == 2.0
-    assert isinstance(cfg.fixed["c"], float)
+    assert isinstance(cfg.fixed["c"], float) and cfg.solver.max_steps == 2_000_000
 
 
 def test_dask_backend_with_and_without_scheduler() -> None:
@@ -293,7 +299,7 @@ def test_round_trip_keeps_the_fingerprint() -> None:
         },
         parameters={"beta": 0.5},
         solver={"t_end": 50, "dt": 0.01, "model": "exact"},
-        classifier={"growth_tol": "1e-3"},
+        classifier={"growth_tol": 1e-3},
         refine={"levels": 2},
     )
     cfg = config_from_dict(data)
@@ -780,7 +786,7 @@ def test_max_steps_is_read_kept_and_in_the_fingerprint() -> None:
     """It bounds how far solver.growth_times extends undecided runs: it can change numbers."""
     cfg = config_from_dict(base())
     assert cfg.solver.max_steps == 2_000_000 and cfg.to_dict()["solver"]["max_steps"] == 2_000_000
-    more = config_from_dict(base(solver={"t_end": 100, "max_steps": "5e6"}))  # YAML reads 5e6 as a string
+    more = config_from_dict(base(solver={"t_end": 100, "max_steps": 5e6}))  # a float of integral value
     assert more.solver.max_steps == 5_000_000 and more.fingerprint() != cfg.fingerprint()
     assert config_from_dict(more.to_dict()) == more
     # The explicit-step bound follows it: 1e-4 s up to t_max 400 s is 4e6 steps.
@@ -954,3 +960,60 @@ def test_critical_mode_over_too_many_parameter_points_is_refused_at_load():
     }
     with pytest.raises(ConfigError, match="critical-load search per point"):
         config_from_dict(data, source="x.yaml")
+
+
+# --- the hostile round of 2026-12-15: quoted numbers, null keys, a basins section in a sweep
+@pytest.mark.parametrize(
+    ("data", "key", "allowed"),
+    [
+        (base(solver={"t_end": "1500"}), "solver.t_end", "a finite number > 0"),
+        (base(grid={"lam": {"start": 1, "stop": 2, "num": "50"}}), "grid.lam.num", "an integer >= 1"),
+        (base(grid={"lam": {"values": [1.0, "2"]}}), "grid.lam.values[1]", "a finite number"),
+        (base(parameters={"kappa": "0.5"}), "parameters.kappa", "a finite number"),
+        (base(initial={"q1_0": "0.1"}), "initial.q1_0", "a finite number"),
+        (base(solver={"t_end": 100, "max_steps": "5e6"}), "solver.max_steps", "an integer from 100"),
+        (base(run={"chunk_size": "8"}), "run.chunk_size", "an integer"),
+    ],
+)
+def test_quoted_numbers_are_refused(data: dict, key: str, allowed: str) -> None:
+    """A quoted '50' is text in YAML: refused where a number is due, never read as one."""
+    assert_message(error_for(data), key, "not a string", allowed)
+
+
+def test_plain_exponents_are_numbers_and_quoted_ones_strings() -> None:
+    from pipeline.study.config import load_yaml
+
+    assert load_yaml("a: 1e6\nb: -2.5E-3\nc: .5e1\nd: '1e6'\ne: 1e\nf: e5\ng: 12") == {
+        "a": 1e6, "b": -2.5e-3, "c": 5.0, "d": "1e6", "e": "1e", "f": "e5", "g": 12,
+    }  # fmt: skip
+
+
+@pytest.mark.parametrize("key", ["study", "description", "model", "parameters", "initial", "solver", "classifier",
+                                 "run", "refine", "basins", "output"])  # fmt: skip
+def test_a_null_top_level_key_is_refused(key: str) -> None:
+    """``output:`` with nothing after it used to mean the default (results/<stem>.parquet
+    relative to the working directory); every null top-level key is refused."""
+    assert_message(error_for(base(**{key: None})), key, "is null (empty)", f"leave {key} out for its default")
+
+
+def test_a_null_key_in_a_file_names_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "output_null.yaml"
+    path.write_text("grid: {lam: {values: [1, 2]}}\noutput:\n")
+    with pytest.raises(ConfigError, match=r"output_null.yaml: output: is null \(empty\); allowed: a non-empty path"):
+        load_config(path)
+
+
+def test_a_sweep_refuses_a_basins_section(tmp_path: Path) -> None:
+    import pipeline
+    from pipeline.study.config import check_no_basins
+
+    data = base(basins={"samples": 2, "seed": 1, "box": {"q1_0": [-0.1, 0.1]}}, output=str(tmp_path / "b.parquet"))
+    config = config_from_dict(data)  # pipeline basins reads it
+    with pytest.raises(ConfigError, match=r"<dict>: basins: a basins: section belongs to `pipeline basins` configs"):
+        check_no_basins(config)
+    with pytest.raises(ConfigError, match="allowed: a sweep file without basins:"):
+        pipeline.sweep(data, in_memory=True)
+    check_no_basins(config_from_dict(base()))
+    for name in ("basins_lambda.yaml", "basins_subcritical.yaml"):  # the shipped basins files still load
+        assert load_config(ROOT / "configs" / name).basins is not None
+    assert list(tmp_path.iterdir()) == []

@@ -26,7 +26,7 @@ vanishing-damping chart lam_0(beta).
 from __future__ import annotations
 
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -543,11 +543,14 @@ def write_charts(
     y: str | None = None,
     references: bool | str = "auto",
     coordinate: str | None = None,
+    check: Callable[[list[Path]], None] | None = None,
 ) -> list[Path]:
     """Draw every chart that fits the table in ``results`` and save it; returns the
     paths. ``style``: 'default' or 'paper' (one column, 8 pt, 300 dpi); ``dpi`` and
     ``figsize`` (inches) override the style; ``at``, ``column``, ``x``, ``y``,
-    ``references``, ``coordinate``: see :func:`figures_for`."""
+    ``references``, ``coordinate``: see :func:`figures_for`; ``check``: called with
+    every chart's path once the charts (and so their names) are known, before the
+    first is saved (the CLI refuses files that are not earlier figures there)."""
     from pipeline.study.store import read_results
 
     results = Path(results)
@@ -568,6 +571,8 @@ def write_charts(
                 raise ValueError(f"{results}: at= fixes every swept axis ({', '.join(swept)}): no chart to draw")
             raise ValueError(f"{results}: nothing is swept, so there is no chart to draw")
         paths = chart_paths(results, list(figures), out, fmt, folder)
+        if check is not None:
+            check([paths[name] for name in figures])
         from pipeline.study.store import remove_stale_temporaries
 
         for name in figures:  # a killed earlier write's temporaries (plots.py imports nothing of ours)

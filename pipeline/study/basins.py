@@ -274,11 +274,9 @@ def _integer(source: str, key: str, value: object, low: int, high: int) -> int:
 
 
 def _number(source: str, key: str, value: object, allowed: str) -> float:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float, str, np.number))
-        or (isinstance(value, str) and len(value) > 100)
-    ):
+    if isinstance(value, str):  # as the sweep configs: a quoted '0.5' is a typo, not a number
+        raise ConfigError(source, key, f"must be a number, not a string: got {_show(value)}", allowed)
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
         raise ConfigError(source, key, f"must be a number, got {_show(value)}", allowed)
     try:
         number = float(value)

@@ -523,6 +523,20 @@ def load_config(path: str | os.PathLike, overrides: Mapping[str, object] | None 
     return _build(data, label, path, overrides)
 
 
+def check_no_basins(config: SweepConfig, source: str | None = None) -> None:
+    """A sweep (``pipeline sweep``, ``pipeline.sweep``) refuses a config with a
+    ``basins:`` section, which only ``pipeline basins`` reads: the sweep would run the
+    grid from its fixed initial values and silently ignore the section."""
+    if config.basins is not None:
+        where = source or (str(config.source) if config.source is not None else "<dict>")
+        raise ConfigError(
+            where,
+            "basins",
+            "a basins: section belongs to `pipeline basins` configs; a sweep would ignore it",
+            f"a sweep file without basins: (run this one with `pipeline basins {where}`)",
+        )
+
+
 def load_yaml(text: str) -> object:
     """``text`` parsed like a sweep file: safe, no duplicate keys, refused (YAMLTooLarge,
     a yaml.YAMLError) beyond the MAX_YAML_* bounds before it is expanded. For YAML
@@ -634,8 +648,34 @@ def _other_file(key: str) -> str:
     return f" (this looks like a file of `{command}`, not a sweep)" if command else ""
 
 
+#: What each top-level key of a sweep file takes (said when one is given as null).
+TOP_ALLOWED: dict[str, str] = {
+    "study": "a study name (letters, digits and _ . -)",
+    "description": "any text",
+    "model": f"a mapping with keys {', '.join(MODEL_KEYS)}",
+    "parameters": "a mapping of parameter names to numbers",
+    "initial": "a mapping of initial values (q1_0, v1_0, ...) or along to numbers",
+    "solver": f"a mapping with keys {', '.join(SOLVER_KEYS)}",
+    "classifier": "a mapping of classifier thresholds",
+    "run": f"a mapping with keys {', '.join(RUN_DEFAULTS)}",
+    "refine": f"a mapping with keys {', '.join(REFINE_DEFAULTS)}",
+    "basins": "a mapping with samples, seed and box (a `pipeline basins` file)",
+    "output": "a non-empty path string ending in .parquet",
+}
+
+
+def _no_null_keys(raw: Mapping[str, Any]) -> None:
+    """A top-level key given as null (``output:`` with nothing after it, ``grid: ~``)
+    is refused: it would silently mean the default (``output: null`` wrote
+    results/<file stem>.parquet relative to the working directory)."""
+    for key in TOP_KEYS:
+        if key in raw and raw[key] is None and key != "grid":  # grid: null is "no grid axes given"
+            raise _Problem(key, "is null (empty)", f"{TOP_ALLOWED[key]}; leave {key} out for its default")
+
+
 def _parse(raw: Mapping[str, Any], label: str, path: Path | None) -> SweepConfig:
     _known_keys("", raw, TOP_KEYS, _other_file)
+    _no_null_keys(raw)
     solver_raw = _section(raw, "solver", SOLVER_KEYS)
     choice = _model_choice(_section(raw, "model", MODEL_KEYS), solver_raw)
     model = choice.resolve()
@@ -1187,17 +1227,18 @@ def _describe(bound: Range | tuple[float, bool] | None) -> str:
 
 
 def _number(key: str, value: object, bound: Range | tuple[float, bool] | None, allowed: str | None = None) -> float:
-    """A finite float from an int, float or numeric string within ``bound`` (a Range,
-    or (lower, inclusive))."""
+    """A finite float from an int or float within ``bound`` (a Range, or (lower,
+    inclusive)). A string is refused, numeric or not: ``num: '50'`` is quoted text
+    (the loader reads a plain ``1e6`` as a number, ``EXPONENT_FLOAT``)."""
     bound = _range(bound)
     allowed = allowed or bound.describe()
-    if isinstance(value, bool) or not isinstance(value, (numbers.Real, str)):
-        raise _Problem(key, f"must be a number, got {_show(value)}", allowed)
-    if isinstance(value, str) and len(value) > 100:  # no number is written that long
+    if isinstance(value, str):  # a quoted '50' is text: refused, never read as a number
+        raise _Problem(key, f"must be a number, not a string: got {_show(value)}", f"a number, not a string; {allowed}")
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise _Problem(key, f"must be a number, got {_show(value)}", allowed)
     try:
         number = float(value)
-    except ValueError:
+    except (ValueError, TypeError):  # a Real that refuses float() (a signalling Decimal NaN)
         raise _Problem(key, f"must be a number, got {_show(value)}", allowed) from None
     except OverflowError:  # an int beyond the float range
         number = math.inf
@@ -1220,7 +1261,11 @@ def _number_list(key: str, value: object, bound: Range | tuple[float, bool] | No
 
 
 def _integer(key: str, value: object, minimum: int, allowed: str, also: tuple[int, ...] = ()) -> int:
-    """An int >= ``minimum`` (or one of ``also``); floats and booleans are refused."""
+    """An int >= ``minimum`` (or one of ``also``); floats, strings and booleans are refused."""
+    if isinstance(value, str):  # a quoted '50'
+        raise _Problem(
+            key, f"must be an integer, not a string: got {_show(value)}", f"an integer, not a string; {allowed}"
+        )
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise _Problem(key, f"must be an integer, got {_show(value)}", allowed)
     number = int(value)
@@ -1230,8 +1275,8 @@ def _integer(key: str, value: object, minimum: int, allowed: str, also: tuple[in
 
 
 def _whole(key: str, value: object, minimum: int, maximum: int, allowed: str) -> int:
-    """A whole number from minimum to maximum, given as an int or as a float or
-    numeric string of integral value (YAML reads ``2e6`` as a string)."""
+    """A whole number from minimum to maximum, given as an int or as a float of
+    integral value (a plain ``2e6`` is a float, ``EXPONENT_FLOAT``)."""
     if isinstance(value, numbers.Integral) and not isinstance(value, bool):
         number = int(value)
     else:
@@ -1416,6 +1461,12 @@ def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool
 
 
 _StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+#: A plain scalar such as ``1e6`` or ``-2.5E-3``: a float in YAML 1.2, a string in
+#: PyYAML's YAML 1.1 (whose floats need a dot). Read as a float, so that a quoted
+#: ``'1e6'`` is the only string form of a number (and is refused where one is due).
+EXPONENT_FLOAT = re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$")
+_StrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", EXPONENT_FLOAT, list("-+0123456789."))
 
 
 __all__ = [

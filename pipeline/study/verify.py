@@ -34,7 +34,7 @@ import yaml
 
 from pipeline.analysis.beck import BECK_LOAD, beck_study
 from pipeline.analysis.linear import flutter_load, vanishing_damping_load
-from pipeline.study.config import ConfigError, SweepConfig, config_from_dict
+from pipeline.study.config import ConfigError, SweepConfig, config_from_dict, load_yaml
 from pipeline.study.store import write_atomic_bytes
 from pipeline.study.sweep import run_sweep
 
@@ -73,7 +73,7 @@ def load_verify_config(path: Path) -> tuple[SweepConfig, SweepConfig, dict[str, 
     """The two sweep configs and the tolerances of a Herrmann-Jong file."""
     source = str(path)
     try:
-        raw = yaml.safe_load(path.read_text())
+        raw = load_yaml(path.read_text())  # as a sweep file: 1e6 is a number
     except OSError as err:
         raise ConfigError(source, "<file>", f"cannot be read ({err.strerror})", "a readable YAML file") from None
     except yaml.YAMLError as err:
