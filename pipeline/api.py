@@ -388,15 +388,14 @@ def simulate(
     parameters, initial = _point_values(model, n_links, dict(values))
     solver = {"t_end": t_end, "t_max": t_max, "dt": dt, "escape_radius": escape_radius, "engine": engine}
     if out is not None:
-        import pandas as pd
-
         from pipeline.study.figure_files import check_replaceable
 
         trajectory_path, figure_path = point_files(point_config(section, parameters, initial, solver), out)
         check_replaceable(trajectory_path, "trajectory", force=force)
         check_replaceable(figure_path, "figure", force=force)
-        summary, written = simulate_point(parameters, initial, solver=solver, out_dir=Path(out), model=section)
-        trajectory = pd.read_parquet(written[0])
+        summary, written, trajectory = simulate_point(
+            parameters, initial, solver=solver, out_dir=Path(out), model=section
+        )
         chosen = get_model(str(summary["model_name"]), str(summary["model"]), int(summary["n_links"]))
         return Simulation(summary, trajectory, chosen, tuple(written))
     return _simulate_in_memory(section, parameters, initial, solver)
@@ -443,15 +442,12 @@ def point_files(config: SweepConfig, out: str | os.PathLike) -> tuple[Path, Path
 def _simulate_in_memory(section: dict, parameters: dict, initial: dict, solver: dict) -> Simulation:
     """``single.simulate_point`` without its files: the same one-point config (a grid
     over lam of one value), run, classification and summary."""
-    import pandas as pd
-
-    from pipeline.study.single import run_point
+    from pipeline.study.single import run_point, trajectory_frame
 
     config = point_config(section, parameters, initial, solver)
     model = config.model.resolve()
     summary, t, y = run_point(config)
-    trajectory = pd.DataFrame({"t": t, **{name: y[:, i] for i, name in enumerate(model.state_names)}})
-    return Simulation(summary, trajectory, model, ())
+    return Simulation(summary, trajectory_frame(model, t, y), model, ())
 
 
 # --------------------------------------------------------------------------- boundary

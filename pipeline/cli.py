@@ -336,7 +336,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             check_replaceable(figure, "figure", force=args.force)
         except OutputPathError as err:
             raise UsageError(f"pipeline simulate: error: command line: --out {err}") from None
-        summary, written = simulate_point(parameters, initial, solver=solver, out_dir=Path(args.out), model=section)
+        summary, written, _ = simulate_point(parameters, initial, solver=solver, out_dir=Path(args.out), model=section)
     except ConfigError as err:
         raise UsageError(
             f"pipeline simulate: error: command line: {simulate_option(err.key)}: "

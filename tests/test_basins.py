@@ -245,6 +245,60 @@ def test_the_table_is_written_atomically_with_its_config(tmp_path, extremes):
     assert [p.name for p in path.parent.iterdir()] == ["b.parquet"]  # no temporary left
 
 
+def _rewritten(path, frame, meta_edit=None, drop_digest=False):
+    """Write ``frame`` over ``path`` under the file's own footer metadata (its
+    checksum record kept unless ``drop_digest``; ``meta_edit`` changes the pipeline
+    metadata dict), as an edit or a damage that leaves the metadata alone would."""
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from pipeline.study.integrity import DIGEST_KEY
+    from pipeline.study.store import METADATA_KEY
+
+    footer = dict(pq.read_metadata(path).metadata)
+    footer.pop(b"ARROW:schema", None)
+    if drop_digest:
+        footer.pop(DIGEST_KEY)
+    if meta_edit is not None:
+        footer[METADATA_KEY] = json.dumps(meta_edit(json.loads(footer[METADATA_KEY]))).encode()
+    pq.write_table(pa.Table.from_pandas(frame, preserve_index=False).replace_schema_metadata(footer), path)
+
+
+def test_a_basins_file_whose_values_changed_is_refused_by_its_checksum(tmp_path, extremes):
+    """One sample of a cell moved to another label (stderrs recomputed: a valid table,
+    as written fresh it reads) under the file's old metadata: refused in one line."""
+    from pipeline.study.basins_file import read_basins_table
+    from pipeline.study.store import ResultsError
+
+    config, basins = extremes
+    frame = run_basins(config, basins)
+    path = write_basins(frame, tmp_path / "b.parquet", config, basins)
+    k = basins.samples
+    names = [column[len("fraction_") :] for column in frame if column.startswith("fraction_")]
+    top = max(names, key=lambda name: frame.at[0, f"fraction_{name}"])
+    other = next(name for name in names if name != top)
+    edited = frame.copy()
+    edited.at[0, f"fraction_{top}"] = (round(frame.at[0, f"fraction_{top}"] * k) - 1) / k
+    edited.at[0, f"fraction_{other}"] = (round(frame.at[0, f"fraction_{other}"] * k) + 1) / k
+    for name in (top, other):
+        f = edited.at[0, f"fraction_{name}"]
+        edited.at[0, f"stderr_{name}"] = math.sqrt(f * (1.0 - f) / k)
+    fresh = write_basins(edited, tmp_path / "fresh.parquet", config, basins)
+    assert read_basins_table(fresh).frame.equals(edited)  # the edit is a valid table
+    _rewritten(path, edited)
+    with pytest.raises(ResultsError, match="do not match their checksum") as caught:
+        read_basins_table(path)
+    assert "\n" not in str(caught.value) and str(path) in str(caught.value)
+    # A file of version 1 predates the checksum: read with the other checks; from 2 it must be there.
+    _rewritten(fresh, edited, meta_edit=lambda meta: {**meta, "schema_version": 1}, drop_digest=True)
+    assert read_basins_table(fresh).frame.equals(edited)
+    _rewritten(path, edited, drop_digest=True)
+    with pytest.raises(ResultsError, match="no checksum"):
+        read_basins_table(path)
+
+
 def _reference_fractions(model, lam: float, mu: float, q0: np.ndarray, t_end: float = 400.0) -> dict[str, float]:
     """Independent Monte Carlo: every sample integrated by scipy's DOP853 on
     model.derivative (all in one system), classified here: escaped beyond 2 pi ->

@@ -25,11 +25,11 @@ GRID = "0" * 64  # a grid key (any hex digest)
 
 
 def _rows(config, points):
-    """A chunk's table: the grid's own values, made-up features (the format does not care)."""
+    """A chunk's table: the grid's own values, made-up features in their ranges (ranges.RULES)."""
     model = config.model.resolve()
     values = grid_values(config, points=points)
     n = points.size
-    columns = {name: np.linspace(0.0, 1.0, n) for name in chunk_schema(model).names}
+    columns = {name: np.linspace(0.5, 1.0, n) for name in chunk_schema(model).names}
     columns.update(values)
     columns.update(model=["cubic"] * n, label=["stable"] * n, linear_label=["flutter"] * n, inferred=np.zeros(n, bool))
     for name in ("envelope_groups", "crossings"):
@@ -143,6 +143,21 @@ def test_rows_are_checked_against_the_grid(config):
         check_rows(table.drop(["label"]), model, points, grid_values(config, points=points))
     with pytest.raises(ChunkError, match="rows"):
         check_rows(table.slice(0, 1), model, points, grid_values(config, points=points))
+
+
+@pytest.mark.parametrize(("name", "bad"), [("amplitude_q1", -5.0), ("dt", -1.0), ("crossings", -7), ("period", np.inf)])
+def test_a_chunk_whose_feature_is_out_of_range_is_refused(config, name, bad):
+    """A chunk with a valid checksum but a feature outside its range (a forged or
+    buggy file): ChunkError naming the column, so the chunk is recomputed."""
+    model = config.model.resolve()
+    points = np.arange(2, 4)
+    table = _rows(config, points)
+    index = table.schema.get_field_index(name)
+    values = table.column(name).to_numpy().copy()
+    values[1] = bad
+    edited = table.set_column(index, table.schema.field(index), pa.array(values))
+    with pytest.raises(ChunkError, match=f"column {name} has .* at row 1 .*; allowed: "):
+        check_rows(edited, model, points, grid_values(config, points=points))
 
 
 def test_the_final_table_has_one_row_per_point(config):

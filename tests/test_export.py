@@ -48,6 +48,8 @@ def synthetic(tmp_path, grid=None):
             continue
         if dtype == "float64":
             columns[name] = np.arange(n, dtype=float) + 0.5
+            if name == "envelope_spread":  # a fraction (ranges.RULES)
+                columns[name] /= n
         elif dtype == "int64":
             columns[name] = np.arange(n, dtype=np.int64) * 3
         elif dtype == "bool":

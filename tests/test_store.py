@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from pipeline import __version__
 from pipeline.models import get_model
 from pipeline.study.config import config_from_dict
+from pipeline.study.integrity import DIGEST_KEY, digest_metadata, table_digest
 from pipeline.study.store import (
     CATEGORIES,
     COLUMNS,
@@ -38,14 +39,14 @@ def _columns(n=5, model=None):
     columns = {}
     for name, (dtype, _, _) in columns_for(model).items():
         if dtype == "float64":
-            columns[name] = rng.normal(size=n)
+            columns[name] = rng.uniform(0.01, 1.0, size=n)  # in every column's range (ranges.RULES)
         elif dtype == "int64":
             columns[name] = np.arange(n)
         elif dtype == "bool":
             columns[name] = np.arange(n) % 2 == 0
     columns["model"] = ["cubic"] * n
-    columns["label"] = ["stable", "limit_cycle", "flutter", "neutral", "undetermined"][:n]
-    columns["linear_label"] = ["stable", "flutter", "neutral", "stable", "flutter"][:n]
+    columns["label"] = (["stable", "limit_cycle", "flutter", "neutral", "undetermined"] * n)[:n]
+    columns["linear_label"] = (["stable", "flutter", "neutral", "stable", "flutter"] * n)[:n]
     columns["escape_time"][1] = np.nan
     return columns
 
@@ -251,8 +252,8 @@ def test_plot_refuses_bad_input_with_exit_2(tmp_path, capsys, name):
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_damaged_bytes_give_results_error_or_the_table(tmp_path, data):
-    """Random damage to a good results file: ResultsError (one line) or a table that
-    passes every check; never another exception."""
+    """Random damage to a good results file: ResultsError (one line) or the table as
+    written (the damage changed no value: the checksum); never another exception."""
     good = tmp_path / "good.parquet"
     if not good.exists():
         _good_file(tmp_path)
@@ -274,7 +275,7 @@ def test_damaged_bytes_give_results_error_or_the_table(tmp_path, data):
     except ResultsError as err:
         assert "\n" not in str(err)
     else:
-        assert len(frame) == 5
+        pd.testing.assert_frame_equal(frame, to_frame(_columns()))
 
 
 def test_a_streamed_file_has_row_groups_and_the_same_frame(tmp_path, monkeypatch):
@@ -372,8 +373,14 @@ def _grid_file(tmp_path, edit=None):
     path = write_results(frame, tmp_path / "grid.parquet", config.to_dict())
     if edit is not None:
         table = pq.read_table(path)
-        pq.write_table(edit(table).replace_schema_metadata(table.schema.metadata), path)
+        _forge(edit(table).replace_schema_metadata(table.schema.metadata), path)
     return path
+
+
+def _forge(table, path):
+    """Write ``table`` (with its schema metadata) at ``path`` with a checksum of its
+    values: a deliberate edit, which only the other checks can refuse."""
+    pq.write_table(table.replace_schema_metadata({**(table.schema.metadata or {}), **digest_metadata(table)}), path)
 
 
 GRID_CASES = {
@@ -511,3 +518,223 @@ def test_a_results_file_never_chooses_a_module_to_import(tmp_path, monkeypatch):
     except ResultsError:
         pass  # the synthetic rows are no grid: refused in one line, which is not the point here
     assert not (tmp_path / "IMPORTED").exists()
+
+
+# ------------------------------------------------------------ checksum of the values, feature ranges
+def _flip_offsets(path, names, per_column=8):
+    """Byte offsets spread over the data (pages) of the column chunks of ``names``
+    in every row group, from the file's own metadata."""
+    meta = pq.ParquetFile(path).metadata
+    index = {meta.schema.column(i).name: i for i in range(meta.num_columns)}
+    offsets = []
+    for group in range(meta.num_row_groups):
+        for name in names:
+            chunk = meta.row_group(group).column(index[name])
+            start = min(o for o in (chunk.dictionary_page_offset, chunk.data_page_offset) if o is not None)
+            offsets += [start + chunk.total_compressed_size * (k + 1) // (per_column + 1) for k in range(per_column)]
+    return offsets
+
+
+def test_bit_flips_in_the_data_are_refused_as_changed_or_damaged(tmp_path, monkeypatch):
+    """Flipped bits inside the column chunks of a results file (found through its
+    metadata): each is refused in one line naming the file, or changed no value read
+    (a page header's statistics); those that still parse are refused by the checksum.
+    Without the checksum some of them would be read as valid rows."""
+    import pipeline.study.store as store
+
+    frame = to_frame(_columns(200))
+    good = write_results(frame, tmp_path / "good.parquet", {"study": "x"})
+    raw = good.read_bytes()
+    path = tmp_path / "flipped.parquet"
+    by_checksum, accepted_unchecked = 0, 0
+    for offset in _flip_offsets(good, ["amplitude_q1", "growth_rate", "period", "dt", "crossings"], per_column=3):
+        damaged = bytearray(raw)
+        damaged[offset] ^= 0x10
+        path.write_bytes(bytes(damaged))
+        try:
+            back, _ = read_results(path)
+        except ResultsError as err:
+            message = str(err)
+            assert "\n" not in message and message.startswith(str(path))
+            if "changed or damaged" not in message:
+                continue
+            by_checksum += 1
+            if accepted_unchecked:
+                continue
+            with monkeypatch.context() as patch:
+                patch.setattr(store, "verify_digest", lambda *args, **kwargs: None)
+                try:
+                    read_results(path)
+                    accepted_unchecked += 1
+                except ResultsError:
+                    pass
+        else:
+            pd.testing.assert_frame_equal(back, frame)  # the flip changed no value
+    assert by_checksum >= 5 and accepted_unchecked >= 1, (by_checksum, accepted_unchecked)
+
+
+def test_one_value_changed_under_the_old_checksum_is_refused(tmp_path):
+    """The table rewritten with one in-range value changed and the old footer record:
+    refused, the file named and said changed or damaged."""
+    good = _good_file(tmp_path)
+    table = pq.read_table(good)
+    record = pq.read_metadata(good).metadata[DIGEST_KEY]
+    values = table.column("amplitude_q1").to_numpy().copy()
+    values[3] = np.nextafter(values[3], 1.0)  # one ulp: no other check can see it
+    path = tmp_path / "edited.parquet"
+    edited = _set(table, "amplitude_q1", values)
+    pq.write_table(edited.replace_schema_metadata({**table.schema.metadata, DIGEST_KEY: record}), path)
+    with pytest.raises(ResultsError, match="do not match their checksum") as err:
+        read_results(path)
+    assert str(err.value).startswith(f"{path}: ") and "re-run the sweep, or remove it" in str(err.value)
+    with pytest.raises(ResultsError, match="changed or damaged"):
+        _read_frame_of(path)  # the sweep's own read-back of its file checks it too
+    _forge(edited, path)  # the same rows with their own checksum: a deliberate edit reads
+    assert read_results(path)[0]["amplitude_q1"][3] == values[3]
+
+
+def _read_frame_of(path):
+    from pipeline.study.store import read_frame
+
+    return read_frame(path)
+
+
+def test_an_intact_file_reads_and_its_checksum_is_in_the_footer(tmp_path):
+    good = _good_file(tmp_path)
+    record = json.loads(pq.read_metadata(good).metadata[DIGEST_KEY])
+    table = pq.read_table(good)
+    assert record == {"algorithm": "sha256", "digest": table_digest(table), "rows": 5}
+    frame, _ = read_results(good)
+    pd.testing.assert_frame_equal(frame, to_frame(_columns()))
+    pd.testing.assert_frame_equal(_read_frame_of(good), frame)
+
+
+def test_files_before_the_checksum_read_and_current_ones_need_it(tmp_path):
+    """Schema 4 files (before the checksum) read with the other checks; a schema 5
+    file without its checksum, or a schema 4 file whose checksum is wrong, does not."""
+    table = pq.read_table(_good_file(tmp_path))
+    info = json.loads(table.schema.metadata[b"pipeline"])
+    old = tmp_path / "old.parquet"
+    pq.write_table(_with_metadata(table, json.dumps({**info, "schema_version": 4}).encode()), old)
+    assert len(read_results(old)[0]) == 5 and read_metadata(old)["schema_version"] == 4
+    stripped = tmp_path / "stripped.parquet"
+    pq.write_table(table, stripped)  # schema 5 metadata, the footer's checksum dropped
+    with pytest.raises(ResultsError, match="no checksum of its values .files of its version carry one.; the file was"):
+        read_results(stripped)
+    wrong = json.dumps({"algorithm": "sha256", "digest": "0" * 64, "rows": 5}).encode()
+    meta = {b"pipeline": json.dumps({**info, "schema_version": 4}).encode(), DIGEST_KEY: wrong}
+    pq.write_table(table.replace_schema_metadata(meta), old)
+    with pytest.raises(ResultsError, match="changed or damaged"):
+        read_results(old)
+
+
+@pytest.mark.parametrize(
+    "record",
+    [b"{", b"[1]", b'{"algorithm": "md5", "digest": "x", "rows": 5}', b'{"algorithm": "sha256", "rows": 5}',
+     b'{"algorithm": "sha256", "digest": "x", "rows": 4}', b"x" * 5000],
+)  # fmt: skip
+def test_a_damaged_checksum_record_is_one_line(tmp_path, record):
+    table = pq.read_table(_good_file(tmp_path))
+    path = tmp_path / "r.parquet"
+    pq.write_table(table.replace_schema_metadata({**table.schema.metadata, DIGEST_KEY: record}), path)
+    with pytest.raises(ResultsError, match="changed or damaged") as err:
+        read_results(path)
+    assert "\n" not in str(err.value) and len(str(err.value)) < 300
+
+
+OUT_OF_RANGE = [
+    ("amplitude_q1", np.inf, ">= 0 or NaN"),
+    ("amplitude_q2", -5.0, ">= 0 or NaN"),
+    ("dt", -1.0, "> 0"),
+    ("dt", np.nan, "> 0"),
+    ("t_end_used", 0.0, "> 0"),
+    ("crossings", -7, "a whole number >= 0"),
+    ("turns", -1, "a whole number >= 0"),
+    ("envelope_spread", 1.5, ">= 0 and <= 1 or NaN"),
+    ("escape_time", -np.inf, ">= 0 or NaN"),
+    ("period", 0.0, "> 0 or NaN"),
+    ("floquet_max", -0.5, ">= 0 or NaN"),
+    ("growth_rate", np.inf, "any finite value or NaN"),
+]
+
+
+@pytest.mark.parametrize(("name", "bad", "allowed"), OUT_OF_RANGE)
+def test_a_feature_out_of_its_range_is_refused_naming_the_column(tmp_path, name, bad, allowed):
+    """A value outside its column's range, with a valid checksum (a forged table):
+    one line naming the file, the column, the first bad row's value and the range."""
+    table = pq.read_table(_good_file(tmp_path))
+    values = table.column(name).to_numpy().copy()
+    values[2] = bad
+    path = tmp_path / "bad.parquet"
+    _forge(_set(table, name, values), path)
+    with pytest.raises(ResultsError) as err:
+        read_results(path)
+    message = str(err.value)
+    assert message == f"{path}: column {name} has {values[2].item()!r} at row 2 (1 of 5 rows); allowed: {allowed}"
+
+
+@pytest.mark.parametrize(("name", "n_links"), [("ziegler", 2), ("chain", 5)])
+def test_every_numeric_column_has_a_range_or_is_a_grid_value(name, n_links):
+    """The rule table covers each feature column of each model (a new column without
+    a rule fails here); grid values are checked finite by the reader instead."""
+    from pipeline.study.ranges import rule_for
+    from pipeline.study.store import ranged_columns
+
+    model = get_model(name, "cubic", n_links)
+    grid = {*model.parameter_names, *model.initial_names}
+    numeric = [c for c, (dtype, _, _) in columns_for(model).items() if dtype in ("float64", "int64") and c not in grid]
+    assert ranged_columns(model) == numeric and "dt" in numeric and f"amplitude_q{n_links}" in numeric
+    assert [c for c in numeric if rule_for(c) is None] == []
+
+
+def test_the_shipped_kinds_of_value_are_allowed():
+    """What the writer produces for a run that never measured a feature (NaN), a rest
+    state (0) and an escape (a finite time) passes; +-inf and negatives do not."""
+    from pipeline.study.ranges import RULES
+
+    assert RULES["escape_time"].allowed(np.array([np.nan, 0.0, 14.4])).all()
+    assert RULES["period"].allowed(np.array([np.nan, 1.98])).all()
+    assert not RULES["period"].allowed(np.array([np.inf, -np.inf, 0.0, -1.0])).any()
+    assert RULES["crossings"].allowed(np.array([0, 7440])).all()
+    assert not RULES["crossings"].allowed(np.array([-1])).any()
+
+
+_VALUES = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    values=st.lists(_VALUES, min_size=1, max_size=40),
+    labels=st.lists(st.sampled_from(CATEGORIES["label"]), min_size=40, max_size=40),
+    cut=st.integers(0, 40),
+    which=st.integers(0, 39),
+)
+def test_the_digest_is_of_the_values_not_their_chunking(values, labels, cut, which):
+    """The same rows give the same digest in one chunk or two (as row groups read
+    back); changing any one value's bits changes it."""
+    n = len(values)
+    dictionary = pa.array(list(CATEGORIES["label"]))
+    codes = pa.array([CATEGORIES["label"].index(x) for x in labels[:n]], pa.int8())
+    table = pa.table({"x": pa.array(values, pa.float64()), "n": pa.array(range(n), pa.int64()),
+                      "label": pa.DictionaryArray.from_arrays(codes, dictionary)})  # fmt: skip
+    cut = min(cut, n)
+    split = pa.concat_tables([table.slice(0, cut), table.slice(cut)])
+    assert table_digest(split) == table_digest(table) == table_digest(table.combine_chunks())
+    row = which % n
+    bits = np.array(values, dtype=np.float64).view(np.uint64)
+    bits[row] ^= np.uint64(1)
+    changed = table.set_column(0, "x", pa.array(bits.view(np.float64)))
+    assert table_digest(changed) != table_digest(table)
+    decoded = table.set_column(2, "label", table.column("label").cast(pa.string()))
+    assert table_digest(decoded) == table_digest(table)  # categories hash as their values
+
+
+def test_the_digest_survives_row_groups_of_a_streamed_file(tmp_path, monkeypatch):
+    """A file streamed in several row groups reads back with its checksum intact."""
+    import pipeline.study.store as store
+
+    monkeypatch.setattr(store, "ROW_GROUP_ROWS", 7)
+    frame = to_frame(_columns(30))
+    path = write_results(frame, tmp_path / "groups.parquet", {})
+    assert pq.ParquetFile(path).metadata.num_row_groups == 5
+    pd.testing.assert_frame_equal(read_results(path)[0], frame)

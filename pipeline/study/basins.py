@@ -92,7 +92,7 @@ DISTRIBUTIONS: tuple[str, ...] = ("box", "normal")
 #: Largest seed (numpy SeedSequence takes any non-negative integer; this keeps it plain).
 MAX_SEED = 2**63 - 1
 #: Version of the basins table layout, stored in the file metadata beside the config.
-BASINS_SCHEMA_VERSION = 1
+BASINS_SCHEMA_VERSION = 2
 #: The ``kind`` entry of a basins file's pipeline metadata.
 BASINS_KIND = "basins"
 #: A normal distribution's reach: |mean| + NORMAL_REACH sd must lie within the initial
@@ -691,6 +691,7 @@ def write_basins(frame: pd.DataFrame, path: str | os.PathLike, config: SweepConf
     """Write the table to Parquet at ``path`` atomically (temporary file, rename), with
     the config (YAML), the package and basins schema versions in the metadata under
     ``pipeline.study.store.METADATA_KEY``."""
+    from pipeline.study.integrity import digest_metadata
     from pipeline.study.store import METADATA_KEY, provenance, write_atomic_bytes
 
     table = pa.Table.from_pandas(frame, preserve_index=False)
@@ -701,7 +702,9 @@ def write_basins(frame: pd.DataFrame, path: str | os.PathLike, config: SweepConf
         **provenance(basins_metadata(config, basins)),
         "config": yaml.safe_dump(basins_metadata(config, basins), sort_keys=False),
     }
-    table = table.replace_schema_metadata({**(table.schema.metadata or {}), METADATA_KEY: json.dumps(meta).encode()})
+    table = table.replace_schema_metadata(
+        {**(table.schema.metadata or {}), METADATA_KEY: json.dumps(meta).encode(), **digest_metadata(table)}
+    )  # the checksum of its values, as a results file's (``integrity``)
     buffer = io.BytesIO()
     pq.write_table(table, buffer)
     target = Path(path)
@@ -710,12 +713,12 @@ def write_basins(frame: pd.DataFrame, path: str | os.PathLike, config: SweepConf
 
 
 def read_basins(path: str | os.PathLike) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """A basins table and its config (a dict) from a file ``write_basins`` wrote."""
-    from pipeline.study.store import METADATA_KEY
+    """A basins table and its config (a dict) from a file ``write_basins`` wrote,
+    checked as every reader's (``basins_file.read_basins_table``)."""
+    from pipeline.study.basins_file import read_basins_table
 
-    table = pq.read_table(path)
-    meta = json.loads((table.schema.metadata or {})[METADATA_KEY])
-    return table.to_pandas(), yaml.safe_load(meta["config"])
+    table = read_basins_table(path)
+    return table.frame, table.metadata["config"]
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,9 @@ rows are checked against its stored config before anything uses them, as
 the axis values of the grid, ``samples`` the config's K, and per label L of
 ``classify.LABELS`` a ``fraction_L`` in [0, 1] that is a whole number of samples /
 K, the fractions of a cell summing to 1, and ``stderr_L`` the binomial
-sqrt(f (1 - f) / K). Any failure is one line (``store.ResultsError``).
+sqrt(f (1 - f) / K). From schema version 2 the footer holds the checksum of the
+values (``integrity``, as a results file's), recomputed here: a file whose values
+changed since it was written is refused. Any failure is one line (``store.ResultsError``).
 """
 
 from __future__ import annotations
@@ -51,23 +53,35 @@ class BasinsTable:
         return {label: int(round(float(self.frame[f"fraction_{label}"].sum()) * k)) for label in LABELS}
 
 
+#: The basins schema versions this pipeline reads: 1 (no checksum of the values), 2.
+READABLE_BASINS_VERSIONS = (1, 2)
+
+
 def read_basins_table(path: str | os.PathLike) -> BasinsTable:
     """The basins table at ``path``, checked (see the module docstring). Raises
     ``store.ResultsError`` (one line) for anything else, a sweep's results table
     included."""
     import pyarrow.parquet as pq
 
-    from pipeline.study.basins import BASINS_SCHEMA_VERSION
     from pipeline.study.config import ConfigError, config_from_dict
-    from pipeline.study.store import _READ_ERRORS, ResultsError, _one_line, is_basins_table, read_metadata
+    from pipeline.study.store import (
+        _READ_ERRORS,
+        ResultsError,
+        _one_line,
+        footer_metadata,
+        is_basins_table,
+        read_metadata,
+        verify_digest,
+    )
 
     path = Path(path)
     metadata = read_metadata(path)
     if not is_basins_table(metadata):
         raise ResultsError(f"{path}: a sweep's results table, not a basins table")
-    if metadata["schema_version"] != BASINS_SCHEMA_VERSION:
+    if metadata["schema_version"] not in READABLE_BASINS_VERSIONS:
         version = str(metadata["schema_version"])[:20]
-        raise ResultsError(f"{path}: basins schema version {version}, this pipeline reads {BASINS_SCHEMA_VERSION}")
+        readable = ", ".join(map(str, READABLE_BASINS_VERSIONS))
+        raise ResultsError(f"{path}: basins schema version {version}, this pipeline reads {readable}")
     raw = metadata["config"]
     if not isinstance(raw.get("basins"), dict):
         raise ResultsError(f"{path}: its stored config has no basins section")
@@ -84,10 +98,13 @@ def read_basins_table(path: str | os.PathLike) -> BasinsTable:
         except ConfigError as err:
             raise ResultsError(f"{path}: its stored basins section is not valid ({err.key}: {err.problem})") from None
     try:
-        frame = pq.read_table(path).to_pandas()
+        table = pq.read_table(path)
+        frame = table.to_pandas()
     except _READ_ERRORS as err:
         raise ResultsError(f"{path}: not a readable Parquet file ({_one_line(err)})") from None
     check_basins_frame(path, frame, config, basins.samples)
+    # Version 1 predates the checksum of the values; from 2 on it must be there and hold.
+    verify_digest(path, table, footer_metadata(path), required=metadata["schema_version"] >= 2)
     return BasinsTable(path, frame, config, basins, metadata)
 
 

@@ -8,7 +8,8 @@ and the size and SHA-256 of the body bytes. Reading checks, in order: the magic,
 the claim against what the caller expects, the body's size and checksum, that the
 body parses, then the rows themselves (``check_rows``): the columns of the
 model's schema, the point ids, every parameter and initial value against the
-grid, and the category dictionaries. Any failure is a ChunkError (one line); a
+grid, the category dictionaries and every feature in its physical range
+(``pipeline.study.ranges``, as for a results file). Any failure is a ChunkError (one line); a
 file that passes is exactly what was written for that chunk of that grid.
 
 The claim also carries the sweep's *point key* (``sweep.point_key``: what a row's
@@ -31,7 +32,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from pipeline.models import Model
-from pipeline.study.store import CATEGORIES, columns_for, write_atomic_bytes
+from pipeline.study.ranges import RangeViolation, check_ranges
+from pipeline.study.store import CATEGORIES, columns_for, ranged_columns, write_atomic_bytes
 
 #: First line of every chunk file; the number is the format's version.
 MAGIC = b"PIPELINE-CHUNK 1\n"
@@ -203,7 +205,8 @@ def _claimed_size(line: bytes) -> int | None:
 def check_rows(table: pa.Table, model: Model, points: np.ndarray, values: dict[str, np.ndarray]) -> None:
     """The rows of a chunk are the grid points ``points`` of ``model``'s schema, with
     every parameter and initial value equal to the grid's ``values`` (from
-    ``grid.grid_values``). Raises ChunkError naming the first difference."""
+    ``grid.grid_values``) and every feature in its range (``ranges.RULES``). Raises
+    ChunkError naming the first difference."""
     schema = columns_for(model)
     if table.column_names != list(schema):
         raise ChunkError("its columns are not the model's results schema")
@@ -223,6 +226,10 @@ def check_rows(table: pa.Table, model: Model, points: np.ndarray, values: dict[s
                     raise ChunkError(f"column {name} has codes outside its categories")
         elif column.type != pa.from_numpy_dtype(np.dtype(dtype)) or column.null_count:
             raise ChunkError(f"column {name} is {column.type}, expected {dtype}")
+    try:
+        check_ranges(lambda name: table.column(name).to_numpy(), ranged_columns(model))
+    except RangeViolation as err:
+        raise ChunkError(str(err)) from None
     for name, expected in values.items():
         if name not in schema:  # a grid axis that is no model column (initial.along's amplitude)
             continue

@@ -75,7 +75,21 @@ def results_info(path: str | os.PathLike) -> dict[str, Any]:
         "run": raw.get("run", {}),
         "provenance": {key: metadata[key] for key in PROVENANCE_KEYS if key in metadata},
         "cache": _cache_of(config, path),
+        "checksum": _checksum_of(path),
     }
+
+
+def _checksum_of(path: Path) -> str | None:
+    """The hash the file's values were checked against on reading ('sha256';
+    ``store.read_results`` has verified it), None for a file written before results
+    carried one (schema 4: read with the other checks only)."""
+    import json
+
+    from pipeline.study.integrity import DIGEST_KEY
+    from pipeline.study.store import footer_metadata
+
+    record = footer_metadata(path).get(DIGEST_KEY)
+    return None if record is None else str(json.loads(record)["algorithm"])
 
 
 def _cache_of(config, path: Path) -> dict[str, Any] | None:
@@ -102,6 +116,14 @@ def _computed(info: dict[str, Any]) -> str:
         engine += f" (solver.engine {asked})"
     when = info.get("computed_at") or NOT_RECORDED
     return f"{when} by pipeline {info['package_version']} (schema {info['schema_version']}), engine {engine}"
+
+
+def _checksum_text(algorithm: str | None) -> str:
+    if algorithm is None:
+        return "none (written before results carried one; the other checks passed)"
+    from pipeline.study.integrity import ALGORITHM_NAMES
+
+    return f"{ALGORITHM_NAMES.get(algorithm, algorithm)} of the values, verified"
 
 
 def info_lines(info: dict[str, Any]) -> list[str]:
@@ -154,6 +176,7 @@ def info_lines(info: dict[str, Any]) -> list[str]:
         f"  labels       {labels}",
         f"  file         {human_size(info['file_bytes'])}, modified {info['file_modified']}",
         f"  computed     {_computed(info)}",
+        f"  checksum     {_checksum_text(info.get('checksum'))}",
         "  solver       " + ", ".join(f"{key} {value}" for key, value in solver.items()),
     ]
     if info["refine"].get("levels"):

@@ -15,6 +15,7 @@ import json
 from collections.abc import Mapping
 from io import BytesIO
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,6 +23,9 @@ from pipeline.models import DEFAULT_MODEL, REGISTRY, Model
 from pipeline.models.spec import LOAD
 from pipeline.study.budget import check_step_budget
 from pipeline.study.config import axis_names, config_from_dict
+
+if TYPE_CHECKING:
+    import pandas as pd
 from pipeline.study.grid import batch_inputs, grid_values
 from pipeline.study.simulate import record_trajectory, run_batch
 from pipeline.study.store import write_atomic_bytes
@@ -95,8 +99,9 @@ def simulate_point(
     solver: Mapping[str, object],
     out_dir: Path,
     model: Mapping[str, object] | None = None,
-) -> tuple[dict[str, object], list[Path]]:
-    """Run one point; return its summary (JSON-able) and the files written.
+) -> tuple[dict[str, object], list[Path], pd.DataFrame]:
+    """Run one point; return its summary (JSON-able), the files written and the
+    trajectory frame written (``trajectory_frame``: the caller needs no read-back).
 
     ``parameters`` and ``initial``: values by name (a None value means "not given":
     the model's default); ``model``: the ``model:`` section (name, variant, n_links),
@@ -126,7 +131,7 @@ def simulate_point(
     summary, t, y = run_point(config)
     point = {name: summary[name] for name in axis_names(chosen)}
     stem = point_name(chosen, point)
-    frame = _trajectory_frame(chosen, t, y)
+    frame = trajectory_frame(chosen, t, y)
     out_dir.mkdir(parents=True, exist_ok=True)
     parquet_path = out_dir / f"{stem}.parquet"
     write_atomic_bytes(parquet_path, _trajectory_parquet(frame, summary))
@@ -140,10 +145,10 @@ def simulate_point(
     buffer = BytesIO()
     trajectory_figure(frame, title).savefig(buffer, format="png", dpi=110)
     write_atomic_bytes(figure_path, buffer.getvalue())
-    return summary, [parquet_path, figure_path]
+    return summary, [parquet_path, figure_path], frame
 
 
-def _trajectory_frame(model: Model, t: np.ndarray, y: np.ndarray):
+def trajectory_frame(model: Model, t: np.ndarray, y: np.ndarray) -> pd.DataFrame:
     """Columns t (s), q1..qN (rad), v1..vN (rad/s) from times (M,) and states (M, 2N)."""
     import pandas as pd
 

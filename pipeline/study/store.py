@@ -11,10 +11,14 @@ version and provenance: ``engine`` (the engine "auto" resolved to, numba or nump
 and ``computed_at`` (UTC, ISO 8601, when the table was written: metadata only, the
 rows of a rerun are byte-identical), so a results file explains itself;
 ``pd.read_parquet(path)`` alone gives the tidy frame. ``ResultsWriter`` streams
-tables into row groups (memory flat at any row count); ``read_results`` refuses
-anything that is not a complete results table with one line (``ResultsError``),
-and with ``grid=True`` also a table whose rows are not its stored config's grid
-(``check_grid``).
+tables into row groups (memory flat at any row count) and writes a SHA-256 of the
+rows' values (``pipeline.study.integrity``: over the values, not the encoding) into
+the footer metadata; ``read_results`` refuses anything that is not a complete
+results table with one line (``ResultsError``): a feature outside its physical
+range (``pipeline.study.ranges``), values that do not match their checksum (the
+file was changed or damaged), and with ``grid=True`` a table whose rows are not its
+stored config's grid (``check_grid``). Files of schema 4 predate the checksum: they
+are read with every other check.
 
 Temporaries: every output goes to ``.<name>.<8 random characters>.tmp`` beside it
 and is renamed into place. A run killed while writing leaves that temporary; the
@@ -43,12 +47,19 @@ import yaml
 from pipeline import __version__
 from pipeline.classification.classify import LABELS
 from pipeline.models import DEFAULT_MODEL, VARIANTS, Model
+from pipeline.study.integrity import DIGEST_KEY, DigestMismatch, TableDigest, check_digest
+from pipeline.study.ranges import RangeViolation, check_ranges
 
 if TYPE_CHECKING:  # pandas is imported by pyarrow when a frame is made, not here:
     import pandas as pd  # sweep workers only write Arrow chunks and never pay for it
 
-SCHEMA_VERSION = 4  # 2: decay_time; 3: the schema follows the model (any N), units in field metadata;
-# 4: fit standard errors, late fit, start/peak amplitude, final speed, certified cycles, divergence
+SCHEMA_VERSION = 5  # 2: decay_time; 3: the schema follows the model (any N), units in field metadata;
+# 4: fit standard errors, late fit, start/peak amplitude, final speed, certified cycles, divergence;
+# 5: the same columns, a checksum of the values in the footer (integrity.DIGEST_KEY)
+#: Schema versions read: the current one, and those whose files predate the data
+#: checksum (read with every other check, their values unchecksummed).
+READABLE_SCHEMA_VERSIONS: tuple[int, ...] = (4, 5)
+UNCHECKSUMMED_SCHEMA_VERSIONS: tuple[int, ...] = (4,)
 METADATA_KEY = b"pipeline"
 LINEAR_LABELS: tuple[str, ...] = ("stable", "flutter", "neutral", "divergence")
 MODEL_NAMES: tuple[str, ...] = VARIANTS  # the ``model`` column holds the variant
@@ -146,6 +157,15 @@ def _columns_for(model: Model | None) -> dict[str, Column]:
         }
     )
     return columns
+
+
+def ranged_columns(model: Model) -> list[str]:
+    """The columns of ``model``'s table whose values ``ranges.RULES`` bounds (each
+    has a rule): all but the grid values (parameters and initial values: checked
+    finite, and against the grid) and the categories and booleans (checked by type)."""
+    grid = {*model.parameter_names, *model.initial_names}
+    schema = columns_for(model).items()
+    return [name for name, (dtype, _, _) in schema if dtype in ("float64", "int64") and name not in grid]
 
 
 #: The columns of the default model (ziegler: two coordinates).
@@ -421,6 +441,7 @@ class ResultsWriter:
         self.rows = 0
         self._pending: list[pa.Table] = []
         self._pending_rows = 0
+        self._digest = TableDigest(self.schema)
         remove_stale_temporaries(self.path)  # what a killed run of this output left
         self._tmp = atomic_path(self.path)
         self._lock = lock_temporary(self._tmp)
@@ -435,7 +456,9 @@ class ResultsWriter:
         """Append the rows of ``table`` (of the writer's schema, metadata aside)."""
         if not table.schema.equals(self.schema, check_metadata=False):
             raise ValueError(f"{self.path}: a table of another schema cannot be appended")
-        self._pending.append(table.cast(self.schema))
+        table = table.cast(self.schema)
+        self._digest.update(table)
+        self._pending.append(table)
         self._pending_rows += table.num_rows
         self.rows += table.num_rows
         if self._pending_rows >= ROW_GROUP_ROWS:
@@ -457,6 +480,7 @@ class ResultsWriter:
         if self._writer is None:
             raise ValueError(f"{self.path}: already committed or aborted")
         self._flush()
+        self._writer.add_key_value_metadata({DIGEST_KEY: self._digest.record()})
         self._writer.close()
         self._writer = None
         os.replace(self._tmp, self.path)
@@ -493,9 +517,16 @@ def write_results(frame: pd.DataFrame, path: str | os.PathLike, config: dict) ->
 
 
 def read_frame(path: str | os.PathLike) -> pd.DataFrame:
-    """The rows of a results file written by this module, as a DataFrame (no checks:
-    for files this process has just written; ``read_results`` checks a file)."""
-    return pq.read_table(path).to_pandas()
+    """The rows of a results file written by this module, as a DataFrame, checked
+    against their checksum only (for files this process has just written, which may
+    have been changed since; ``read_results`` checks a file fully)."""
+    try:
+        parquet = pq.ParquetFile(path)
+        table = parquet.read()
+    except _READ_ERRORS as err:
+        raise ResultsError(f"{path}: not a readable Parquet file ({_one_line(err)})") from None
+    verify_digest(path, table, parquet.metadata.metadata or {})
+    return table.to_pandas()
 
 
 class ResultsError(ValueError):
@@ -536,6 +567,17 @@ def _checked_file(path: str | os.PathLike) -> Path:
     return target
 
 
+def footer_metadata(path: str | os.PathLike) -> dict[bytes, bytes]:
+    """The key-value metadata of the Parquet footer of ``path`` (the pipeline
+    metadata and the checksum record); ResultsError (one line) for a file that is
+    none or not Parquet."""
+    target = _checked_file(path)
+    try:
+        return pq.read_metadata(target).metadata or {}
+    except _READ_ERRORS as err:
+        raise ResultsError(f"{path}: not a readable Parquet file ({_one_line(err)})") from None
+
+
 def read_metadata(path: str | os.PathLike) -> dict:
     """The pipeline metadata of a results file: schema_version, package_version and
     config (parsed back into a dict). Raises ResultsError for anything else.
@@ -544,11 +586,10 @@ def read_metadata(path: str | os.PathLike) -> dict:
     forged one could name any module). A results file of a model stated in a user's
     module is read once that module is imported (registered) in the reading process;
     otherwise its config names no known model (one line)."""
-    target = _checked_file(path)
-    try:
-        meta = pq.read_schema(target).metadata or {}
-    except _READ_ERRORS as err:
-        raise ResultsError(f"{path}: not a readable Parquet file ({_one_line(err)})") from None
+    return _parse_metadata(path, footer_metadata(path))
+
+
+def _parse_metadata(path: str | os.PathLike, meta: Mapping[bytes, bytes]) -> dict:
     if METADATA_KEY not in meta:
         raise ResultsError(f"{path}: not a pipeline results file (no '{METADATA_KEY.decode()}' metadata)")
     if len(meta[METADATA_KEY]) > MAX_METADATA_BYTES:
@@ -576,8 +617,9 @@ _KINDS = {"float64": "f", "int64": "i", "bool": "b"}
 
 def _check_frame(path: str | os.PathLike, frame: pd.DataFrame, model: Model) -> None:
     """The rows of a results file make a results table of ``model``: its columns
-    and their types, at least one row, each grid point once, finite grid values
-    (every parameter and initial value) and labels from the known categories."""
+    and their types, every feature in its physical range (``ranges.RULES``), at
+    least one row, each grid point once, finite grid values (every parameter and
+    initial value) and labels from the known categories."""
     import pandas as pd
 
     schema = columns_for(model)
@@ -600,6 +642,10 @@ def _check_frame(path: str | os.PathLike, frame: pd.DataFrame, model: Model) -> 
                 )
         elif getattr(kind, "kind", None) != _KINDS[dtype]:
             raise ResultsError(f"{path}: column {name} is {kind}, expected {dtype}")
+    try:
+        check_ranges(lambda name: frame[name].to_numpy(), ranged_columns(model))
+    except RangeViolation as err:
+        raise ResultsError(f"{path}: {err}") from None
     if frame.empty:
         raise ResultsError(f"{path}: holds no rows")
     if frame["point"].duplicated().any():
@@ -625,25 +671,30 @@ def read_results(path: str | os.PathLike, *, grid: bool = False) -> tuple[pd.Dat
     a file that is not a complete results table of this pipeline: not a file,
     empty, not Parquet or damaged, without or with damaged pipeline metadata, a
     basins table (``pipeline.study.basins_file`` reads those), of another schema
-    version, lacking a column of its model or of the wrong type, no rows, repeated
-    grid points, NaN or infinite grid values, unknown or missing labels. With
-    ``grid`` also one whose rows are not its stored config's grid (``check_grid``);
-    ``info``, ``export`` and ``plot`` read with it."""
-    info = read_metadata(path)
+    version, lacking a column of its model or of the wrong type, a feature outside
+    its range (``ranges.RULES``), no rows, repeated grid points, NaN or infinite grid
+    values, unknown or missing labels, values that are not those its checksum was
+    made of or (schema 5 on) no checksum (``verify_digest``). With ``grid`` also one
+    whose rows are not its stored config's grid (``check_grid``); ``info``,
+    ``export`` and ``plot`` read with it."""
+    footer = footer_metadata(path)
+    info = _parse_metadata(path, footer)
     if is_basins_table(info):
         raise ResultsError(
             f"{path}: a basins table (written by `pipeline basins`), not a sweep's results table; "
             "`pipeline info`, `plot` and `export` read it, in Python pipeline.study.basins_file.read_basins_table"
         )
-    if info["schema_version"] != SCHEMA_VERSION:
+    if info["schema_version"] not in READABLE_SCHEMA_VERSIONS:
         version = str(info["schema_version"])[:20]
-        raise ResultsError(f"{path}: schema version {version}, this pipeline reads {SCHEMA_VERSION}")
+        readable = " and ".join(map(str, READABLE_SCHEMA_VERSIONS))
+        raise ResultsError(f"{path}: schema version {version}, this pipeline reads {readable}")
     try:
         model = results_model(info["config"])
     except (TypeError, ValueError, AttributeError, KeyError) as err:
         raise ResultsError(f"{path}: its config names no known model ({_one_line(err)})") from None
     try:
-        frame = pq.read_table(path).to_pandas()
+        table = pq.read_table(path)
+        frame = table.to_pandas()
     except _READ_ERRORS as err:
         raise ResultsError(f"{path}: not a readable Parquet file ({_one_line(err)})") from None
     _check_frame(path, frame, model)
@@ -657,7 +708,32 @@ def read_results(path: str | os.PathLike, *, grid: bool = False) -> tuple[pd.Dat
                 f"{path}: its stored config is not a valid sweep config ({err.key}: {err.problem})"
             ) from None
         check_grid(path, frame, config)
+    verify_digest(path, table, footer, required=info["schema_version"] not in UNCHECKSUMMED_SCHEMA_VERSIONS)
     return frame, info["config"]
+
+
+#: What a refusal of a file whose values are not those written tells the user to do.
+DAMAGED_ADVICE = "the file was changed or damaged since it was written; re-run the sweep, or remove it"
+
+
+def verify_digest(
+    path: str | os.PathLike, table: pa.Table, footer: Mapping[bytes, bytes], *, required: bool = True
+) -> None:
+    """The rows ``table`` read from ``path`` are those the checksum in its footer
+    metadata ``footer`` (``footer_metadata``) was made of (``integrity``); a file
+    without one passes only when not ``required`` (results: a schema version that
+    predates the checksum, UNCHECKSUMMED_SCHEMA_VERSIONS). ResultsError (one line)
+    otherwise. ``read_results`` checks it after the other checks: a forged table
+    says what is wrong with it first, a damaged one that it was changed or damaged."""
+    record = footer.get(DIGEST_KEY)
+    if record is None:
+        if not required:
+            return
+        raise ResultsError(f"{path}: no checksum of its values (files of its version carry one); {DAMAGED_ADVICE}")
+    try:
+        check_digest(table, record)
+    except DigestMismatch as err:
+        raise ResultsError(f"{path}: {err}; {DAMAGED_ADVICE}") from None
 
 
 #: Relative and absolute tolerance of a stored grid value against the config's (the
