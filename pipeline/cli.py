@@ -540,7 +540,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     try:  # every output path is checked before any work
         if args.metrics:
             check_output(args.metrics, "metrics", force=args.force, inputs=(args.config, config.output))
-        check_output(config.output, "results", force=args.force, inputs=(args.config,))
+        check_output(config.output, "results", force=args.force, inputs=(args.config,), study=config.study)
         compile_kernels(config, force=args.force)
         outcome = run_sweep(config, force=args.force, progress=False if args.quiet else None, inputs=(args.config,))
     except OutputPathError as err:

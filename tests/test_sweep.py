@@ -267,3 +267,21 @@ def test_only_a_failed_connection_is_an_unreachable_scheduler(smoke_dict, tmp_pa
         with sweep._backend(config, 2):
             raise ConnectionResetError("the scheduler went away mid-sweep")
     assert not isinstance(caught.value, sweep.SchedulerUnreachable)
+
+
+def test_a_results_file_of_another_study_is_not_replaced(smoke_dict, tmp_path):
+    """A config copied with its output line unchanged would replace the study it came
+    from: refused before any work unless forced; the same study reruns over its file."""
+    from pipeline.study.store import OutputPathError
+
+    out = str(tmp_path / "shared.parquet")
+    first = config_from_dict({**smoke_dict, "study": "first", "output": out})
+    run_sweep(first, progress=False)
+    kept = read_results(out)[0]
+    other = config_from_dict({**smoke_dict, "study": "other", "output": out})
+    with pytest.raises(OutputPathError, match="holds the results of study 'first', not of this study 'other'"):
+        run_sweep(other, progress=False)
+    pd.testing.assert_frame_equal(read_results(out)[0], kept)
+    run_sweep(first, progress=False)  # a rerun of the same study replaces its own file
+    run_sweep(other, progress=False, force=True)
+    assert read_results(out)[1]["study"] == "other"

@@ -844,14 +844,19 @@ def check_folder(path: str | os.PathLike) -> Path:
     return target
 
 
-def check_output(path: str | os.PathLike, kind: str, *, force: bool = False, inputs: tuple = ()) -> Path:
+def check_output(
+    path: str | os.PathLike, kind: str, *, force: bool = False, inputs: tuple = (), study: str | None = None
+) -> Path:
     """Check an output path before any work is done; returns it resolved.
 
     Refused (OutputPathError, one line): a directory; a parent that is a file or
     cannot be created or written; one of the command's ``inputs``; a name without
     the kind's suffix (.parquet for results, .json for metrics); and, unless
     ``force``, an existing file that is not an earlier output of the same kind (a
-    results table, a JSON file), so that no other file is ever overwritten.
+    results table, a JSON file), so that no other file is ever overwritten, nor (with
+    ``study``, the study about to be written) a results file of another study: a
+    config copied with its output line unchanged would otherwise replace the study it
+    came from (a rerun of the same study, grid changed or not, replaces its file).
     """
     suffix, same_kind = REPLACEABLE[kind]
     target = Path(path).expanduser().resolve()
@@ -866,4 +871,21 @@ def check_output(path: str | os.PathLike, kind: str, *, force: bool = False, inp
         raise OutputPathError(
             f"{path}: exists and is not an earlier {kind} file of this pipeline; not replaced (--force replaces it)"
         )
+    if study is not None and kind == "results" and target.exists() and not force:
+        other = _stored_study(target)
+        if other is not None and other != study:
+            raise OutputPathError(
+                f"{path}: holds the results of study {other!r}, not of this study {study!r}; not replaced "
+                "(choose another output, or --force replaces it)"
+            )
     return target
+
+
+def _stored_study(path: Path) -> str | None:
+    """The study name in the stored config of the results file at ``path`` (None if
+    it has none or cannot be read: then the other checks decide)."""
+    try:
+        study = read_metadata(path)["config"].get("study")
+    except (ResultsError, AttributeError):
+        return None
+    return study if isinstance(study, str) else None

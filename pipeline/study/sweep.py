@@ -653,7 +653,7 @@ def run_sweep(
     from pipeline.study.refine import refined_frame
 
     began = time.perf_counter()
-    check_output(config.output, "results", force=force, inputs=inputs)  # before any work
+    check_output(config.output, "results", force=force, inputs=inputs, study=config.study)  # before any work
     check_step_budget(config)  # ConfigError before any work: no run is unbounded
     workers(config, 1)  # refuses an n_jobs the machine cannot run, before any work
     directory = cache_directory(config)
