@@ -221,6 +221,11 @@ def _features(**overrides):
         ({"growth_rate": 0.0015, "late_growth_rate": 0.0015}, 0.1, Label.UNDETERMINED),
         # at rest away from the equilibrium, never crossing zero: a buckled state
         ({"crossings": 0, "final_speed": 1e-9}, 0.1, Label.DIVERGENCE),
+        # ... but not before the envelope could be fitted (too short for the longest
+        # linear period: the slow swing of a heavy tip looks at rest): extended
+        ({"crossings": 0, "final_speed": 1e-9, "growth_rate": np.nan, "growth_rate_stderr": np.nan,
+          "late_growth_rate": np.nan, "late_growth_rate_stderr": np.nan, "settled_duration": 0.0},
+         0.1, Label.UNDETERMINED),
         # undamped
         ({"settled_amplitude": 0.012, "peak_amplitude": 0.05}, 0.0, Label.NEUTRAL),
         ({"growth_rate": 0.02, "settled_amplitude": 0.5}, 0.0, Label.FLUTTER),

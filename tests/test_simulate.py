@@ -280,3 +280,20 @@ def test_certification_is_skipped_beyond_the_runs_step_budget():
     roomy = SolverConfig(**{**SOLVER.__dict__, "engine": "auto", "max_steps": 72_000})
     out = run_batch(params, y0, roomy, Thresholds())
     assert out["label"][0] == "limit_cycle" and out["certified"][0] and 0 < out["floquet_max"][0] < 1
+
+
+@pytest.mark.slow  # compiles the 3-link chain's kernels
+def test_a_heavy_tips_slow_swing_is_not_taken_for_a_buckled_rest():
+    """The 3-link cubic chain under a tip mass of 1e6 at lam 0.6, mu 0.1: every
+    eigenvalue of its linearisation has Re s < 0 (the slowest mode, period 14,000 s,
+    decays at 8e-11 1/s), so nothing buckles. A run of 4000 s saw a tenth of that swing,
+    no zero crossing and a slow speed, and was labelled divergence (rest away from q = 0);
+    the rest rule now needs a fitted envelope: the run is extended and stays undecided."""
+    chain = get_model("chain", "cubic", 3)
+    params = chain.batch(lam=0.6, mu=0.1, tip_mass=1e6)
+    assert linear.spectral_abscissa(chain, params)[0] < 0
+    y0 = chain.initial_state(1, q1_0=0.01, q2_0=0.01, q3_0=0.01)
+    solver = SolverConfig(t_end=1000.0, t_max=8000.0, dt=None, engine="auto", growth_times=20.0)
+    out = simulate.run_batch(chain, params, y0, solver, Thresholds())
+    assert out["label"][0] in ("stable", "undetermined")
+    assert out["t_end_used"][0] > 10 * 14_000.0  # extended past the slow mode's periods

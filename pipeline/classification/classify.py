@@ -161,8 +161,12 @@ def classify(features: dict[str, np.ndarray], damping: np.ndarray, c: np.ndarray
        clearly below the start: settled envelope at most start / resolve_factor
                                                                         -> stable
     6. at rest (final speed below rest_tol x sqrt(c) x settled amplitude, no zero
-       crossing in the settled part), grown past resolve_factor x the start:
-       displaced to a buckled state                                     -> divergence
+       crossing in the settled part), grown past resolve_factor x the start, over
+       an envelope that was fitted (min_windows windows of two of the longest
+       linear periods: a run shorter than that cannot tell rest from the slow
+       swing of a mode far slower than sqrt(c), e.g. the 3-link chain's 14,000 s
+       mode under a tip mass of 1e6, labelled divergence after 4000 s)
+                                                                        -> divergence
     7. flat (|late rate| / sqrt(c) <= growth_tol, or no significant late trend),
        stationary (spread <= stationarity_tol), and moved from its initial
        amplitude by resolve_factor or more (it was attracted)           -> limit_cycle
@@ -223,7 +227,7 @@ def classify(features: dict[str, np.ndarray], damping: np.ndarray, c: np.ndarray
         (undamped, Label.UNDETERMINED),
         (settled <= thresholds.decay_ratio * initial, Label.STABLE),
         (decaying & fallen, Label.STABLE),
-        (~oscillating & at_rest & grown, Label.DIVERGENCE),
+        (fitted & ~oscillating & at_rest & grown, Label.DIVERGENCE),
         (flat & stationary & oscillating & moved, Label.LIMIT_CYCLE),
     ]
     undecided = np.ones(n, dtype=bool)
