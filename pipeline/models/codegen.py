@@ -31,6 +31,13 @@ run whose M0 is not positive definite (a pivot <= 0: a user model's zero mass) g
 NaN constants, so NaN accelerations, an escape, as in the dense solve. Any other M
 (the cubic chain's, a model whose M0 is not of that form) is solved densely.
 
+With that cosine structure the forcing holds O(N^2) terms (the centrifugal sums
+-sum_j M0_ij sin(q_i - q_j) v_j^2, the exact chain's air damping); from
+STRUCTURED_FORCING_MIN links on its dense pair sums sum_j A_ij r(q_i, v_i) m(q_j, v_j)
+are applied in O(N) instead, by prefix sums, the band of K = D A D^T and suffix
+sums (``structured_forcing``: split by a rule from the derived forcing and checked
+symbolically; ``pair_sum_program``), so that the whole rate is O(N).
+
 Where the mass matrix stops being positive definite the model means nothing (the
 cubic truncation's M(q) turns singular at large angle differences, near
 |q1 - q2| = sqrt(2 (1 + sqrt 3)) = 2.34 rad for the two-bar column): every elimination pivot must stay
@@ -49,7 +56,7 @@ import sympy
 from sympy.printing.numpy import NumPyPrinter
 from sympy.printing.pycode import PythonCodePrinter
 
-from pipeline.models.derive import Equations, Linearisation, TaylorPieces
+from pipeline.models.derive import Equations, Linearisation, TaylorPieces, _pythagoras, _terms
 
 
 class _SmallPowers:
@@ -197,9 +204,11 @@ def _cse_lines(exprs: Sequence[sympy.Expr], printer, prefix: str = "x") -> tuple
 def rate_program(ke: KernelExpressions) -> tuple[list[tuple[sympy.Symbol, sympy.Expr]], list[sympy.Expr]]:
     """The assignments (the units u_j, then the common subexpressions of the mass
     matrix and forcing) and the reduced mass (upper triangle) + forcing expressions."""
-    replacements, reduced = sympy.cse(ke.mass + ke.forcing + ke.trig, symbols=sympy.numbered_symbols("x"),
-                                      optimizations="basic")  # fmt: skip
-    return list(ke.units) + list(replacements), list(reduced)
+    chain = ke.pair_sums
+    replacements, reduced = sympy.cse([e for _, e in chain] + ke.mass + ke.forcing + ke.trig,
+                                      symbols=sympy.numbered_symbols("x"), optimizations="basic")  # fmt: skip
+    defined = list(replacements) + [(symbol, e) for (symbol, _), e in zip(chain, reduced, strict=False)]
+    return list(ke.units) + _in_dependency_order(defined), list(reduced[len(chain) :])
 
 
 def _rate_lines(ke: KernelExpressions, printer) -> tuple[list[str], list[str], list[str], list[str]]:
@@ -276,16 +285,26 @@ STRUCTURED_SOLVE_CROSSOVER = 5
 STRUCTURED_SOLVE_MIN: int | None = STRUCTURED_SOLVE_CROSSOVER
 
 
-def has_cosine_structure(eq: Equations) -> bool:
-    """Whether every entry of the derived mass matrix is M0_ij cos(q_i - q_j), M0 the
-    mass matrix at q = 0 (checked symbolically with the angle-sum formula)."""
+def rest_mass(eq: Equations) -> list[list[sympy.Expr]]:
+    """M0 = M(q = 0), expanded, as rows (symmetric: each entry from the derived upper
+    triangle): what the structure tests, alpha's closed form and the dense solve's
+    pivot floors are made from."""
     q = eq.lagrangian.coordinates
+    n = len(q)
     at_rest = {x: sympy.Integer(0) for x in q}
+    upper = {(i, j): sympy.expand(eq.mass[i, j].xreplace(at_rest)) for i in range(n) for j in range(i, n)}
+    return [[upper[min(i, j), max(i, j)] for j in range(n)] for i in range(n)]
+
+
+def has_cosine_structure(eq: Equations, rest: list[list[sympy.Expr]] | None = None) -> bool:
+    """Whether every entry of the derived mass matrix is M0_ij cos(q_i - q_j), M0 the
+    mass matrix at q = 0 (``rest``, else ``rest_mass``; checked symbolically with the
+    angle-sum formula)."""
+    q = eq.lagrangian.coordinates
+    rest = rest_mass(eq) if rest is None else rest
     for i in range(len(q)):
         for j in range(i, len(q)):
-            entry = eq.mass[i, j]
-            rest = sympy.expand(entry.xreplace(at_rest))
-            if sympy.expand(sympy.expand_trig(entry - rest * sympy.cos(q[i] - q[j]))) != 0:
+            if sympy.expand(sympy.expand_trig(eq.mass[i, j] - rest[i][j] * sympy.cos(q[i] - q[j]))) != 0:
                 return False
     return True
 
@@ -311,7 +330,7 @@ class RestInverse:
 REST_INVERSE_CHECKS = 3
 
 
-def rest_inverse(eq: Equations) -> RestInverse | None:
+def rest_inverse(eq: Equations, rest: list[list[sympy.Expr]] | None = None) -> RestInverse | None:
     """alpha = M0^-1 derived symbolically (M0 the mass matrix at q = 0), when it is of
     the chain's form, else None (the kernels then solve densely).
 
@@ -325,13 +344,12 @@ def rest_inverse(eq: Equations) -> RestInverse | None:
     chain: no cancellation), whose entries outside the tridiagonal band are verified
     to be exactly zero, and alpha M0 = I is verified exactly at REST_INVERSE_CHECKS
     rational parameter points. Nothing is inverted numerically: for the chain alpha's
-    entries are sums of terms of one sign, accurate to rounding for any tip."""
-    q = eq.lagrangian.coordinates
-    n = len(q)
+    entries are sums of terms of one sign, accurate to rounding for any tip. ``rest``:
+    M0 (``rest_mass``) when the caller has it."""
+    n = eq.lagrangian.n_dof
     if n < 2:
         return None
-    at_rest = {x: sympy.Integer(0) for x in q}
-    rest = [[sympy.expand(eq.mass[min(i, j), max(i, j)].xreplace(at_rest)) for j in range(n)] for i in range(n)]
+    rest = rest_mass(eq) if rest is None else rest
 
     def m0(i: int, j: int) -> sympy.Expr:
         return rest[i][j] if i < n and j < n else sympy.Integer(0)
@@ -401,6 +419,261 @@ def _inverts_at_rational_points(inverse: RestInverse, rest: list[list[sympy.Expr
     return checked == REST_INVERSE_CHECKS
 
 
+#: Where the forcing's dense pair sums pay in O(N) (``structured_forcing``): the
+#: exact chain's four centrifugal and air-damping sums, N (N - 1) entries each,
+#: printed as about 2 N (N - 1) operations, against prefix sums, K's band and suffix
+#: sums (about 6 N each). Operations of one rate evaluation (``bench_flops``) 331 ->
+#: 266, 969 -> 581, 2977 -> 1211, 9993 -> 2471 at N = 5, 10, 20, 40. Measured (numba
+#: engine, exact chain, one process, interleaved, pinned, best of 3-5 on a busy
+#: machine; 2026-12-15): 1.08-1.12x at N = 5, 1.10-1.29x at N = 10, 1.17-1.26x at
+#: N = 20 (below 40 the 2N sin/cos calls per evaluation, scalar libm, dominate),
+#: 2.39x at N = 40; the first compile 282 -> 127 s at N = 40.
+STRUCTURED_FORCING_CROSSOVER = 5
+#: From this many links on, a model whose mass matrix has the cosine structure
+#: (``has_cosine_structure``) gets its forcing printed with its dense pair sums in
+#: O(N) (``structured_forcing``; None: never). Its run-time value enters the models'
+#: cache digest (``PRINTER_DEFAULTS``, ``model.PRINTER_SETTINGS``).
+STRUCTURED_FORCING_MIN: int | None = STRUCTURED_FORCING_CROSSOVER
+
+#: A link's coordinate and velocity in a pair sum's row and column monomials.
+LINK_Q = sympy.Symbol("_link_q", real=True)
+LINK_V = sympy.Symbol("_link_v", real=True)
+
+
+@dataclass(frozen=True)
+class PairSum:
+    """One dense pair sum of the forcing: in row i, sum_{j != i} A_ij r(q_i, v_i)
+    m(q_j, v_j), with ``row`` r and ``column`` m monomials of one link's state (in
+    LINK_Q, LINK_V) and A a matrix of the parameters. It is applied as r_i (A m)_i,
+    A m = P (K (P^T m)) in O(N): P^T m prefix sums, K = D A D^T tridiagonal (``band``:
+    its nonzero entries (i, j, value), |i - j| <= 1), P suffix sums (P the upper
+    triangle of ones, D = P^-1). A's diagonal, which the sum leaves out, is chosen to
+    make K sparse (``_free_diagonal``); its terms d_i r_i m_i are taken off again in
+    the remainder."""
+
+    row: sympy.Expr
+    column: sympy.Expr
+    band: tuple[tuple[int, int, sympy.Expr], ...]
+
+    def at(self, expr: sympy.Expr, link: int, q: Sequence[sympy.Symbol], v: Sequence[sympy.Symbol]) -> sympy.Expr:
+        """``expr`` (row or column) of link ``link``."""
+        return expr.xreplace({LINK_Q: q[link], LINK_V: v[link]})
+
+
+@dataclass(frozen=True)
+class StructuredForcing:
+    """The forcing as F_i = remainder_i + sum_p row_p(i) (A_p column_p)_i
+    (``structured_forcing``): the remainder has the few terms of each row (springs,
+    dampers, follower load, gravity), the pair sums the dense ones."""
+
+    remainder: tuple[sympy.Expr, ...]
+    sums: tuple[PairSum, ...]
+
+
+def _pair_sum_ops(n: int, band: int) -> int:
+    """Operations of one pair sum in the O(N) form: prefix and suffix sums (2 (n - 1)),
+    K's band (a product and a sum per entry), r_i times the sum and its addition (2 n)."""
+    return 4 * n - 2 + 2 * band
+
+
+def _free_diagonal(a: dict[tuple[int, int], sympy.Expr], n: int) -> list[sympy.Expr]:
+    """A diagonal for the matrix ``a`` (off-diagonal entries; absent ones 0) that
+    zeroes K_i,i+1 of K = D A D^T (K_ij = A_ij - A_i+1,j - A_i,j+1 + A_i+1,j+1) for
+    every i, and K_00: A_i+1,i+1 = A_i,i+1 - A_i,i+2 + A_i+1,i+2, A_00 = A_10 + A_01 - A_11.
+    For M0 = P diag(m) P^T's off-diagonal part this is M0's own diagonal but for
+    m_1 (and for a tip inertia), so K = diag(0, m_2, ..., m_N)."""
+
+    def entry(i: int, j: int) -> sympy.Expr:
+        return a.get((i, j), sympy.Integer(0))
+
+    diagonal = [sympy.Integer(0)] * n
+    for i in range(n - 1):
+        diagonal[i + 1] = sympy.expand(entry(i, i + 1) - entry(i, i + 2) + entry(i + 1, i + 2))
+    if n > 1:
+        diagonal[0] = sympy.expand(entry(1, 0) + entry(0, 1) - diagonal[1])
+    return diagonal
+
+
+def _tridiagonal_congruence(a: dict[tuple[int, int], sympy.Expr], n: int) -> dict[tuple[int, int], sympy.Expr] | None:
+    """K = D A D^T's nonzero entries (expanded) if K is tridiagonal exactly, else None."""
+
+    def entry(i: int, j: int) -> sympy.Expr:
+        return a.get((i, j), sympy.Integer(0))
+
+    def k(i: int, j: int) -> sympy.Expr:
+        return sympy.expand(entry(i, j) - entry(i + 1, j) - entry(i, j + 1) + entry(i + 1, j + 1))
+
+    for i in range(n):
+        for j in range(n):
+            if abs(i - j) > 1 and k(i, j) != 0:
+                return None
+    band = {(i, j): k(i, j) for i in range(n) for j in range(max(0, i - 1), min(n, i + 2))}
+    return {key: value for key, value in band.items() if value != 0}
+
+
+def _vanishes(expr: sympy.Expr, coordinates: Sequence[sympy.Symbol]) -> bool:
+    """Whether ``expr``, a polynomial in sin q_k, cos q_k and the rest, is zero given
+    sin^2 + cos^2 = 1 (each sin q_k^(2m + e) written sin q_k^e (1 - cos q_k^2)^m: a
+    normal form)."""
+    expr = sympy.expand(sympy.expand_trig(expr))
+    mapping = {}
+    for power in expr.atoms(sympy.Pow):
+        base, exponent = power.as_base_exp()
+        if isinstance(base, sympy.sin) and base.args[0] in coordinates and exponent.is_Integer and exponent >= 2:
+            half, odd = divmod(int(exponent), 2)
+            mapping[power] = base**odd * (1 - sympy.cos(base.args[0]) ** 2) ** half
+    return sympy.expand(expr.xreplace(mapping)) == 0
+
+
+def structured_forcing(eq: Equations) -> StructuredForcing | None:
+    """The derived forcing split into its dense pair sums and an O(N) remainder, or
+    None when no pair sum pays (the kernels then print the forcing as it is).
+
+    The rule (no model named): every F_i is expanded in sin q_k, cos q_k (angle-sum
+    formulas); a term whose state factors belong to row i's link and to exactly one
+    other link j is a pair term c r(q_i, v_i) m(q_j, v_j), c in the parameters; the
+    pair terms of one (r, m) make a matrix A. A pattern is applied in O(N) (``PairSum``)
+    when K = D A D^T is exactly tridiagonal for a diagonal of A that ``_free_diagonal``
+    picks, and that form takes fewer operations than the printed entries (two per
+    entry). Every other term stays in the remainder, with the chosen diagonal's terms
+    d_i r_i m_i taken off; the split is used only if that remainder has fewer terms
+    than the forcing as printed otherwise. Checked symbolically: F_i = remainder_i +
+    sum r_i (A m)_i exactly (``_vanishes``), K off its band exactly zero. For a mass matrix of the
+    cosine structure the velocity-quadratic terms are the centrifugal sums
+    -sum_j M0_ij sin(q_i - q_j) v_j^2 = -sin q_i (M0 (cos q v^2))_i + cos q_i (M0 (sin q v^2))_i
+    (two patterns, K = D M0 D^T diagonal); the exact chain's air damping, a
+    dissipation of the same structure, gives two more."""
+    q, v = eq.lagrangian.coordinates, eq.lagrangian.velocities
+    n = len(q)
+    link = {x: k for k, x in enumerate(q)} | {x: k for k, x in enumerate(v)}
+    rows = [sympy.expand(sympy.expand_trig(f)) for f in eq.forcing]
+    local: list[list[sympy.Expr]] = [[] for _ in range(n)]
+    groups: dict[tuple[sympy.Expr, sympy.Expr], dict[tuple[int, int], sympy.Expr]] = {}
+    terms: dict[tuple[sympy.Expr, sympy.Expr], list[tuple[int, sympy.Expr]]] = {}
+    for i, row in enumerate(rows):
+        for term in sympy.Add.make_args(row):
+            coefficient, factors, mixed = [], {}, False
+            for factor in sympy.Mul.make_args(term):
+                links = {link[s] for s in factor.free_symbols if s in link}
+                if not links:
+                    coefficient.append(factor)
+                elif len(links) == 1:
+                    factors.setdefault(links.pop(), []).append(factor)
+                else:
+                    mixed = True
+            others = set(factors) - {i}
+            if mixed or len(others) != 1:
+                local[i].append(term)
+                continue
+            (j,) = others
+            key = (
+                sympy.Mul(*factors.get(i, [])).xreplace({q[i]: LINK_Q, v[i]: LINK_V}),
+                sympy.Mul(*factors[j]).xreplace({q[j]: LINK_Q, v[j]: LINK_V}),
+            )
+            entries = groups.setdefault(key, {})
+            entries[i, j] = entries.get((i, j), sympy.Integer(0)) + sympy.Mul(*coefficient)
+            terms.setdefault(key, []).append((i, term))
+    sums: list[PairSum] = []
+    matrices: list[dict[tuple[int, int], sympy.Expr]] = []
+    for key, entries in groups.items():
+        a = {ij: value for ij, value in ((ij, sympy.expand(c)) for ij, c in entries.items()) if value != 0}
+        band = None
+        if 2 * len(a) > _pair_sum_ops(n, 0):  # the cheap test first
+            diagonal = _free_diagonal(a, n)
+            full = {**a, **{(k, k): d for k, d in enumerate(diagonal) if d != 0}}
+            band = _tridiagonal_congruence(full, n)
+        if band is None or _pair_sum_ops(n, len(band)) >= 2 * len(a):
+            for i, term in terms[key]:
+                local[i].append(term)
+            continue
+        pair = PairSum(key[0], key[1], tuple((i, j, value) for (i, j), value in band.items()))
+        sums.append(pair)
+        matrices.append(full)
+        for k, d in enumerate(diagonal):
+            local[k].append(-d * pair.at(pair.row, k, q, v) * pair.at(pair.column, k, q, v))
+    remainder = tuple(_pythagoras(sympy.Add(*row), q) for row in local)
+    printed = eq.forcing if eq.compact_forcing is None else eq.compact_forcing
+    if not sums or sum(map(_terms, remainder)) >= sum(_terms(sympy.expand(f)) for f in printed):
+        return None  # nothing to apply, or the expansion made the rest longer than the forcing
+    for i in range(n):
+        applied = sympy.Add(*[
+            value * pair.at(pair.row, i, q, v) * pair.at(pair.column, j, q, v)
+            for pair, full in zip(sums, matrices, strict=True)
+            for (r, j), value in full.items()
+            if r == i
+        ])  # fmt: skip
+        if not _vanishes(eq.forcing[i] - remainder[i] - applied, q):
+            return None
+    return StructuredForcing(remainder, tuple(sums))
+
+
+def pair_sum_program(
+    sums: Sequence[PairSum],
+    band: Sequence[Sequence[sympy.Expr]],
+    q: Sequence[sympy.Symbol],
+    v: Sequence[sympy.Symbol],
+    taken: frozenset[str] = frozenset(),
+) -> tuple[list[tuple[sympy.Symbol, sympy.Expr]], list[list[sympy.Expr]]]:
+    """Assignments computing each pair sum's (A m)_i in O(N) (prefix sums ps, then
+    pz_i = pz_i+1 + sum_j K_ij ps_j: the suffix sums of K's rows) with K's entries
+    ``band`` (per sum, in ``PairSum.band`` order: the hoisted constants), and per sum
+    the N expressions of (A m)_i (a symbol, or 0). Assignments that would only copy a
+    value are left out (their value is used instead). The names are prefixed with
+    underscores until none is in ``taken`` (the model's state and parameter names)."""
+    stem = "p"
+    while any(name.startswith((stem + "s", stem + "z")) for name in taken):
+        stem = "_" + stem
+    n = len(q)
+    assignments: list[tuple[sympy.Symbol, sympy.Expr]] = []
+    values: list[list[sympy.Expr]] = []
+    for p, (pair, entries) in enumerate(zip(sums, band, strict=True)):
+        prefix: list[sympy.Expr] = []
+        for k in range(n):
+            value = pair.at(pair.column, k, q, v) + (prefix[-1] if prefix else 0)
+            symbol = sympy.Symbol(f"{stem}s{p}_{k}", real=True)
+            assignments.append((symbol, value))
+            prefix.append(symbol)
+        rows: dict[int, list[sympy.Expr]] = {}
+        for (i, j, _), constant in zip(pair.band, entries, strict=True):
+            rows.setdefault(i, []).append(constant * prefix[j])
+        suffix: list[sympy.Expr] = [sympy.Integer(0)] * n
+        running: sympy.Expr = sympy.Integer(0)
+        for i in range(n - 1, -1, -1):
+            if i in rows:
+                symbol = sympy.Symbol(f"{stem}z{p}_{i}", real=True)
+                assignments.append((symbol, running + sympy.Add(*rows[i])))
+                running = symbol
+            suffix[i] = running
+        values.append(suffix)
+    used = set().union(*(e.free_symbols for _, e in assignments)) | {s for row in values for s in row if s.is_Symbol}
+    return [(s, e) for s, e in assignments if s in used], values
+
+
+def _in_dependency_order(
+    assignments: Sequence[tuple[sympy.Symbol, sympy.Expr]],
+) -> list[tuple[sympy.Symbol, sympy.Expr]]:
+    """``assignments`` reordered so that each comes after those it uses, otherwise in
+    the given order (unchanged if it already is)."""
+    definitions = dict(assignments)
+    done: set[sympy.Symbol] = set()
+    out: list[tuple[sympy.Symbol, sympy.Expr]] = []
+    for symbol, _ in assignments:
+        stack = [symbol]
+        while stack:
+            top = stack[-1]
+            if top in done:
+                stack.pop()
+                continue
+            missing = [s for s in definitions[top].free_symbols if s in definitions and s not in done]
+            if missing:
+                stack.extend(sorted(missing, key=str))
+                continue
+            stack.pop()
+            done.add(top)
+            out.append((top, definitions[top]))
+    return out
+
+
 class _Traced:
     """A value that records the arithmetic done on it as lines of code (``traced_lines``)."""
 
@@ -466,8 +739,28 @@ class KernelExpressions:
         self.state = [str(s) for s in eq.state]
         self.parameters = list(lagrangian.parameters)
         n = self.n
+        q, v = lagrangian.coordinates, lagrangian.velocities
         mass = eq.mass if eq.compact_mass is None else eq.compact_mass
         forcing = list(eq.forcing if eq.compact_forcing is None else eq.compact_forcing)
+        solve = STRUCTURED_SOLVE_MIN is not None and n >= STRUCTURED_SOLVE_MIN
+        pairs = STRUCTURED_FORCING_MIN is not None and n >= STRUCTURED_FORCING_MIN
+        #: alpha = M0^-1 in closed form when the structured solve is used, else None.
+        self.rest_inverse: RestInverse | None = None
+        rest = rest_mass(eq)
+        inverse = rest_inverse(eq, rest) if solve else None  # the cheap test first: K = D M0 D^T
+        cosine = (inverse is not None or pairs) and has_cosine_structure(eq, rest)
+        self.rest_inverse = inverse if cosine else None
+        self.structured = self.rest_inverse is not None
+        #: The forcing's dense pair sums and its remainder (``structured_forcing``), or None.
+        self.structured_forcing: StructuredForcing | None = structured_forcing(eq) if pairs and cosine else None
+        split = self.structured_forcing
+        if split is not None:  # F_i = remainder_i + sum_p r_p(q_i, v_i) (A_p m_p)_i, the sums as placeholders
+            placeholders = [
+                [sympy.Symbol(f"_pair{p}_{i}", real=True) for i in range(n)] for p in range(len(split.sums))
+            ]
+            forcing = [split.remainder[i] + sympy.Add(*[pair.at(pair.row, i, q, v) * z[i]
+                                                        for pair, z in zip(split.sums, placeholders, strict=True)])
+                       for i in range(n)]  # fmt: skip
         upper = [mass[i, j] for i in range(n) for j in range(i, n)]
         arguments = list(eq.arguments)
         if EXPAND_UNIT_TRIG and arguments:
@@ -475,13 +768,6 @@ class KernelExpressions:
             upper, forcing = rewritten[: len(upper)], rewritten[len(upper) :]
             used = set().union(*(e.free_symbols for e in rewritten))
             arguments = [(symbol, form) for symbol, form in arguments if symbol in used]
-        q = lagrangian.coordinates
-        #: alpha = M0^-1 in closed form when the structured solve is used, else None.
-        self.rest_inverse: RestInverse | None = None
-        if STRUCTURED_SOLVE_MIN is not None and n >= STRUCTURED_SOLVE_MIN:
-            inverse = rest_inverse(eq)  # the cheap test first: K = D M0 D^T
-            self.rest_inverse = inverse if inverse is not None and has_cosine_structure(eq) else None
-        self.structured = self.rest_inverse is not None
         self.trig: list[sympy.Expr] = []
         if self.structured:
             self.trig = [sympy.cos(x) for x in q] + [sympy.sin(x) for x in q]
@@ -489,10 +775,24 @@ class KernelExpressions:
             used = set().union(*(e.free_symbols for e in forcing))
             arguments = [(symbol, form) for symbol, form in arguments if symbol in used]
         forms = [form for _, form in arguments]
-        exprs, self.constants = hoist_constants(forms + upper + list(forcing), list(lagrangian.parameters.values()))
+        band = [value for pair in split.sums for _, _, value in pair.band] if split is not None else []
+        exprs, self.constants = hoist_constants(forms + upper + list(forcing) + band,
+                                                list(lagrangian.parameters.values()))  # fmt: skip
         konst = {symbol for symbol, _ in self.constants}
         #: (u_j, its definition in the state and the constants), computed first.
         self.units = [(symbol, expr) for (symbol, _), expr in zip(arguments, exprs, strict=False)]
+        #: The pair sums' O(N) assignments (``pair_sum_program``), computed before the forcing.
+        self.pair_sums: list[tuple[sympy.Symbol, sympy.Expr]] = []
+        if split is not None:  # K's hoisted entries, per sum; the placeholders replaced by the sums
+            constants, start = [], len(exprs) - len(band)
+            for pair in split.sums:
+                constants.append(exprs[start : start + len(pair.band)])
+                start += len(pair.band)
+            taken = frozenset(self.state) | frozenset(self.parameters)
+            self.pair_sums, values = pair_sum_program(split.sums, constants, q, v, taken)
+            mapping = {z: value for zs, row in zip(placeholders, values, strict=True)
+                       for z, value in zip(zs, row, strict=True)}  # fmt: skip
+            exprs = [e.xreplace(mapping) for e in exprs[: len(exprs) - len(band)]]
         exprs = [factor_state(e, konst) for e in exprs[len(forms) :]]
         self.mass = exprs[: len(upper)]
         self.forcing = exprs[len(upper) :]
@@ -507,8 +807,7 @@ class KernelExpressions:
         self.floor_names: list[str] = []
         self.floors: list[str] = []
         if not self.structured and n >= 2:
-            at_rest = {x: 0 for x in q}
-            self.rest_upper = [sympy.expand(eq.mass[i, j].xreplace(at_rest)) for i in range(n) for j in range(i, n)]
+            self.rest_upper = [rest[i][j] for i in range(n) for j in range(i, n)]
             if any(e.free_symbols for e in self.rest_upper):
                 self.floor_names = ["pf0"] if n == 2 else [f"pf{k}" for k in range(n)]
                 self.floors = list(self.floor_names)
@@ -833,4 +1132,8 @@ def _rest_inverse_lines(inverse: RestInverse, printer, base: int) -> list[str]:
 
 #: The printer's run-time switches as this source sets them (``model.PRINTER_SETTINGS``:
 #: code printed under other values is cached under another digest).
-PRINTER_DEFAULTS = {"STRUCTURED_SOLVE_MIN": STRUCTURED_SOLVE_MIN, "EXPAND_UNIT_TRIG": EXPAND_UNIT_TRIG}
+PRINTER_DEFAULTS = {
+    "STRUCTURED_SOLVE_MIN": STRUCTURED_SOLVE_MIN,
+    "EXPAND_UNIT_TRIG": EXPAND_UNIT_TRIG,
+    "STRUCTURED_FORCING_MIN": STRUCTURED_FORCING_MIN,
+}
