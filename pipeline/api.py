@@ -364,7 +364,7 @@ def simulate(
     t_max: float | None = None,
     dt: float | str = "auto",
     escape_radius: float = SOLVER_DEFAULTS["escape_radius"],
-    engine: str = "numpy",
+    engine: str = SOLVER_DEFAULTS["engine"],
     out: str | os.PathLike | None = None,
     force: bool = False,
     **values: Any,
@@ -376,10 +376,12 @@ def simulate(
     ``q0=0.01`` or ``q0=[...]`` sets every initial angle, rad, ``v0`` every rate,
     rad/s); the rest take the model's defaults. ``t_end`` s (undecided runs are
     extended up to ``t_max``, default 4 x t_end), ``dt`` s or 'auto', ``escape_radius``
-    rad. With ``out`` (a folder) the trajectory Parquet and the PNG figure are
-    written there too, named after every value that differs from the defaults; an
-    existing file there that is not an earlier output of ``simulate`` is replaced only
-    with ``force`` (else ``store.OutputPathError``, before any work).
+    rad; ``engine`` 'auto' (a sweep's default: numba if installed), 'numpy' or 'numba'
+    runs, certifies and records the point (the summary's 'engine' says which). With
+    ``out`` (a folder) the trajectory Parquet and the PNG figure are written there too,
+    named after every value that differs from the defaults; an existing file there that
+    is not an earlier output of ``simulate`` is replaced only with ``force`` (else
+    ``store.OutputPathError``, before any work).
     Bad input raises ``ConfigError``."""
     _check_environment()
     from pipeline.study.single import simulate_point
@@ -466,16 +468,22 @@ def boundary(
     or arrays, broadcast together; every parameter but lam, the rest the model's
     defaults), one row per point.
 
-    Default: ``lam_cr``, the smallest load at which q = 0 loses stability
-    (``analysis.linear.critical_load``; NaN where there is none below ``lam_max``),
-    and ``kind`` (flutter | divergence | none). ``limit=True``: ``lam_0``, the limit of
-    lam_cr as the damping vanishes along the direction the damping values give
-    (default mu = 1, the others 0; ``vanishing_damping_estimate``), with ``error``.
-    Columns: the given parameters, then ``lam_cr``/``lam_0``, ``p_cr``/``p_0`` (the
-    chain's load N^2 lam) and ``kind``/``error``."""
+    Default: the first interval lam_stable <= lam < lam_cr on which q = 0 is stable
+    (``analysis.linear.stability_window``): ``lam_cr``, the load at which q = 0 loses
+    stability (NaN where it stays stable up to ``lam_max`` or is never stable), and
+    ``kind``, how (flutter | divergence | none: no lam_cr); ``lam_stable``, where the
+    interval starts (0 where q = 0 is stable unloaded; otherwise the load that
+    restabilises it, e.g. a column buckled by its own weight, gamma; NaN: stable
+    nowhere in [0, lam_max]), and ``below``, how q = 0 is unstable for
+    lam < lam_stable (divergence | flutter; none: stable from lam = 0).
+    ``limit=True``: ``lam_0``, the limit of lam_cr as the damping vanishes along the
+    direction the damping values give (default mu = 1, the others 0;
+    ``vanishing_damping_estimate``), with ``error``. Columns: the given parameters,
+    then ``lam_cr``/``lam_0``, ``p_cr``/``p_0`` (the chain's load N^2 lam) and
+    ``kind``/``error``; by default then ``lam_stable``, ``p_stable`` and ``below``."""
     import pandas as pd
 
-    from pipeline.analysis.linear import critical_load, vanishing_damping_estimate
+    from pipeline.analysis.linear import stability_window, vanishing_damping_estimate
 
     chosen = get_model(model, variant, n_links)
     if "lam" in values:
@@ -494,6 +502,8 @@ def boundary(
         lam, error = vanishing_damping_estimate(chosen, **flat)
         columns.update({"lam_0": lam, "p_0": scale * lam, "error": error})
     else:
-        lam, kind = critical_load(chosen, lam_max, **flat)
-        columns.update({"lam_cr": lam, "p_cr": scale * lam, "kind": np.asarray(kind, dtype=str)})
+        window = stability_window(chosen, lam_max, **flat)
+        columns.update({"lam_cr": window.lam_cr, "p_cr": scale * window.lam_cr, "kind": window.kind.astype(str)})
+        columns.update({"lam_stable": window.lam_stable, "p_stable": scale * window.lam_stable})
+        columns["below"] = window.below.astype(str)
     return pd.DataFrame(columns)

@@ -311,8 +311,13 @@ def simulate_option(key: str) -> str:
     return key
 
 
+#: simulate's --engine choices (``engines.registry.ENGINE_NAMES``, not imported to build the parser).
+SIMULATE_ENGINES = ("auto", "numpy", "numba")
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     from pipeline.api import point_config, point_files
+    from pipeline.study.budget import check_step_budget
     from pipeline.study.figure_files import check_replaceable
     from pipeline.study.single import simulate_point
     from pipeline.study.store import OutputPathError, check_folder
@@ -327,15 +332,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         "t_max": args.t_max,
         "dt": _dt_option(args.dt, "simulate"),
         "escape_radius": args.escape_radius,
-        "engine": "numpy",
+        "engine": args.engine,
     }
     try:
-        trajectory, figure = point_files(point_config(section, parameters, initial, solver), args.out)
+        config = point_config(section, parameters, initial, solver)
+        trajectory, figure = point_files(config, args.out)
         try:  # the two files it writes, before any work: only its own earlier ones are replaced
             check_replaceable(trajectory, "trajectory", force=args.force)
             check_replaceable(figure, "figure", force=args.force)
         except OutputPathError as err:
             raise UsageError(f"pipeline simulate: error: command line: --out {err}") from None
+        check_step_budget(config)  # a refused point compiles nothing
+        compile_point_kernels(config)
         summary, written, _ = simulate_point(parameters, initial, solver=solver, out_dir=Path(args.out), model=section)
     except ConfigError as err:
         raise UsageError(
@@ -366,13 +374,29 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def compile_point_kernels(config) -> bool:
+    """``study.kernels.compile_kernels`` for simulate's one-point ``config`` (no chunk
+    cache: whatever numba's disk cache lacks), saying COMPILING on stderr as sweep does.
+    Both kernels, even with solver.certify off: the shooting's flow also records the
+    trajectory (``single.record_run``)."""
+    import dataclasses
+
+    from pipeline.study.kernels import compile_kernels as compile_first
+
+    recording = dataclasses.replace(config, solver=dataclasses.replace(config.solver, certify=True))
+    return compile_first(recording, cache=False, say=lambda text: print(text, file=sys.stderr, flush=True))
+
+
 # --------------------------------------------------------------------------- boundary
 def cmd_boundary(args: argparse.Namespace) -> int:
     """Critical loads (flutter or divergence) from the eigenvalues, per model and per
-    number of links (--n-links 2 5 10: one block of rows per N; p = N^2 lam)."""
+    number of links (--n-links 2 5 10: one block of rows per N; p = N^2 lam). Without
+    --limit also the start of the stable interval below lam_cr (lam_stable: 0, or the
+    load that restabilises a q = 0 unstable unloaded) and how it is unstable below
+    (``linear.stability_window``)."""
     import numpy as np
 
-    from pipeline.analysis.linear import critical_load, vanishing_damping_estimate
+    from pipeline.analysis.linear import stability_window, vanishing_damping_estimate
     from pipeline.models import DEFAULT_MODEL, get_model
 
     section = model_section(args, "boundary")
@@ -438,9 +462,8 @@ def cmd_boundary(args: argparse.Namespace) -> int:
             kind = np.where(np.isfinite(lam), "flutter", "none")
             key = "lam_0"
         else:
-            lam, kind = critical_load(model, **arrays)
-            error = None
-            key = "lam_cr"
+            window = stability_window(model, **arrays)
+            lam, kind, error, key = window.lam_cr, window.kind, None, "lam_cr"
         points = model.batch(lam=0.0, **arrays)
         scale = model.n_dof**2
         columns = {"n_links": [model.n_dof] * len(lam)}
@@ -450,6 +473,10 @@ def cmd_boundary(args: argparse.Namespace) -> int:
         if error is not None:
             columns["error"] = error.tolist()
         columns["kind"] = [str(k) for k in kind]
+        if not args.limit:
+            columns["lam_stable"] = window.lam_stable.tolist()
+            columns["p_stable"] = (scale * window.lam_stable).tolist()
+            columns["below"] = [str(k) for k in window.below]
         for name, column in columns.items():
             rows.setdefault(name, []).extend(column)
     if args.json:
@@ -458,10 +485,14 @@ def cmd_boundary(args: argparse.Namespace) -> int:
         key = "lam_0" if args.limit else "lam_cr"
         p_key = "p_0" if args.limit else "p_cr"
         header = [f"{'N':>4}", *(f"{name:>10}" for name in axis_names), f"{key:>14}", f"{p_key:>14}", f"{'kind':>11}"]
+        if not args.limit:
+            header += [f"{'lam_stable':>14}", f"{'below':>11}"]
         print(" ".join(header))
         for i in range(len(rows[key])):
             cells = [f"{rows['n_links'][i]:4d}", *(f"{rows[name][i]:10.6g}" for name in axis_names)]
             cells += [f"{rows[key][i]:14.9f}", f"{rows[p_key][i]:14.9f}", f"{rows['kind'][i]:>11}"]
+            if not args.limit:
+                cells += [f"{rows['lam_stable'][i]:14.9f}", f"{rows['below'][i]:>11}"]
             print(" ".join(cells))
     return EXIT_OK
 
@@ -673,6 +704,10 @@ def _current_configs(given: list[str]) -> list[Path]:
     return []
 
 
+#: What ``cache list`` says of a cache nothing owns (``cachedir.OWNERS``).
+STALE_TEXT = "stale (no current config, no results file here and no config its index names own it)"
+
+
 def cmd_cache(args: argparse.Namespace) -> int:
     from pipeline.study import cachedir
 
@@ -696,7 +731,7 @@ def cmd_cache(args: argparse.Namespace) -> int:
             print(f"{root}: no chunk caches{missing}")
             return EXIT_OK
         for entry in entries:
-            owner = ", ".join(entry.owners) if entry.owners else "stale (no current config)"
+            owner = ", ".join(entry.owners) if entry.owners else STALE_TEXT
             print(f"{cachedir.human_size(entry.size):>9}  {cachedir.human_age(entry.age_days()):>8}  "
                   f"{entry.path.name}  {owner}")  # fmt: skip
         stale = [entry for entry in entries if entry.stale]
@@ -796,13 +831,22 @@ def cmd_plot(args: argparse.Namespace) -> int:
         except OutputPathError as err:
             raise UsageError(f"pipeline plot: error: command line: --figures-dir {err}") from None
     references = {"auto": "auto", "on": True, "off": False}[args.references]
+    import warnings
+
+    def note(message, category, filename, lineno, file=None, line=None) -> None:
+        """A chart's warning (a line it could not draw, and why) as one line on stderr."""
+        kind = "" if issubclass(category, UserWarning) else f"{category.__name__}: "
+        print(f"pipeline plot: note: {kind}{' '.join(str(message).split())}", file=sys.stderr)
+
     try:
         from pipeline.study.store import is_basins_table, read_metadata
 
-        if is_basins_table(read_metadata(results)):
-            written = _plot_basins(args, results, folder)
-        else:
-            written = _plot_charts(args, results, folder, at or None, references)
+        with warnings.catch_warnings():
+            warnings.showwarning = note
+            if is_basins_table(read_metadata(results)):
+                written = _plot_basins(args, results, folder)
+            else:
+                written = _plot_charts(args, results, folder, at or None, references)
     except ResultsError as err:
         raise _results_error("plot", err) from None
     except ValueError as err:  # the charts' own refusals are one line too
@@ -989,6 +1033,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--escape-radius", type=float, default=SOLVER_DEFAULTS["escape_radius"], help="rad (default 2 pi, as in sweeps)"
     )
+    p.add_argument("--engine", choices=SIMULATE_ENGINES, default=SOLVER_DEFAULTS["engine"],
+                   help="auto | numpy | numba: the run, its certification and its recorded trajectory "
+                   f"(default {SOLVER_DEFAULTS['engine']}, as a sweep: numba if installed)")  # fmt: skip
     p.add_argument("--out", default="results/simulate", help="output folder (default results/simulate)")
     p.add_argument("--force", action="store_true",
                    help="replace files at the point's names that are not earlier simulate outputs")  # fmt: skip
@@ -1163,6 +1210,36 @@ def _stdout_gone() -> int:
     return EXIT_BROKEN_PIPE
 
 
+#: Commands that keep no chunks: Ctrl-C there says only that it was interrupted.
+NO_CHUNKS = ("simulate", "boundary", "plot", "hopf", "export", "info", "cache")
+#: What Ctrl-C says of a command whose chunks it cannot count.
+INTERRUPTED_CHUNKS = "pipeline: interrupted; finished chunks are kept and a rerun resumes"
+
+
+def interrupted_text(args: argparse.Namespace | None) -> str:
+    """What Ctrl-C says: for a sweep, how many of its chunks its cache keeps (a rerun
+    resumes from them: ``cachedir.kept_chunks``), 'kept 5 of 20 chunks'; for a
+    command that keeps none, only that it was interrupted."""
+    command = getattr(args, "command", None)
+    if command is None or command in NO_CHUNKS:
+        return "pipeline: interrupted"
+    if command != "sweep":
+        return INTERRUPTED_CHUNKS
+    try:
+        from pipeline.study.cachedir import kept_chunks
+        from pipeline.study.config import load_config
+
+        kept, total = kept_chunks(load_config(args.config, sweep_overrides(args)))
+    except (UsageError, ConfigError, OSError, ValueError, ImportError, AttributeError):
+        return INTERRUPTED_CHUNKS
+    except KeyboardInterrupt:  # a second Ctrl-C while counting (a model still deriving): no count
+        return INTERRUPTED_CHUNKS
+    of = f" of {total}" if total is not None else ""
+    plural = "" if (total if total is not None else kept) == 1 else "s"
+    resumes = "a rerun resumes from them" if kept else "a rerun starts afresh"
+    return f"pipeline: interrupted; kept {kept}{of} chunk{plural}; {resumes}"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line ``argv`` (default sys.argv[1:]); returns the exit status."""
     from pipeline.study.store import SourceDateEpochError, pinned_epoch
@@ -1172,6 +1249,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SourceDateEpochError as err:
         print(f"pipeline: error: {err}", file=sys.stderr)
         return EXIT_USAGE
+    args = None
     try:
         args, unused = build_parser().parse_known_args(argv)
         if unused:
@@ -1193,12 +1271,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(message if message.startswith("pipeline") else f"pipeline: error: {message}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print("pipeline: interrupted; finished chunks are kept and a rerun resumes", file=sys.stderr)
+        print(interrupted_text(args), file=sys.stderr)
         return 130
     except OSError as err:
         # A path the commands did not check up front (a figure, a metrics file) that
         # cannot be written: one line, never a traceback. Outputs are written through
         # temporary names, so nothing half-written is left at the path.
+        from pipeline.study.store import FolderNotWritable
+
+        if isinstance(err, FolderNotWritable):  # its text names the output and its folder
+            print(f"pipeline: error: {err}", file=sys.stderr)
+            return EXIT_USAGE
         if err.filename is None:
             raise
         print(f"pipeline: error: {err.filename}: cannot write ({err.strerror})", file=sys.stderr)

@@ -176,3 +176,12 @@ def test_an_in_memory_sweep_refines_too(quick):
     study = pipeline.sweep(quick, in_memory=True)
     assert len(study.frame) == 9 and list(study.frame["point"]) == list(range(9))
     assert int(study.frame["inferred"].sum()) == 5 and set(study.frame["label"]) == {"stable"}
+
+
+def test_simulate_runs_a_sweeps_engine_by_default():
+    """pipeline.simulate's engine defaults to a sweep's (SOLVER_DEFAULTS: auto)."""
+    import inspect
+
+    from pipeline.study.config import SOLVER_DEFAULTS
+
+    assert inspect.signature(pipeline.simulate).parameters["engine"].default == SOLVER_DEFAULTS["engine"]

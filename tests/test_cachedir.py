@@ -190,3 +190,68 @@ def test_folders_named_like_caches_but_not_ours_are_never_removed(caches):
     assert (photos / "holiday.tmp").read_text() == "precious" and (notes / "todo.chunk").read_text() == "my notes"
     assert (root / "empty-11111111111111111111").is_dir()
     assert cachedir.is_chunk_cache(caches["current"])  # a real cache still is one
+
+
+def _results_file(path, config) -> None:
+    """A file carrying the results metadata of ``config`` (what ``pipeline info`` and
+    ``cache list`` read to name its chunk cache); no rows needed."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from pipeline.study.store import results_schema
+
+    schema = results_schema(pa.schema([pa.field("point", pa.int64())]), config.to_dict())
+    pq.write_table(pa.table({"point": pa.array([], pa.int64())}, schema=schema), path)
+
+
+def test_a_cache_a_results_file_names_is_not_stale(tmp_path, capsys, monkeypatch):
+    """A user's config outside configs/ (my/chain3.yaml): the results file beside the
+    cache folder names its cache (as `pipeline info` does), so list and clean keep it."""
+    mine = tmp_path / "my" / "chain3.yaml"
+    mine.parent.mkdir()
+    output = tmp_path / "results" / "chain3_tip.parquet"
+    mine.write_text(yaml.safe_dump({"study": "mine", "grid": {"lam": {"values": [1.0, 2.0]}}, "output": str(output)}))
+    config = load_config(mine)
+    directory = cache_directory(config)
+    directory.mkdir(parents=True)
+    (directory / "chunk-0000000000-0000000002.chunk").write_bytes(MAGIC + b"x" * 100)
+    _results_file(output, config)
+    (tmp_path / "configs").mkdir()  # the default current configs (here: none) are not mine
+    monkeypatch.chdir(tmp_path)
+    (entry,) = cachedir.list_caches(tmp_path / "results", [])
+    assert entry.owners == (str(output),) and not entry.stale
+    assert main(["cache", "list", str(tmp_path / "results")]) == 0
+    assert str(output) in capsys.readouterr().out
+    assert main(["cache", "clean", str(tmp_path / "results")]) == 0
+    assert "removed 0 stale caches" in capsys.readouterr().out and directory.exists()
+    # Without the results file (and no config naming it) it is stale, and said so.
+    output.unlink()
+    (entry,) = cachedir.list_caches(tmp_path / "results", [])
+    assert entry.stale
+    assert main(["cache", "list", str(tmp_path / "results")]) == 0
+    assert "stale (no current config, no results file here" in capsys.readouterr().out
+
+
+def test_a_cache_whose_index_names_an_existing_config_is_not_stale(tmp_path, capsys, monkeypatch):
+    """An interrupted sweep (no results file yet) of my/chain3.yaml: its index names
+    the config file; while that file exists the cache is its, and clean keeps it."""
+    import json
+
+    from pipeline.study.reuse import INDEX_NAME
+
+    mine = tmp_path / "my" / "chain3.yaml"
+    mine.parent.mkdir()
+    mine.write_text("study: mine\n")  # any existing file: the index names it
+    directory = tmp_path / "results" / ".cache" / "chain3_tip-0123456789abcdef0123"
+    directory.mkdir(parents=True)
+    (directory / "chunk-0000000000-0000000002.chunk").write_bytes(MAGIC + b"x" * 100)
+    header = {"name": "points-index", "grid": "0" * 64, cachedir.INDEX_CONFIG_KEY: str(mine)}
+    (directory / INDEX_NAME).write_bytes(MAGIC + json.dumps(header).encode() + b"\n")
+    monkeypatch.chdir(tmp_path)
+    (entry,) = cachedir.list_caches(tmp_path / "results", [])
+    assert entry.owners == (str(mine),)
+    assert main(["cache", "clean", str(tmp_path / "results"), "--dry-run"]) == 0
+    assert "would remove 0 stale caches" in capsys.readouterr().out
+    mine.unlink()  # the config is gone: nothing owns the cache
+    assert main(["cache", "clean", str(tmp_path / "results")]) == 0
+    assert "removed 1 stale caches" in capsys.readouterr().out and not directory.exists()

@@ -596,3 +596,73 @@ def test_mistyped_options_and_subcommands_are_one_line(argv, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err and err.startswith("pipeline")
+
+
+def test_ctrl_c_in_a_sweep_says_how_many_chunks_are_kept(tmp_path, monkeypatch, capsys):
+    """Interrupted after 1 of its 3 chunks (and before any): the count its cache
+    holds, not a promise of chunks that never finished; simulate keeps none."""
+    from pipeline.study import sweep
+
+    config_file = tmp_path / "tiny.yaml"
+    output = tmp_path / "results" / "tiny.parquet"
+    raw = {"study": "tiny", "grid": {"lam": {"values": [1.0, 2.0, 3.0]}}, "output": str(output)}
+    config_file.write_text(yaml.safe_dump({**raw, "run": {"chunk_size": 1}, "solver": {"engine": "numpy"}}))
+    finished = []
+
+    def interrupted(config, **_):
+        directory = sweep.cache_directory(config)
+        directory.mkdir(parents=True, exist_ok=True)
+        for name in finished:
+            (directory / f"{name}.chunk").write_bytes(b"")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep, "run_sweep", interrupted)
+    assert main(["sweep", str(config_file), "--quiet"]) == 130
+    assert capsys.readouterr().err.strip() == "pipeline: interrupted; kept 0 of 3 chunks; a rerun starts afresh"
+    finished.append("chunk-0000000000-0000000001")
+    assert main(["sweep", str(config_file), "--quiet"]) == 130
+    assert "kept 1 of 3 chunks; a rerun resumes from them" in capsys.readouterr().err
+
+    from pipeline.study import single
+
+    def stopped(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(single, "simulate_point", stopped)
+    assert main(["simulate", "--lam", "1", "--engine", "numpy", "--out", str(tmp_path / "sim")]) == 130
+    assert capsys.readouterr().err.strip() == "pipeline: interrupted"
+
+
+def test_simulate_takes_a_sweeps_engine_by_default():
+    """simulate --engine: the choices of the engine registry, default a sweep's (auto:
+    numba where installed), so that one point runs the kernels a sweep of it runs."""
+    from pipeline.cli import SIMULATE_ENGINES
+    from pipeline.engines.registry import ENGINE_NAMES
+    from pipeline.study.config import SOLVER_DEFAULTS
+
+    assert set(SIMULATE_ENGINES) == set(ENGINE_NAMES)
+    assert _parse(["simulate"]).engine == SOLVER_DEFAULTS["engine"] == "auto"
+    assert _parse(["simulate", "--engine", "numpy"]).engine == "numpy"
+    with pytest.raises(UsageError, match="--engine: invalid choice: 'fortran'"):
+        _parse(["simulate", "--engine", "fortran"])
+
+
+def test_simulate_says_it_compiles_before_it_runs(tmp_path, monkeypatch, capsys):
+    """A point whose kernels numba's cache lacks: COMPILING on stderr before the run,
+    as sweep says it (nothing compiles here: the compile is stubbed)."""
+    from pipeline.study import kernels, single
+
+    compiled = []
+    monkeypatch.setattr(kernels, "missing_kernels", lambda config: ("kernel", "flow"))
+    monkeypatch.setattr(kernels, "needed_kernels", lambda config: ("kernel", "flow"))
+    monkeypatch.setattr(kernels, "compile_side_by_side", lambda config, kinds: compiled.append(kinds))
+
+    def stopped(*args, **kwargs):
+        assert compiled == [("kernel", "flow")]  # compiled first, then run
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(single, "simulate_point", stopped)
+    assert main(["simulate", "--lam", "1", "--out", str(tmp_path)]) == 130
+    err = capsys.readouterr().err
+    assert "compiling the numba kernels (integrator and shooting flow) of ziegler-cubic" in err
+    assert "compiled in" in err

@@ -342,11 +342,24 @@ def test_no_hopf_point_without_damping(mu):
 
 def test_no_flutter_load():
     with pytest.raises(ValueError, match="no flutter load"):
-        hopf_point(ziegler(), mu=0.5, gamma=0.3)  # gravity beyond the springs: unstable at lam = 0
+        # gravity beyond the springs, damped: the s^1 coefficient mu (2 - 5 gamma) < 0, stable at no load
+        hopf_point(ziegler(), mu=0.5, gamma=0.5)
     with pytest.raises(ValueError, match="no flutter load"):
         hopf_point(ziegler(), mu=20.0)  # lam_cr = 41/28 + 200 lies beyond the searched range
     with pytest.raises(ValueError, match="no flutter load"):
         hopf_point(get_model("chain", "exact", 1), mu=0.5)  # one link: the load does no work
+
+
+def test_a_flutter_load_above_the_self_weight_restabilisation():
+    """gamma 0.3 buckles the unloaded column (gamma > (5 - sqrt 13) / 6); the follower
+    load restabilises it from lam = 5 - 3 gamma - 1/gamma = 0.7667 and it flutters at the
+    Routh-Hurwitz load (41 + 14 mu^2 - 44 gamma + 13 gamma^2 - 35 gamma mu^2) / (7 (4 - 3 gamma))
+    = 1.3753456 (mu 0.5), with omega^2 = a1 / a3 = 0.5 / 7 there (both from sympy by hand)."""
+    mu, gamma = 0.5, 0.3
+    point = hopf_point(ziegler(), mu=mu, gamma=gamma)
+    expected = (41 + 14 * mu**2 - 44 * gamma + 13 * gamma**2 - 35 * gamma * mu**2) / (7 * (4 - 3 * gamma))
+    assert point.lam_cr == pytest.approx(expected, rel=1e-9)
+    assert point.omega == pytest.approx(np.sqrt(0.5 / 7), rel=1e-8)
 
 
 def test_bad_method_and_parameter():

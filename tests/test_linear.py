@@ -14,12 +14,15 @@ from pipeline.analysis.linear import (
     damping_names,
     default_lam_max,
     eigenvalues,
+    first_order,
     flutter_load,
     jacobian,
     linear_label,
     spectral_abscissa,
     squared_frequencies,
     stability_margin,
+    stability_window,
+    stable_intervals,
     vanishing_damping_estimate,
     vanishing_damping_load,
 )
@@ -176,6 +179,104 @@ def test_vanishing_damping_depends_on_the_damping_distribution():
 
 def test_unstable_without_load_gives_nan():
     assert np.isnan(flutter_load(ZIEGLER, mu=0.5, gamma=5.0)[0])
+
+
+# Self-weight beyond the springs (kappa = beta = c = 1). With sympy, from
+# det(M0 s^2 + mu D s + K - gamma G - lam B) = 2 s^4 + 7 mu s^3 + (7 - 6 gamma - 2 lam + mu^2) s^2
+#   + mu (2 - 5 gamma) s + (1 - 5 gamma + 3 gamma^2 + gamma lam):
+# the constant term (det S) vanishes at lam = 5 - 3 gamma - 1/gamma (divergence below it;
+# at lam = 0 for gamma = (5 - sqrt 13)/6); Routh-Hurwitz H3 = 0 at the damped boundary
+# lam = (41 + 14 mu^2 - 44 gamma + 13 gamma^2 - 35 gamma mu^2) / (7 (4 - 3 gamma)); the undamped
+# quadratic in x = s^2 has a double root (flutter) where (7 - 6 gamma - 2 lam)^2 = 8 det S.
+GRAVITY_ONSET = (5.0 - np.sqrt(13.0)) / 6.0
+
+
+def restabilising(gamma):
+    return 5.0 - 3.0 * gamma - 1.0 / gamma
+
+
+def damped_gravity_boundary(mu, gamma):
+    return (41 + 14 * mu**2 - 44 * gamma + 13 * gamma**2 - 35 * gamma * mu**2) / (7 * (4 - 3 * gamma))
+
+
+def undamped_gravity_boundary(gamma):
+    b = 28.0 - 16.0 * gamma  # 4 lam^2 - b lam + (7 - 6 gamma)^2 - 8 (1 - 5 gamma + 3 gamma^2) = 0
+    c = (7.0 - 6.0 * gamma) ** 2 - 8.0 * (1.0 - 5.0 * gamma + 3.0 * gamma**2)
+    return (b - np.sqrt(b * b - 16.0 * c)) / 8.0
+
+
+@pytest.mark.parametrize("gamma", [0.24, 0.3])
+def test_self_weight_buckling_restabilised_by_the_follower_force(gamma):
+    """Unstable (divergence) unloaded, stable on [lam_stable, lam_cr), flutter above:
+    against the closed forms above."""
+    mu = np.array([0.0, 0.5, 1.0])
+    window = stability_window(ZIEGLER, mu=mu, gamma=gamma)
+    np.testing.assert_allclose(window.lam_stable, restabilising(gamma), rtol=1e-12)
+    assert list(window.below) == ["divergence"] * 3 and list(window.kind) == ["flutter"] * 3
+    expected = [undamped_gravity_boundary(gamma), *damped_gravity_boundary(mu[1:], gamma)]
+    np.testing.assert_allclose(window.lam_cr, expected, rtol=1e-10)
+    lam, kind = critical_load(ZIEGLER, mu=mu, gamma=gamma)  # the same end of the window
+    np.testing.assert_array_equal(lam, window.lam_cr)
+
+
+def test_gravity_window_against_a_dense_eigenvalue_scan():
+    """Independent of the search: numpy eigenvalues of the first-order matrices on a
+    lam grid of step 1e-3 change sign where the window says (within a step)."""
+    lam = np.arange(0.0, 3.0, 1e-3)
+    for mu in (0.0, 0.5):
+        mass, damping, stiffness, _ = ZIEGLER.linear_matrices(ZIEGLER.batch(lam=lam, mu=mu, gamma=0.3))
+        abscissa = np.linalg.eigvals(first_order(mass, damping, stiffness)).real.max(axis=1)
+        stable = abscissa < (1e-6 if mu == 0 else 0.0)  # undamped: rounding around 0
+        changes = lam[1:][stable[1:] != stable[:-1]]
+        window = stability_window(ZIEGLER, mu=mu, gamma=0.3)
+        np.testing.assert_allclose(changes, [window.lam_stable[0], window.lam_cr[0]], atol=1.5e-3)
+
+
+def test_gravity_onset_and_unchanged_cases():
+    """Just below the onset q = 0 is stable unloaded (lam_stable = 0, below 'none'); just
+    above it divergence below a small lam_stable; the classical loads are unchanged."""
+    window = stability_window(ZIEGLER, mu=0.5, gamma=[GRAVITY_ONSET - 1e-3, GRAVITY_ONSET + 1e-3, 0.0])
+    assert window.lam_stable[0] == 0.0 and window.below[0] == "none"
+    assert window.lam_stable[1] == pytest.approx(restabilising(GRAVITY_ONSET + 1e-3), rel=1e-9)
+    assert window.below[1] == "divergence" and window.lam_stable[2] == 0.0
+    assert window.lam_cr[2] == pytest.approx(closed_form(0.5, 1.0), rel=1e-12)
+
+
+def test_stable_intervals():
+    """Every stable interval: one window with gravity, [0, lam_cr) without, none when
+    never stable (gamma 0.5: mu (2 - 5 gamma) < 0, Hurwitz fails), to lam_max (NaN end)
+    for the chain of one link."""
+    (gravity,), (plain,), (never,) = (stable_intervals(ZIEGLER, mu=0.5, gamma=g) for g in (0.3, 0.0, 0.5))
+    assert gravity == [pytest.approx((restabilising(0.3), damped_gravity_boundary(0.5, 0.3)), rel=1e-10)]
+    assert plain == [pytest.approx((0.0, closed_form(0.5, 1.0)), rel=1e-12)]
+    assert never == []
+    window = stability_window(ZIEGLER, mu=0.5, gamma=0.5)
+    assert np.isnan(window.lam_stable[0]) and np.isnan(window.lam_cr[0])
+    assert window.below[0] == "divergence" and window.kind[0] == "none"
+    ((start, end),) = stable_intervals(get_model("chain", "exact", 1), mu=0.1)[0]
+    assert start == 0.0 and np.isnan(end)
+
+
+def test_boundary_api_and_cli_report_the_window(capsys):
+    """pipeline.boundary and `pipeline boundary` carry lam_stable and below; the
+    columns of the cases that worked keep their meaning."""
+    import json
+
+    import pipeline
+    from pipeline.cli import main
+
+    table = pipeline.boundary(gamma=[0.3, 0.0], mu=[0.5, 0.5])
+    assert list(table.columns) == ["gamma", "mu", "lam_cr", "p_cr", "kind", "lam_stable", "p_stable", "below"]
+    assert table["lam_cr"].tolist() == pytest.approx([damped_gravity_boundary(0.5, 0.3), closed_form(0.5, 1.0)])
+    assert table["lam_stable"].tolist() == pytest.approx([restabilising(0.3), 0.0])
+    assert table["below"].tolist() == ["divergence", "none"] and table["kind"].tolist() == ["flutter", "flutter"]
+    assert main(["boundary", "--gamma", "0.3", "--mu", "0", "0.5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["lam_cr"] == pytest.approx([undamped_gravity_boundary(0.3), damped_gravity_boundary(0.5, 0.3)])
+    assert out["lam_stable"] == pytest.approx([restabilising(0.3)] * 2) and out["below"] == ["divergence"] * 2
+    assert main(["boundary", "--gamma", "0.3", "--mu", "0.5"]) == 0
+    header, row = capsys.readouterr().out.splitlines()
+    assert header.split()[-2:] == ["lam_stable", "below"] and "nan" not in row and row.split()[-1] == "divergence"
 
 
 def test_lam_is_not_a_fixed_value():

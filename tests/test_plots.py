@@ -122,6 +122,9 @@ class ClosedForm(charts.Analysis):
         beta = np.asarray(fixed.get("beta", 1.0), float)
         return LAM_0 + 0.3 * np.log(beta) ** 2 + 0 * np.asarray(fixed.get("c", 1.0), float)
 
+    def restabilising_load(self, **fixed):
+        return 0.0 * self.flutter_load(**fixed)  # gamma = 0: stable unloaded
+
     def hopf(self, **fixed):
         mu = float(fixed.get("mu", 0.1))
 
@@ -463,6 +466,23 @@ def test_save_figure_png_atomic(tmp_path: Path, lam_mu_map):
     assert target.stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's 0600
 
 
+def test_a_folder_without_room_for_the_temporary_names_the_figure(tmp_path: Path, lam_mu_map, monkeypatch):
+    """mkstemp refused (a read-only file system; root ignores permission bits, so it is
+    simulated): the OSError names the figure, not the random temporary (the CLI's line)."""
+    import errno
+    import tempfile
+
+    def refused(prefix, suffix, dir):  # noqa: A002 (mkstemp's own keyword)
+        raise OSError(errno.EROFS, "Read-only file system", str(Path(dir) / f"{prefix}x1y2z3{suffix}"))
+
+    monkeypatch.setattr(tempfile, "mkstemp", refused)
+    target = tmp_path / "map.png"
+    with pytest.raises(OSError) as caught:
+        plots.save_figure(lam_mu_map, target, dpi=50)
+    assert caught.value.filename == str(target) and caught.value.errno == errno.EROFS
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_save_figure_formats(tmp_path: Path, lam_mu_map):
     with pytest.raises(ValueError, match="png, svg, pdf"):
         plots.save_figure(lam_mu_map, tmp_path / "map.jpg")
@@ -527,6 +547,7 @@ def test_figures_for_one_axis_and_hopf_panel():
     assert len(stability.axes) == 2 and by_gid(stability, "hopf_prediction")
 
 
+@pytest.mark.filterwarnings("ignore:chain3-cubic.*not drawn")  # no theory: nothing to draw, said once
 def test_figures_for_chain_without_theory():
     class NoTheory(charts.Analysis):
         def flutter_load(self, **fixed):
@@ -537,6 +558,7 @@ def test_figures_for_chain_without_theory():
             return nan, np.full(nan.shape, "none")
 
         vanishing_damping_load = flutter_load
+        restabilising_load = flutter_load
 
         def hopf(self, **fixed):
             return None
@@ -544,6 +566,98 @@ def test_figures_for_chain_without_theory():
     figures = charts.figures_for(results(CHAIN, lam=LAM, mu=MU), CHAIN, analysis=NoTheory(CHAIN))
     assert set(figures) == {"stability", "amplitude"}
     assert figures["stability"].axes[0].get_xlabel() == CL.label("lam")
+
+
+# Self-weight beyond the springs (ziegler, kappa = beta = c = 1; closed forms from
+# det(M0 s^2 + mu D s + K - gamma G - lam B), see tests/test_linear.py): divergence
+# below lam = 5 - 3 gamma - 1/gamma, damped flutter boundary from Routh-Hurwitz.
+def gravity_window(mu, gamma):
+    lam_cr = (41 + 14 * mu**2 - 44 * gamma + 13 * gamma**2 - 35 * gamma * mu**2) / (7 * (4 - 3 * gamma))
+    return 5.0 - 3.0 * gamma - 1.0 / gamma, lam_cr
+
+
+@pytest.fixture()
+def coarse(monkeypatch):
+    for key, value in {"line_points": 24, "reference_points": 6, "contour_points": 8, "probe_points": 3}.items():
+        monkeypatch.setitem(charts.FINE, key, value)
+
+
+def test_gravity_draws_the_window_of_the_real_theory(coarse):
+    """gamma = 0.3: q = 0 buckles under its own weight; the real theory draws the
+    flutter boundary above the stable window and the restabilising (divergence)
+    boundary below it, both at their closed forms, and says nothing else."""
+    frame = results(lam=LAM, mu=MU)
+    frame["gamma"] = 0.3
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        stability = charts.figures_for(frame, ZIEGLER)["stability"]
+    (flutter,) = by_gid(stability, "flutter_boundary")
+    (divergence,) = by_gid(stability, "divergence_boundary")
+    mu = np.asarray(flutter.get_ydata())
+    lam_stable, lam_cr = gravity_window(mu, 0.3)
+    np.testing.assert_allclose(flutter.get_xdata(), lam_cr, rtol=1e-9)
+    np.testing.assert_allclose(divergence.get_xdata(), lam_stable, rtol=1e-9)
+    assert {"linear flutter boundary", charts.RESTABILISING_LABEL} <= set(legend_texts(stability))
+    line = lam_line()
+    line["gamma"] = 0.3
+    growth = charts.figures_for(line, ZIEGLER)["growth"]  # 1-D along lam: vertical lines at both ends
+    (divergence,) = by_gid(growth, "divergence_boundary")
+    (flutter,) = by_gid(growth, "flutter_load")
+    np.testing.assert_allclose([divergence.get_xdata()[0], flutter.get_xdata()[0]], gravity_window(0.5, 0.3))
+
+
+def test_never_stable_draws_no_boundary_and_says_why(coarse):
+    """gamma = 0.6: q = 0 is stable at no load (mu (2 - 5 gamma) < 0): no line, no
+    legend entry for it, and a warning that says so (not a wrong reason)."""
+    frame = results(lam=LAM, mu=MU)
+    frame["gamma"] = 0.6
+    with pytest.warns(UserWarning, match="linear stability boundary not drawn: q = 0 is unstable at every lam"):
+        stability = charts.figures_for(frame, ZIEGLER)["stability"]
+    assert not by_gid(stability, "flutter_boundary") and not by_gid(stability, "divergence_boundary")
+    assert not any("boundary" in text for text in legend_texts(stability))
+
+
+def test_undamped_table_references_use_the_default_damping_direction(coarse):
+    """mu = 0 fixed over a lam-gamma map: the vanishing-damping reference is the limit
+    along mu (no 'damping direction must not be zero' warning)."""
+    analysis = charts.Analysis(ZIEGLER)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        lam_0 = analysis.vanishing_damping_load(mu=0.0, gamma=np.array([0.0]))
+    assert lam_0[0] == pytest.approx(LAM_0, rel=1e-8)
+
+
+def test_a_curve_with_no_finite_point_has_no_legend_entry(lam_mu):
+    nan = Curve({"lam": [np.nan, np.nan], "mu": [0.1, 0.2]}, "nothing here", gid="flutter_boundary")
+    fig = plots.stability_map(lam_mu, labels=ZL, theory=[nan])
+    assert "nothing here" not in legend_texts(fig) and not by_gid(fig, "flutter_boundary")
+
+
+def test_fine_points_stay_within_the_allowed_range():
+    """A chart's limits reach beyond a grid that ends at a bound: the theory is
+    evaluated up to the bound, not past it (tip_mass <= 1e6)."""
+    spec = CHAIN.spec("tip_mass")
+    points = charts._fine(CHAIN, "tip_mass", 10.0, 1.00334e6, True, 5)
+    assert points[-1] == spec.upper and points.size == 5 and all(spec.admits(float(v)) for v in points)
+    assert charts._fine(CHAIN, "tip_mass", 2e6, 3e6, True, 5).size == 0
+    np.testing.assert_allclose(charts._fine(ZIEGLER, "mu", -0.1, 2.0, False, 4), np.linspace(0, 2, 5)[1:])
+
+
+def test_plot_cli_prints_chart_notes_as_one_line(tmp_path, coarse, capsys):
+    """`pipeline plot` turns the charts' warnings into one clean line on stderr."""
+    from pipeline.cli import main
+    from pipeline.study import store
+
+    frame = results(lam=np.array([1.0, 2.0]), mu=np.array([0.1, 2.0]))
+    frame["gamma"] = 0.6
+    path = tmp_path / "g.parquet"
+    grid = {"lam": {"values": [1.0, 2.0]}, "mu": {"values": [0.1, 2.0]}}
+    store.write_results(frame, path, {"study": "g", "model": {"name": "ziegler"}, "grid": grid,
+                                      "parameters": {"gamma": 0.6}})  # fmt: skip
+    assert main(["plot", str(path), "--format", "svg", "--dpi", "30"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err and all(line.startswith("pipeline plot: note: ziegler-cubic: ") for line in err)
+    assert not any("Warning" in line or "charts.py" in line for line in err)
 
 
 # --------------------------------------------------------------------------- trajectory

@@ -738,3 +738,24 @@ def test_the_digest_survives_row_groups_of_a_streamed_file(tmp_path, monkeypatch
     path = write_results(frame, tmp_path / "groups.parquet", {})
     assert pq.ParquetFile(path).metadata.num_row_groups == 5
     pd.testing.assert_frame_equal(read_results(path)[0], frame)
+
+
+def test_a_folder_no_file_can_be_made_in_is_named_not_the_temporary(tmp_path, monkeypatch):
+    """A read-only folder (EROFS from mkstemp, as on a read-only mount, which root's
+    permissions cannot fake): the error names the output and its folder, as the
+    up-front checks say 'cannot write in <folder>', never the random temporary."""
+    import errno
+    import tempfile
+
+    from pipeline.study.store import FolderNotWritable, write_atomic_bytes
+
+    def read_only(prefix="", suffix="", dir=None):  # noqa: A002 (mkstemp's keyword)
+        raise OSError(errno.EROFS, "Read-only file system", f"{dir}/{prefix}kixa5pno{suffix}")
+
+    monkeypatch.setattr(tempfile, "mkstemp", read_only)
+    target = tmp_path / "romnt" / "chart.png"
+    with pytest.raises(FolderNotWritable) as caught:
+        write_atomic_bytes(target, b"png")
+    assert isinstance(caught.value, OSError) and caught.value.filename == str(target)
+    assert str(caught.value) == f"{target}: cannot write in {target.parent} (Read-only file system)"
+    assert ".tmp" not in str(caught.value) and not target.exists()

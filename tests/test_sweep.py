@@ -285,3 +285,26 @@ def test_a_results_file_of_another_study_is_not_replaced(smoke_dict, tmp_path):
     run_sweep(first, progress=False)  # a rerun of the same study replaces its own file
     run_sweep(other, progress=False, force=True)
     assert read_results(out)[1]["study"] == "other"
+
+
+def test_the_cache_index_names_the_sweep_file_so_its_cache_is_owned(smoke_dict, tmp_path, monkeypatch):
+    """A sweep of a file outside configs/ (my/x.yaml) that never wrote its results
+    (interrupted): its cache's index names the file, so `cache list` counts the cache
+    as that file's and `cache clean` keeps it."""
+    import yaml
+
+    from pipeline.study import cachedir
+    from pipeline.study.config import load_config
+
+    mine = tmp_path / "my" / "x.yaml"
+    mine.parent.mkdir()
+    one_point = {"lam": {"values": [1.0]}, "mu": {"values": [2.0]}}  # stable: no cycle to shoot
+    output = str(tmp_path / "results" / "x.parquet")
+    mine.write_text(yaml.safe_dump({**smoke_dict, "grid": one_point, "output": output}))
+    config = load_config(mine)
+    run_sweep(config, progress=False)
+    (tmp_path / "results" / "x.parquet").unlink()  # as if interrupted before the table was written
+    assert cachedir.index_config(cache_directory(config)) == mine.resolve()
+    monkeypatch.chdir(tmp_path)
+    (entry,) = cachedir.list_caches(tmp_path / "results", [])
+    assert not entry.stale and entry.owners == (str(mine.resolve()),)

@@ -363,7 +363,7 @@ def hopf_point(model: Model, method: str = "analytic", **fixed: float) -> HopfPo
     if not np.isfinite(lam_cr):
         shown = ", ".join(f"{k}={v:g}" for k, v in fixed.items())
         raise ValueError(
-            f"no flutter load for {shown}: q = 0 is unstable at lam = 0 or stays stable over the searched range"
+            f"no flutter load for {shown}: q = 0 is stable at no load of the searched range or stays stable over it"
         )
     if kind[0] != "flutter":
         raise ValueError(f"stability is lost by {kind[0]} at lam_cr={lam_cr} (a real eigenvalue): no Hopf point")

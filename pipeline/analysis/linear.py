@@ -18,13 +18,18 @@ and its first-order Jacobian has the 2N eigenvalues s. Two kinds of points:
   |x|, LAPACK's rounding) made exactly real, so the abscissa of a stable undamped
   point is exactly 0, not a rounding error around it.
 
-The critical load is the smallest ``lam`` >= 0 at which q = 0 loses stability: the
-first unstable point of a scan on [0, lam_max] brackets it, and batched bisection on
-the stability predicate above (exact on both kinds of points) narrows the bracket
-to float64 resolution. The kind of the loss is read off the eigenvalues just past
-it: ``divergence`` when the most unstable eigenvalue is real (a static loss of
-stability), ``flutter`` otherwise. The closed forms of model.md (the two-bar column)
-are tests of this, not the method.
+The critical load is the load at which q = 0 loses stability: scanning [0, lam_max],
+every change of stability between neighbouring scan points brackets one, and
+batched bisection on the stability predicate above (exact on both kinds of points)
+narrows each bracket to float64 resolution. The kind of each change is read off the
+eigenvalues on its unstable side: ``divergence`` when the most unstable eigenvalue
+is real (a static loss of stability), ``flutter`` otherwise. ``stability_window``
+gives the first stable interval [lam_stable, lam_cr): lam_stable = 0 where q = 0 is
+stable unloaded; where it is not (self-weight gamma beyond the springs: divergence
+at lam = 0), the follower force can restabilise it, and lam_stable is that load,
+lam_cr the loss of stability above it. ``critical_load`` is (lam_cr, kind) of that
+window; ``stable_intervals`` lists every stable interval. The closed forms of
+model.md (the two-bar column) are tests of this, not the method.
 
 The default lam_max scales with N^2: for the lumped chains the load that matters is
 p = N^2 lam (Beck's column: p = 20.05), so lam_max = P_MAX / N^2 (60 for two links).
@@ -33,6 +38,7 @@ p = N^2 lam (Beck's column: p = 20.05), so lam_max = P_MAX / N^2 (60 for two lin
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -258,47 +264,134 @@ def _base(model: Model, fixed: dict) -> Parameters:
     return model.batch(lam=0.0, **fixed)
 
 
-def critical_load(
-    model: Model, lam_max: float | None = None, **fixed: float | np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """(lam_cr, kind): the smallest lam >= 0 at which q = 0 loses stability, per point
-    (broadcast over the ``fixed`` parameter values, any of the model's parameters but
-    lam), and how: 'flutter' or 'divergence' ('none' where lam_cr is NaN).
+@dataclass(frozen=True)
+class StabilityWindow:
+    """The first interval of loads lam_stable <= lam < lam_cr in [0, lam_max] on which
+    q = 0 is stable, per point (arrays (n,)), and how it is unstable on either side.
 
-    NaN where q = 0 is unstable already at lam = 0 (e.g. gravity beyond the springs)
-    or stays stable up to ``lam_max`` (default ``default_lam_max``; e.g. the chain of
-    one link, on which the follower force does no work). An unstable window
-    narrower than the scan step lam_max / (scan_points - 1) can be missed.
+    * ``lam_stable``: where that interval starts: 0 where q = 0 is stable at lam = 0;
+      otherwise the load at which it becomes stable (restabilisation: the follower
+      force, pointing along the bar, can stiffen a column that its own weight buckles);
+      NaN where it is stable nowhere in [0, lam_max].
+    * ``below``: how q = 0 is unstable for lam < lam_stable (the most unstable
+      eigenvalue just below it): 'divergence' or 'flutter'; 'none' where it is stable
+      at lam = 0 (nothing below); the kind at lam = 0 where it is never stable.
+    * ``lam_cr``: where that interval ends, the load at which q = 0 loses stability
+      (the critical load); NaN where it stays stable up to lam_max or is never stable.
+    * ``kind``: how it is lost there: 'flutter' or 'divergence' ('none' where lam_cr is NaN).
     """
-    base = _base(model, fixed)
-    lam_max = default_lam_max(model) if lam_max is None else float(lam_max)
-    if not (math.isfinite(lam_max) and 0.0 < lam_max and model.spec("lam").admits(lam_max)):
-        raise ParameterError(f"lam_max = {lam_max:g} is outside its range; allowed: a finite number > 0 within lam's "
-                             f"range ({model.spec('lam').allowed()})")  # fmt: skip
+
+    lam_stable: np.ndarray
+    below: np.ndarray
+    lam_cr: np.ndarray
+    kind: np.ndarray
+
+
+def _transitions(
+    model: Model, base: Parameters, lam_max: float, keep: int | None = None
+) -> tuple[np.ndarray, list[list[tuple]]]:
+    """(stable at lam = 0 (n,) bool, per point the list of its changes of stability on
+    [0, lam_max] in increasing lam: (lam, becomes_stable, kind of the unstable side);
+    only the first ``keep`` of each point when given).
+
+    Each change is bracketed by neighbouring points of the scan with different
+    stability and narrowed by batched bisection on the exact predicate; the kind is
+    read off the eigenvalues at the bracket's end on the unstable side."""
     n = len(base)
     scan = np.linspace(0.0, lam_max, int(SEARCH["scan_points"]))
     values = base.as_dict()
     tiled = model.batch(**{k: np.repeat(v, scan.size) for k, v in values.items() if k != "lam"}, lam=np.tile(scan, n))
-    stable, _ = _is_stable(model, tiled)
-    unstable = ~stable.reshape(n, scan.size)
-    first = np.argmax(unstable, axis=1)
-    found = unstable.any(axis=1) & (first > 0)
-    lam_cr = np.full(n, np.nan)
-    kind = np.full(n, "none", dtype="<U10")
-    if not found.any():
-        return lam_cr, kind
-    points = base.take(found)
-    lower = scan[first[found] - 1].copy()
-    upper = scan[first[found]].copy()
+    stable = _is_stable(model, tiled)[0].reshape(n, scan.size)
+    rows, cols = np.nonzero(stable[:, 1:] != stable[:, :-1])  # row-major: by point, then by lam
+    if keep is not None and rows.size:
+        rank = np.arange(rows.size) - np.searchsorted(rows, rows)  # position within its point
+        rows, cols = rows[rank < keep], cols[rank < keep]
+    changes: list[list[tuple]] = [[] for _ in range(n)]
+    if not rows.size:
+        return stable[:, 0], changes
+    points = base.take(rows)
+    was_stable = stable[rows, cols]
+    lower, upper = scan[cols].copy(), scan[cols + 1].copy()
     for _ in range(int(SEARCH["bisections"])):
         middle = 0.5 * (lower + upper)
-        ok, _ = _is_stable(model, points.with_values(lam=middle))
-        lower = np.where(ok, middle, lower)
-        upper = np.where(ok, upper, middle)
-    lam_cr[found] = 0.5 * (lower + upper)
-    _, s_above = _is_stable(model, points.with_values(lam=upper))
-    kind[found] = _kind_of(s_above)
-    return lam_cr, kind
+        same = _is_stable(model, points.with_values(lam=middle))[0] == was_stable
+        lower = np.where(same, middle, lower)
+        upper = np.where(same, upper, middle)
+    kind = _kind_of(_is_stable(model, points.with_values(lam=np.where(was_stable, upper, lower)))[1])
+    for row, lam, stable_below, how in zip(rows, 0.5 * (lower + upper), was_stable, kind, strict=True):
+        changes[row].append((float(lam), not bool(stable_below), str(how)))
+    return stable[:, 0], changes
+
+
+def _checked_lam_max(model: Model, lam_max: float | None) -> float:
+    lam_max = default_lam_max(model) if lam_max is None else float(lam_max)
+    if not (math.isfinite(lam_max) and 0.0 < lam_max and model.spec("lam").admits(lam_max)):
+        raise ParameterError(f"lam_max = {lam_max:g} is outside its range; allowed: a finite number > 0 within lam's "
+                             f"range ({model.spec('lam').allowed()})")  # fmt: skip
+    return lam_max
+
+
+def stability_window(model: Model, lam_max: float | None = None, **fixed: float | np.ndarray) -> StabilityWindow:
+    """The first stable interval of lam in [0, lam_max] per point (broadcast over the
+    ``fixed`` parameter values, any of the model's parameters but lam; see
+    ``StabilityWindow``). An interval (stable or unstable) narrower than the scan
+    step lam_max / (scan_points - 1) can be missed."""
+    base = _base(model, fixed)
+    lam_max = _checked_lam_max(model, lam_max)
+    stable_at_0, changes = _transitions(model, base, lam_max, keep=2)  # the window's ends at most
+    n = len(base)
+    lam_stable = np.where(stable_at_0, 0.0, np.nan)
+    lam_cr = np.full(n, np.nan)
+    kind = np.full(n, "none", dtype="<U10")
+    below = np.full(n, "none", dtype="<U10")
+    unstable_at_0 = np.flatnonzero(~stable_at_0)
+    if unstable_at_0.size:
+        _, s0 = _is_stable(model, base.take(unstable_at_0))
+        below[unstable_at_0] = _kind_of(s0)
+    for i, row in enumerate(changes):
+        if not stable_at_0[i]:
+            if not row:
+                continue
+            lam_stable[i], _, below[i] = row[0]
+            row = row[1:]
+        if row:
+            lam_cr[i], _, kind[i] = row[0]
+    return StabilityWindow(lam_stable, below, lam_cr, kind)
+
+
+def stable_intervals(
+    model: Model, lam_max: float | None = None, **fixed: float | np.ndarray
+) -> list[list[tuple[float, float]]]:
+    """Per point (broadcast over ``fixed``), every interval (start, end) of lam in
+    [0, lam_max] on which q = 0 is stable, in increasing lam; end = NaN where it stays
+    stable up to lam_max. Same scan and bisection as ``stability_window``."""
+    base = _base(model, fixed)
+    stable_at_0, changes = _transitions(model, base, _checked_lam_max(model, lam_max))
+    out = []
+    for at_0, row in zip(stable_at_0, changes, strict=True):
+        starts = ([0.0] if at_0 else []) + [lam for lam, becomes, _ in row if becomes]
+        ends = [lam for lam, becomes, _ in row if not becomes]
+        out.append([(a, ends[k] if k < len(ends) else math.nan) for k, a in enumerate(starts)])
+    return out
+
+
+def critical_load(
+    model: Model, lam_max: float | None = None, **fixed: float | np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(lam_cr, kind): the load at which q = 0 loses stability, per point (broadcast
+    over the ``fixed`` parameter values, any of the model's parameters but lam), and
+    how: 'flutter' or 'divergence' ('none' where lam_cr is NaN). The end of the first
+    stable interval of ``stability_window``: where q = 0 is stable at lam = 0, the
+    smallest lam > 0 at which it loses stability; where it is not (gravity beyond the
+    springs: divergence), the loss above the load that restabilises it.
+
+    NaN where q = 0 is stable nowhere in [0, lam_max] or stays stable up to
+    ``lam_max`` (default ``default_lam_max``; e.g. the chain of one link, on which
+    the follower force does no work). An unstable window narrower than the scan step
+    lam_max / (scan_points - 1) can be missed.
+    """
+    window = stability_window(model, lam_max, **fixed)
+    return window.lam_cr, window.kind
 
 
 def flutter_load(model: Model, lam_max: float | None = None, **fixed: float | np.ndarray) -> np.ndarray:

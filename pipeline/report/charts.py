@@ -8,6 +8,10 @@ simulation grid, so the two stay independent) and passed to the plots as data
 
 * the linear flutter boundary lam_cr over the plotted axis (a contour of
   lam_cr(x, y) = lam when the load is fixed), or the flutter load on 1-D charts;
+  where q = 0 is unstable unloaded (self-weight beyond the springs) also the
+  divergence boundary below which it stays unstable (lam_stable > 0, dashed:
+  ``linear.stability_window``); a line with no point on the chart is left out
+  with a warning that says why, not drawn empty into the legend;
 * where the load is an axis and the other axis acts through damping only (a damping
   parameter, or one the vanishing-damping load depends on while the undamped load
   does not, such as the damping ratio beta), the undamped and vanishing-damping
@@ -58,6 +62,10 @@ PAPER_CASES: tuple[tuple[float, float, str, str], ...] = (
     (4.0, 2.0, "paper: limit cycle", "*"),
 )
 REFERENCES = ("auto", True, False)
+#: The start of the stable interval where q = 0 is unstable unloaded (self-weight
+#: beyond the springs: divergence below it; ``linear.stability_window``).
+RESTABILISING_LABEL = "linear divergence boundary (restabilisation)"
+RESTABILISING_DASHES = (0, (4, 2))
 
 
 # --------------------------------------------------------------------------- model and analysis
@@ -92,6 +100,7 @@ class Analysis:
         self.model = model
         self.names = tuple(model.parameter_names)
         self.damping = tuple(spec.name for spec in model.parameters if spec.damping)
+        self._last: tuple | None = None
 
     def _params(self, fixed: Mapping[str, object]) -> dict[str, object]:
         return {k: v for k, v in fixed.items() if k in self.names and k != LOAD}
@@ -111,26 +120,52 @@ class Analysis:
             warnings.warn(f"{self.model.key}: {name} not drawn: {err}", UserWarning, stacklevel=3)
             return self._nan(fixed)
 
-    def critical_load(self, **fixed) -> tuple[np.ndarray, np.ndarray]:
-        """(lam_cr, kind): the critical load (flutter or divergence, whichever comes
-        first) and 'flutter', 'divergence' or 'none' per point."""
+    def _window(self, fixed: Mapping[str, object]):
+        """``linear.stability_window`` at ``fixed``, the last one kept (a chart asks for
+        its lam_cr and its lam_stable over the same points)."""
         from pipeline.analysis import linear
 
+        key = tuple((k, np.shape(v), np.asarray(v, dtype=float).tobytes()) for k, v in sorted(fixed.items()))
+        if self._last is None or self._last[0] != key:
+            self._last = (key, linear.stability_window(self.model, **fixed))
+        return self._last[1]
+
+    def critical_load(self, **fixed) -> tuple[np.ndarray, np.ndarray]:
+        """(lam_cr, kind): the load at which q = 0 loses stability (flutter or
+        divergence, the end of its first stable interval) and 'flutter', 'divergence'
+        or 'none' per point."""
         fixed = self._params(fixed)
         try:
-            lam, kind = linear.critical_load(self.model, **fixed)
+            window = self._window(fixed)
         except ValueError as err:
             warnings.warn(f"{self.model.key}: critical load not drawn: {err}", UserWarning, stacklevel=2)
             nan = self._nan(fixed)
             return nan, np.full(nan.shape, "none")
-        return np.asarray(lam, dtype=float), np.asarray(kind)
+        return np.asarray(window.lam_cr, dtype=float), np.asarray(window.kind)
 
     def flutter_load(self, **fixed) -> np.ndarray:
         """The critical load lam_cr of :meth:`critical_load`."""
         return self.critical_load(**fixed)[0]
 
+    def restabilising_load(self, **fixed) -> np.ndarray:
+        """lam_stable: where the first stable interval of the load starts (0 where q = 0
+        is stable unloaded; the load that restabilises a column its own weight buckles
+        otherwise; NaN: stable nowhere), ``linear.stability_window``."""
+        fixed = self._params(fixed)
+        try:
+            return np.asarray(self._window(fixed).lam_stable, dtype=float)
+        except ValueError as err:
+            warnings.warn(f"{self.model.key}: divergence boundary not drawn: {err}", UserWarning, stacklevel=2)
+            return self._nan(fixed)
+
     def vanishing_damping_load(self, **fixed) -> np.ndarray:
-        """lim of lam_cr as the damping vanishes along the given direction."""
+        """lim of lam_cr as the damping vanishes along the given direction; where the
+        given damping values are all zero (an undamped table) they give no direction,
+        and the model's default one (``linear._direction``: mu) is used."""
+        fixed = self._params(fixed)
+        given = [np.abs(np.asarray(fixed[name], dtype=float)) for name in self.damping if name in fixed]
+        if given and not np.any(sum(np.broadcast_arrays(*given))):
+            fixed = {k: v for k, v in fixed.items() if k not in self.damping}
         return self._call("vanishing_damping_load", fixed)
 
     def undamped_load(self, **fixed) -> np.ndarray:
@@ -157,21 +192,24 @@ def _first(value) -> float:
 
 def _fine(model, name: str, lo: float, hi: float, log: bool, n: int) -> np.ndarray:
     """n points over [lo, hi] (geometric on a log axis) clipped to the parameter's
-    allowed range; an excluded bound is left out, and so is zero damping (the damped
+    allowed range (a chart's limits reach a little beyond its grid, which may end at
+    a bound); an excluded bound is left out, and so is zero damping (the damped
     boundary jumps there: Ziegler's paradox, drawn as the undamped reference)."""
     if name not in model.parameter_names:
         return np.linspace(lo, hi, n)
     spec = model.spec(name)
+    drop_lo = drop_hi = False
+    if spec.upper is not None and hi >= spec.upper:
+        hi, drop_hi = spec.upper, not spec.upper_inclusive
     if spec.lower is not None and lo <= spec.lower:
-        if hi <= spec.lower:
-            return np.empty(0)
-        lo = spec.lower
-        if not spec.lower_inclusive or spec.damping or log:
-            if log:
-                lo = max(lo, hi * 1e-6)
-            points = np.geomspace(lo, hi, n + 1) if log else np.linspace(lo, hi, n + 1)
-            return points[1:]
-    return np.geomspace(lo, hi, n) if log else np.linspace(lo, hi, n)
+        lo, drop_lo = spec.lower, not spec.lower_inclusive or spec.damping or log
+        if log:
+            lo = max(lo, hi * 1e-6)
+    if not hi > lo:
+        return np.empty(0)
+    count = n + int(drop_lo) + int(drop_hi)
+    points = np.geomspace(lo, hi, count) if log else np.linspace(lo, hi, count)
+    return points[int(drop_lo) : count - int(drop_hi)]
 
 
 def _varies(values: np.ndarray) -> bool:
@@ -208,6 +246,20 @@ def _reference(
     return Curve({LOAD: [finite[0]]}, f"{label} {load} = {finite[0]:.4g}", "reference", gid)
 
 
+def _say_not_drawn(model, what: str, name: str, points: np.ndarray, stable_nowhere: bool) -> None:
+    """Warn that ``what`` has no point on the chart over ``points`` of ``name``, and why."""
+    from pipeline.analysis.linear import default_lam_max
+
+    lam_max = default_lam_max(model)
+    why = f"q = 0 is unstable at every {LOAD} in [0, {lam_max:g}]" if stable_nowhere else (
+        f"q = 0 stays stable up to {LOAD} = {lam_max:g}")  # fmt: skip
+    warnings.warn(
+        f"{model.key}: {what} not drawn: {why} for {name} in [{points.min():g}, {points.max():g}]",
+        UserWarning,
+        stacklevel=3,
+    )
+
+
 def _boundary_label(kind: np.ndarray) -> str:
     """'linear flutter boundary', or the stability boundary when some of it is divergence."""
     kinds = set(np.asarray(kind).ravel().tolist()) - {"none"}
@@ -216,6 +268,16 @@ def _boundary_label(kind: np.ndarray) -> str:
             "linear stability boundary (flutter and divergence)" if "flutter" in kinds else "linear divergence boundary"
         )
     return "linear flutter boundary"
+
+
+def _restabilising_line(analysis: Analysis, fixed: Mapping, labels: ChartLabels) -> list[Curve]:
+    """The load below which q = 0 is unstable (divergence), as a line across a chart
+    whose load axis is the only parameter axis; none where q = 0 is stable unloaded."""
+    lam_stable = _first(analysis.restabilising_load(**fixed))
+    if not (np.isfinite(lam_stable) and lam_stable > 0):
+        return []
+    label = f"{RESTABILISING_LABEL} {labels.value(LOAD, lam_stable)}"
+    return [Curve({LOAD: [lam_stable]}, label, gid="divergence_boundary", style={"linestyle": RESTABILISING_DASHES})]
 
 
 def _hopf_amplitudes(point, lam: np.ndarray) -> np.ndarray:
@@ -245,14 +307,25 @@ def plane_theory(model, p: Plane, analysis: Analysis | None = None, references: 
             if points.size:
                 over = {**fixed, other: points}
                 lam_cr, kind = analysis.critical_load(**over)
-                label = _boundary_label(kind)
-                items.append(Curve({LOAD: lam_cr, other: points}, label, gid="flutter_boundary"))
+                lam_stable = np.asarray(analysis.restabilising_load(**over), dtype=float)
+                if np.isfinite(lam_cr).any():
+                    items.append(Curve({LOAD: lam_cr, other: points}, _boundary_label(kind), gid="flutter_boundary"))
+                else:
+                    _say_not_drawn(model, "linear stability boundary", other, points, np.isnan(lam_stable).all())
+                with np.errstate(invalid="ignore"):
+                    lam_stable = np.where(lam_stable > 0, lam_stable, np.nan)
+                if np.isfinite(lam_stable).any():
+                    items.append(
+                        Curve({LOAD: lam_stable, other: points}, RESTABILISING_LABEL, gid="divergence_boundary",
+                              style={"linestyle": RESTABILISING_DASHES})
+                    )  # fmt: skip
         else:
             lam_cr = _first(analysis.flutter_load(**fixed))
             if np.isfinite(lam_cr):
                 items.append(
                     Curve({LOAD: [lam_cr]}, f"linear flutter load {labels.value(LOAD, lam_cr)}", gid="flutter_boundary")
                 )
+            items += _restabilising_line(analysis, fixed, labels)
         wanted = references is True or (
             references == "auto" and acts_through_damping(model, analysis, other, lo, hi, fixed)
         )
@@ -283,9 +356,10 @@ def plane_theory(model, p: Plane, analysis: Analysis | None = None, references: 
             if xs.size and ys.size:
                 gx, gy = np.meshgrid(xs, ys)
                 z = analysis.flutter_load(**{**fixed, p.x: gx.ravel(), p.y: gy.ravel()}).reshape(gx.shape)
-                items.append(
-                    Contour(p.x, p.y, xs, ys, z, float(lam), "linear flutter boundary", gid="flutter_boundary")
-                )
+                if np.isfinite(z).any():
+                    items.append(
+                        Contour(p.x, p.y, xs, ys, z, float(lam), "linear flutter boundary", gid="flutter_boundary")
+                    )
         elif len(axes) == 1:
             items += _crossings(model, analysis, axes[0], *p.limits(axes[0]), p.is_log(axes[0]), fixed, labels)
     return items
@@ -362,6 +436,7 @@ def line_theory(model, view: Line, analysis: Analysis | None = None) -> list[Cur
     lam_cr = _first(analysis.flutter_load(**fixed))
     if np.isfinite(lam_cr):
         items.append(Curve({LOAD: [lam_cr]}, f"linear flutter load {labels.value(LOAD, lam_cr)}", gid="flutter_load"))
+    items += _restabilising_line(analysis, fixed, labels)
     point = analysis.hopf(**fixed)
     hi = view.limits[1]
     if point is None or not np.isfinite(point.lam_cr) or not hi > point.lam_cr:

@@ -895,6 +895,8 @@ def _draw_theory(
                 if not keep.any():
                     continue
                 xs, ys = xs[keep], ys[keep]
+            if not (np.isfinite(xs) & np.isfinite(ys)).any():
+                continue  # nothing to draw: no legend entry either
             ax.plot(xs, ys, gid=gid, label=item.label, **style)
         elif names == {x} or (y is not None and names == {y}):
             name = x if names == {x} else y
@@ -1581,7 +1583,10 @@ def save_figure(fig: Figure, path: str | os.PathLike, fmt: str | None = None, dp
     elif fmt and suffix != chosen:
         raise ValueError(f"fmt {chosen!r} contradicts the suffix of {path}; allowed: {', '.join(SAVE_FORMATS)}")
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        handle, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as err:  # the figure's own name in the message, not its temporary's
+        raise OSError(err.errno, err.strerror, str(path)) from None
     os.close(handle)
     tmp = Path(name)
     try:

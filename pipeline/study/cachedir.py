@@ -5,8 +5,9 @@ a digest of the config's numbers, the engine and the numeric code
 (``sweep.cache_directory``): a change of any of them starts a new directory and
 leaves the old one behind. This module lists those directories (size, age, which
 current config each belongs to) and removes the stale ones: those that belong to no
-current config (the sweep files given, by default ``configs/*.yaml``), optionally
-only those older than some days. A directory a live sweep holds is never removed:
+current config (the sweep files given, by default ``configs/*.yaml``), no results
+file and no config file named in its index owns (``OWNERS``), optionally only those
+older than some days. A directory a live sweep holds is never removed:
 when it carries a lock file (LOCK_NAMES), the lock is taken without waiting
 (``filelock``) and the directory is skipped if that fails.
 
@@ -57,8 +58,9 @@ def check_folder(folder: str | os.PathLike) -> Path:
 @dataclass(frozen=True)
 class CacheEntry:
     """One cache directory: its ``path``, total ``size`` (bytes), ``files``, the time
-    of its newest file (``modified``, s since the epoch) and the current configs it
-    belongs to (``owners``: their paths; empty: stale)."""
+    of its newest file (``modified``, s since the epoch) and what it belongs to
+    (``owners``, see OWNERS: the paths of the current configs, of the results files
+    that name it and of the config file its index names; empty: stale)."""
 
     path: Path
     size: int
@@ -149,6 +151,74 @@ def current_caches(config_paths: Iterable[str | os.PathLike]) -> dict[Path, list
     return owners
 
 
+def results_caches(folder: str | os.PathLike) -> dict[Path, list[str]]:
+    """The chunk cache each results file beside the cache folder of ``folder`` would
+    use now (resolved; the one ``pipeline info FILE`` names: its stored config with
+    the file as output) -> those files. Only the file's metadata is read (a basins
+    table: the table, which is small); a file that is no results table is skipped:
+    it names no cache."""
+    from pipeline.study.config import config_from_dict
+    from pipeline.study.store import is_basins_table, read_metadata
+    from pipeline.study.sweep import cache_directory
+
+    owners: dict[Path, list[str]] = {}
+    results_folder = cache_root(folder).parent
+    try:
+        files = sorted(path for path in results_folder.glob("*.parquet") if path.is_file())
+    except OSError:
+        return owners
+    for path in files:
+        try:
+            metadata = read_metadata(path)
+            if is_basins_table(metadata):
+                from pipeline.study.basins import basins_cache_directory
+                from pipeline.study.basins_file import read_basins_table
+
+                table = read_basins_table(path)
+                places = [basins_cache_directory(replace(table.config, output=path), table.basins)]
+            else:
+                config = config_from_dict(metadata["config"], source=str(path))
+                places = [cache_directory(replace(config, output=path))]
+        except (ValueError, OSError, KeyError, TypeError, ImportError, AttributeError):
+            continue  # ResultsError and ConfigError are ValueErrors: not a results file of ours
+        for place in places:
+            owners.setdefault(place.resolve(), []).append(str(path))
+    return owners
+
+
+#: The key of a cache index's header (``reuse.INDEX_NAME``) that names the sweep
+#: file the sweep ran from, when the sweep recorded it.
+INDEX_CONFIG_KEY = "config"
+
+
+def index_config(directory: Path) -> Path | None:
+    """The sweep file the index of the cache ``directory`` names (INDEX_CONFIG_KEY),
+    if it names one and it exists (anywhere: my/chain3.yaml as well as configs/);
+    None otherwise (no index, a damaged one, no such key, the file gone)."""
+    from pipeline.study.chunks import ChunkError, read_bytes, split
+    from pipeline.study.reuse import INDEX_NAME
+
+    try:
+        header, _ = split(read_bytes(directory / INDEX_NAME))
+    except (ChunkError, OSError):
+        return None
+    named = header.get(INDEX_CONFIG_KEY)
+    if not isinstance(named, str) or not named:
+        return None
+    path = Path(named)
+    try:
+        return path if path.is_file() else None
+    except OSError:
+        return None
+
+
+#: What can own a cache directory, in the order ``CacheEntry.owners`` lists them:
+#: a current config (given, or configs/*.yaml), a results file beside the cache
+#: folder that names it (``results_caches``), the config file its index names
+#: (``index_config``). A cache none owns is stale.
+OWNERS = ("config", "results file", "indexed config")
+
+
 def _directories(config, cache_directory) -> list[Path]:
     """The chunk caches a config uses: the sweep's, and a basins study's own
     (``basins.basins_cache_directory``) when it has a ``basins`` section."""
@@ -168,11 +238,24 @@ def list_caches(folder: str | os.PathLike, config_paths: Iterable[str | os.PathL
     if not root.is_dir():
         return []
     owners = current_caches(config_paths)
+    results = results_caches(folder)
     entries = []
     for directory in sorted(p for p in root.iterdir() if is_chunk_cache(p)):
         size, files, modified = _usage(directory)
-        entries.append(CacheEntry(directory, size, files, modified, tuple(owners.get(directory.resolve(), ()))))
+        place = directory.resolve()
+        found = [*owners.get(place, ()), *results.get(place, ())]
+        indexed = index_config(directory)
+        if indexed is not None and not any(_same_file(indexed, owner) for owner in found):
+            found.append(str(indexed))
+        entries.append(CacheEntry(directory, size, files, modified, tuple(dict.fromkeys(found))))
     return sorted(entries, key=lambda entry: entry.modified)
+
+
+def _same_file(path: Path, other: str) -> bool:
+    try:
+        return path.resolve() == Path(other).resolve()
+    except OSError:
+        return False
 
 
 #: A chunk cache is named <output stem>-<20 hex digits> (sweep.cache_directory).
@@ -273,9 +356,11 @@ def clean(
     dry_run: bool = False,
     now: float | None = None,
 ) -> CleanResult:
-    """Remove the stale cache directories (of no current config in ``config_paths``)
-    under ``folder``, only those older than ``older_than`` days if given; never one a
-    live sweep holds. ``dry_run``: remove nothing, report what would go."""
+    """Remove the stale cache directories (owned by no current config in
+    ``config_paths``, no results file and no indexed config: ``list_caches``) under
+    ``folder``, only those older than ``older_than`` days if given; never one a live
+    sweep holds, an existing results file or an existing config file points to.
+    ``dry_run``: remove nothing, report what would go."""
     removed, kept, locked = [], [], []
     for entry in list_caches(folder, config_paths):
         if not entry.stale or (older_than is not None and entry.age_days(now) < older_than):
@@ -305,3 +390,24 @@ def human_age(days: float) -> str:
     if days < 1:
         return f"{days * 24:.1f} h"
     return f"{days:.1f} d"
+
+
+def kept_chunks(config) -> tuple[int, int | None]:
+    """How many chunks of the sweep of ``config`` (a SweepConfig) its chunk cache
+    holds now, and of how many (None for a refined grid: its chunks are known only as
+    it runs): what an interrupted sweep keeps, and a rerun resumes from. A chunk
+    counts if its file is there under its name (a rerun checks it before use)."""
+    from pipeline.study.chunks import CHUNK_SUFFIX
+    from pipeline.study.grid import grid_chunks
+    from pipeline.study.reuse import INDEX_NAME
+    from pipeline.study.sweep import cache_directory
+
+    directory = cache_directory(config)
+    try:
+        present = {path.name for path in directory.glob(f"*{CHUNK_SUFFIX}") if path.is_file()} - {INDEX_NAME}
+    except OSError:
+        present = set()
+    if config.refine.levels > 0:
+        return len(present), None
+    chunks = grid_chunks(config.n_points, config.run.chunk_size)
+    return sum(f"{chunk.name}{CHUNK_SUFFIX}" in present for chunk in chunks), len(chunks)

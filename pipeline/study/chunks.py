@@ -62,10 +62,13 @@ class ChunkClaim:
     grid: str
     points: np.ndarray
     point_key: str = ""  # sweep.point_key of the rows ("" : not checked on reading)
+    #: Further (key, text) pairs the header carries, not checked on reading (a cache
+    #: index's sweep file: ``reuse.write_index``).
+    extra: tuple[tuple[str, str], ...] = ()
 
     def header(self, body: bytes) -> dict:
         points = np.asarray(self.points)
-        return {
+        return dict(self.extra) | {
             "name": self.name,
             "grid": self.grid,
             "point_key": self.point_key,

@@ -28,6 +28,7 @@ read without its lock: a chunk is either there whole or not at all.
 from __future__ import annotations
 
 import math
+import os
 import re
 import sys
 from collections import OrderedDict
@@ -87,14 +88,24 @@ def grid_table(config: SweepConfig) -> pa.Table:
     )
 
 
-def write_index(directory: Path, config: SweepConfig, grid: str, point_key: str) -> None:
+def write_index(
+    directory: Path, config: SweepConfig, grid: str, point_key: str, config_file: str | os.PathLike | None = None
+) -> None:
     """Write (atomically) the index of the cache ``directory`` of ``config``, whose
-    cache key is ``grid``; nothing when an intact one with these keys is there."""
+    cache key is ``grid``, naming the sweep file ``config_file`` it ran from (resolved;
+    ``cachedir.INDEX_CONFIG_KEY``: ``cache list`` and ``cache clean`` count a cache
+    whose config file exists as owned, wherever the file lives); nothing when an
+    intact one with these keys is there."""
+    from pipeline.study.cachedir import INDEX_CONFIG_KEY
+
     path = directory / INDEX_NAME
-    claim = ChunkClaim(INDEX_CLAIM, grid, np.zeros(0, np.int64), point_key)
+    named = str(Path(config_file).resolve()) if config_file is not None else None
+    extra = ((INDEX_CONFIG_KEY, named),) if named is not None else ()
+    claim = ChunkClaim(INDEX_CLAIM, grid, np.zeros(0, np.int64), point_key, extra)
     try:
         header, body = split(read_bytes(path))
-        if header.get("grid") == grid and header.get("point_key") == point_key:
+        same = (header.get("grid"), header.get("point_key"), header.get(INDEX_CONFIG_KEY)) == (grid, point_key, named)
+        if same:
             body_table(header, body)
             return
     except ChunkError:

@@ -247,11 +247,30 @@ STALE_TEMPORARY_SECONDS = 60.0
 _RANDOM_PART = r"[a-z0-9_]{8}"
 
 
+class FolderNotWritable(OSError):
+    """No file can be made in the folder of an output ``filename`` (read-only file
+    system, no permission): the OSError of the temporary, naming the output and its
+    folder instead of the temporary's random name. ``str()`` is one line,
+    '<path>: cannot write in <folder> (<reason>)', as the up-front checks say it."""
+
+    def __init__(self, errno: int | None, strerror: str | None, path: Path) -> None:
+        super().__init__(errno, strerror or "cannot make a file there", str(path))
+        self.folder = path.parent
+
+    def __str__(self) -> str:
+        return f"{self.filename}: cannot write in {self.folder} ({self.strerror})"
+
+
 def atomic_path(path: Path) -> Path:
     """A temporary sibling of ``path`` (``.<name>.<random>.tmp``) that is renamed
-    into place when complete."""
+    into place when complete; FolderNotWritable (an OSError naming ``path`` and its
+    folder, not the temporary) when none can be made there."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMPORARY_SUFFIX, dir=path.parent)
+    try:
+        handle, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMPORARY_SUFFIX, dir=path.parent)
+    except OSError as err:
+        raise FolderNotWritable(err.errno, err.strerror, path) from None
     os.close(handle)
     # mkstemp makes the file owner-only; results are ordinary files (umask applies).
     umask = os.umask(0)

@@ -586,6 +586,19 @@ class ChunkRunner:
             self.on_chunk(chunk)
 
 
+def _config_file(config: SweepConfig) -> Path | None:
+    """The sweep file ``config`` was loaded from, if it was one (not a dict, not the
+    command line) and is still there: its cache's index names it."""
+    source = config.source
+    if source is None:
+        return None
+    try:
+        path = Path(source)
+        return path if path.is_file() else None
+    except (OSError, TypeError, ValueError):
+        return None
+
+
 @contextmanager
 def cache_lock(directory: Path, timeout: float | None = None) -> Iterator[None]:
     """Hold the lock of the chunk cache ``directory`` (its LOCK_NAME file): one run at
@@ -668,7 +681,7 @@ def run_sweep(
             for stale in directory.glob(f"*{CHUNK_SUFFIX}"):
                 remove(stale)
         rows_key = point_key(config)
-        write_index(directory, config, cache_key(config), rows_key)
+        write_index(directory, config, cache_key(config), rows_key, config_file=_config_file(config))
         # --force recomputes: nothing is reused from other caches either
         reuse = None if force else PointReuse.find(config, directory.parent, rows_key)
         with tqdm(total=config.n_points, unit="run", disable=not show, file=sys.stderr, smoothing=0.1) as bar:
