@@ -221,11 +221,15 @@ def _features(**overrides):
         ({"growth_rate": 0.0015, "late_growth_rate": 0.0015}, 0.1, Label.UNDETERMINED),
         # at rest away from the equilibrium, never crossing zero: a buckled state
         ({"crossings": 0, "final_speed": 1e-9}, 0.1, Label.DIVERGENCE),
-        # ... but not before the envelope could be fitted (too short for the longest
-        # linear period: the slow swing of a heavy tip looks at rest): extended
-        ({"crossings": 0, "final_speed": 1e-9, "growth_rate": np.nan, "growth_rate_stderr": np.nan,
-          "late_growth_rate": np.nan, "late_growth_rate_stderr": np.nan, "settled_duration": 0.0},
-         0.1, Label.UNDETERMINED),
+        # ... but not in a run shorter than min_windows x 2 of its longest swing (4 x 2 x
+        # 14,137 s: the heavy tip's slow mode looks at rest after 4000 s): extended
+        ({"crossings": 0, "final_speed": 1e-9, "run_length": 4000.0, "swing_period": 14137.0}, 0.1,
+         Label.UNDETERMINED),
+        ({"crossings": 0, "final_speed": 1e-9, "run_length": 113_100.0, "swing_period": 14137.0}, 0.1,
+         Label.DIVERGENCE),
+        # a slow real mode (next to a divergence boundary) swings nothing: no bound
+        ({"crossings": 0, "final_speed": 1e-9, "run_length": 400.0, "swing_period": np.nan}, 0.1,
+         Label.DIVERGENCE),
         # undamped
         ({"settled_amplitude": 0.012, "peak_amplitude": 0.05}, 0.0, Label.NEUTRAL),
         ({"growth_rate": 0.02, "settled_amplitude": 0.5}, 0.0, Label.FLUTTER),

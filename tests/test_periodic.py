@@ -280,22 +280,22 @@ def test_bad_input_and_settings(ziegler):
     assert set(result["cycle_status"]) <= set(STATUSES)
 
 
-def _newton_steps(period: float, fastest: float, dim: int, settings: CycleSettings) -> int:
-    """The shooting's cost as its settings state it: steps_per_period doubled until
-    fastest x h <= max_step_rate, over max_iterations + 1 flows of 2 dim + 1 lanes."""
+def _newton_steps(period: float, fastest: float, settings: CycleSettings) -> int:
+    """The shooting's cost per lane as its settings state it: steps_per_period doubled
+    until fastest x h <= max_step_rate, over max_iterations + 1 flows."""
     steps = settings.steps_per_period
     while fastest * period / steps > settings.max_step_rate:
         steps *= 2
-    return (settings.max_iterations + 1) * (2 * dim + 1) * steps
+    return (settings.max_iterations + 1) * steps
 
 
 def test_shooting_steps_is_what_newton_integrates(ziegler):
     settings = CycleSettings()
     for period, fastest in ((10.8, 3.0), (10.8, 30.0), (39270.0, 5.6), (1.0, 0.0)):
-        expected = _newton_steps(period, fastest, 4, settings)
-        assert shooting_steps(np.array([period]), np.array([fastest]), 4, settings)[0] == expected
-    # The heavy-tip chain of the issue: 2 ** 10 doublings of 500 steps over 21 lanes.
-    assert _newton_steps(39270.0, 5.6, 10, settings) == 16 * 21 * 500 * 2**10
+        expected = _newton_steps(period, fastest, settings)
+        assert shooting_steps(np.array([period]), np.array([fastest]), settings)[0] == expected
+    # The heavy-tip chain of the issue: 2 ** 10 doublings of 500 steps, 16 flows per lane.
+    assert _newton_steps(39270.0, 5.6, settings) == 16 * 500 * 2**10
 
 
 def test_a_run_beyond_the_step_budget_is_not_shot(ziegler, paper_cycle):
@@ -306,8 +306,8 @@ def test_a_run_beyond_the_step_budget_is_not_shot(ziegler, paper_cycle):
     y0 = ziegler.initial_state(1, q1_0=0.01, q2_0=0.01)
     settings = CycleSettings()
     fastest = np.abs(np.linalg.eigvals(ziegler.jacobian(params))).max(axis=1)
-    need = shooting_steps(paper_cycle["cycle_period"], fastest, 4, settings)[0]
-    assert need == _newton_steps(paper_cycle["cycle_period"][0], fastest[0], 4, settings)
+    need = shooting_steps(paper_cycle["cycle_period"], fastest, settings)[0]
+    assert need == _newton_steps(paper_cycle["cycle_period"][0], fastest[0], settings)
     short = find_cycles(ziegler, params, y0, np.array([np.nan]), settings=CycleSettings(step_budget=need - 1))
     assert short["cycle_status"][0] == "too_long" and not short["cycle_converged"][0]
     assert np.isnan(short["cycle_period"][0]) and short["iterations"][0] == 0
@@ -316,6 +316,23 @@ def test_a_run_beyond_the_step_budget_is_not_shot(ziegler, paper_cycle):
     assert enough["cycle_period"][0] == paper_cycle["cycle_period"][0]
     with pytest.raises(ValueError, match="step_budget"):
         CycleSettings(step_budget=0)
+
+
+@pytest.mark.slow  # 1.6 s: three shootings with refinement
+def test_the_step_budget_does_not_cut_a_converged_orbits_refinement(ziegler):
+    """A coarse map (64 steps per period, refined to 1e-9): the orbit converges within a
+    budget of 1.5 x its Newton's steps per lane and is then refined as without a budget
+    (doubling the steps would have exceeded the budget and left the coarse orbit)."""
+    params = ziegler.batch(1, **PAPER_CYCLE)
+    y0 = ziegler.initial_state(1, q1_0=0.01, q2_0=0.01)
+    coarse = {"refine_tolerance": 1e-9, "steps_per_period": 64, "max_step_rate": 10.0}
+    free = find_cycles(ziegler, params, y0, np.array([np.nan]), settings=CycleSettings(**coarse))
+    unrefined = find_cycles(ziegler, params, y0, np.array([np.nan]), settings=CycleSettings(**coarse, refinements=0))
+    fastest = np.abs(np.linalg.eigvals(ziegler.jacobian(params))).max(axis=1)
+    budget = 1.5 * shooting_steps(free["cycle_period"], fastest, CycleSettings(**coarse))[0]
+    bounded = find_cycles(ziegler, params, y0, np.array([np.nan]), settings=CycleSettings(**coarse, step_budget=budget))
+    assert bounded["cycle_converged"][0] and bounded["cycle_period"][0] == free["cycle_period"][0]
+    assert unrefined["cycle_period"][0] != free["cycle_period"][0]  # the refinement moved it
 
 
 def test_escaping_run_fails_quietly(ziegler):

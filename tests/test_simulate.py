@@ -269,15 +269,15 @@ def test_certification_can_be_switched_off():
 
 
 def test_certification_is_skipped_beyond_the_runs_step_budget():
-    """Certifying a run costs at most about its own step budget: with solver.max_steps
-    below what the paper cycle's Newton takes (16 iterations x 9 lanes x 500 steps =
-    72,000) the run keeps its label, uncertified; at the default budget it certifies."""
+    """Shooting integrates each lane no longer than the run may be: with solver.max_steps
+    below what the paper cycle's Newton takes per lane (16 flows x 500 steps = 8,000) the
+    run keeps its label, uncertified; at exactly that budget it certifies."""
     params = CUBIC.batch(lam=4.0, mu=2.0)
     y0 = initial_state(1, 0.01, 0.01)
-    tight = SolverConfig(**{**SOLVER.__dict__, "engine": "auto", "max_steps": 71_999})
+    tight = SolverConfig(**{**SOLVER.__dict__, "engine": "auto", "max_steps": 7_999})
     out = run_batch(params, y0, tight, Thresholds())
     assert out["label"][0] == "limit_cycle" and not out["certified"][0] and np.isnan(out["cycle_period"][0])
-    roomy = SolverConfig(**{**SOLVER.__dict__, "engine": "auto", "max_steps": 72_000})
+    roomy = SolverConfig(**{**SOLVER.__dict__, "engine": "auto", "max_steps": 8_000})
     out = run_batch(params, y0, roomy, Thresholds())
     assert out["label"][0] == "limit_cycle" and out["certified"][0] and 0 < out["floquet_max"][0] < 1
 
@@ -297,3 +297,19 @@ def test_a_heavy_tips_slow_swing_is_not_taken_for_a_buckled_rest():
     out = simulate.run_batch(chain, params, y0, solver, Thresholds())
     assert out["label"][0] in ("stable", "undetermined")
     assert out["t_end_used"][0] > 10 * 14_000.0  # extended past the slow mode's periods
+
+
+@pytest.mark.parametrize(("lam", "gamma"), [(0.0, 0.234), (0.75, 0.3)])
+def test_a_buckled_column_next_to_its_divergence_boundary_is_divergence(lam, gamma):
+    """Self-weight just past buckling (gamma 0.234 > (5 - sqrt 13)/6 = 0.2324 unloaded; lam
+    0.75 just below the restabilisation 5 - 3 gamma - 1/gamma = 0.7667 at gamma 0.3): one
+    small real eigenvalue > 0 beside a decaying oscillating pair, so the linear kind is
+    divergence and the column comes to rest displaced. That slow real mode swings
+    nothing: it must not hold the rest rule back (it did, for a 531 s 'period', and the
+    runs ended undetermined at t_max)."""
+    params = CUBIC.batch(lam=lam, mu=0.5, gamma=gamma)
+    s = linear.eigenvalues(CUBIC, params)[0]
+    unstable = s[s.real > 0]
+    assert unstable.size == 1 and unstable[0].imag == 0  # static: divergence
+    out = run_batch(params, initial_state(1, 0.01, 0.01), SOLVER, Thresholds())
+    assert out["label"][0] == "divergence"

@@ -59,9 +59,11 @@ multipliers' error: the finite differences' and the RK4 map's). An orbit
 whose oscillation (half the peak-to-peak range of every q_i) is below
 ``amplitude_floor`` is the equilibrium, not a cycle.
 
-A run whose Newton would need more RK4 steps than ``CycleSettings.step_budget`` (an
-orbit of a very slow mode beside a fast one: many steps per period) is not shot
-(``shooting_steps``; a sweep's budget is the run's own solver.max_steps).
+A run whose Newton would integrate each of its lanes (the run and its perturbed
+copies) for more RK4 steps than ``CycleSettings.step_budget`` (an orbit of a very slow
+mode beside a fast one: many steps per period) is not shot (``shooting_steps``; a
+sweep's budget is the run's own solver.max_steps: a lane is integrated no longer
+than a run may be).
 
 ``cycle_status`` says what happened to each run (``STATUSES``); every other column is
 NaN where the run did not converge.
@@ -97,7 +99,7 @@ STATUSES: dict[str, str] = {
     "no_period": "no period guess was given and none could be measured (q1 did not oscillate)",
     "failed": "the flow left the finite numbers, the Newton matrix was singular or T left its range",
     "not_converged": "Newton did not bring the residual below the tolerance (max_iterations, or stalled)",
-    "too_long": "not shot: its Newton would take more RK4 steps than CycleSettings.step_budget",
+    "too_long": "not shot: its Newton would integrate each lane for more RK4 steps than CycleSettings.step_budget",
 }
 
 
@@ -181,14 +183,19 @@ class CycleSettings:
     refine_tolerance: float = 1e-6
     #: Most doublings of steps_per_period for ``refine_tolerance``.
     refinements: int = 3
-    #: Most RK4 steps of one state the Newton iteration of one run may take: its
-    #: max_iterations + 1 flows of 2 * 2N + 1 lanes over one period, at the run's step
-    #: count (``shooting_steps``); a run beyond it is not shot (status 'too_long'),
-    #: checked at the period guess and again at the settled one. None: no bound. A
-    #: sweep sets it to the run's own solver.max_steps, so that certifying a run costs
-    #: about what running it may: an orbit of a very slow mode beside a fast one (a
-    #: 5-link chain under a tip mass 1e6: T = 39,000 s, |s| = 5.6 1/s, 512,000 steps
-    #: per period, 1.7e8 steps of Newton) would otherwise take minutes per run.
+    #: Most RK4 steps the Newton iteration of one run may integrate each of its lanes
+    #: (the run and its 2 * 2N perturbed copies, integrated side by side): its
+    #: max_iterations + 1 flows over one period at the run's step count
+    #: (``shooting_steps``); a run beyond it is not shot (status 'too_long'), checked at
+    #: the period guess, after settling and after the first-return search. None: no
+    #: bound. A sweep sets it to the run's own solver.max_steps: a lane is integrated no
+    #: longer than the run itself may be, so certifying costs at most about 2 * 2N + 1
+    #: runs' budgets (Newton's T may grow within period_range, whose step count then
+    #: doubles, up to 4x that; settling and the first return add a few per cent). An orbit
+    #: of a very slow mode beside a fast one (a 5-link chain under a tip mass 1e6: T =
+    #: 39,000 s, |s| = 5.6 1/s, 512,000 steps per period, 8.2e6 per lane) would otherwise
+    #: take minutes per run. A converged orbit's refinement (``_refine``) is not bounded
+    #: again: its doublings are few (``refinements``) and its Newton starts on the orbit.
     step_budget: float | None = None
 
     def __post_init__(self):
@@ -394,14 +401,13 @@ def _steps(period: np.ndarray, fastest: np.ndarray, minimum: int, rate: float) -
     return (minimum * 2**doublings).astype(int)
 
 
-def shooting_steps(period: np.ndarray, fastest: np.ndarray, dim: int, settings: CycleSettings) -> np.ndarray:
-    """RK4 steps of one state (m,) that the Newton iteration of runs of period
-    ``period`` (m,) s and fastest linear rate ``fastest`` (m,) 1/s takes at most in a
-    state space of ``dim`` = 2N: max_iterations + 1 flows of the run and its 2 dim
-    perturbed copies over one period (``_steps``). Settling, the first-return search
-    and backtracking add a few per cent (single lanes, fewer steps per period)."""
+def shooting_steps(period: np.ndarray, fastest: np.ndarray, settings: CycleSettings) -> np.ndarray:
+    """RK4 steps (m,) that the Newton iteration of runs of period ``period`` (m,) s and
+    fastest linear rate ``fastest`` (m,) 1/s integrates each of its lanes (the run and
+    its perturbed copies, side by side) at most: max_iterations + 1 flows over one
+    period at the run's step count (``_steps``)."""
     counts = _steps(period, fastest, settings.steps_per_period, settings.max_step_rate)
-    return (settings.max_iterations + 1) * (2 * dim + 1) * counts.astype(float)
+    return (settings.max_iterations + 1) * counts.astype(float)
 
 
 def _groups(steps: np.ndarray):
@@ -727,7 +733,7 @@ def _find_cycles(
     first_guess = guess
     if settings.step_budget is not None and unknown.any():
         first_guess = np.where(unknown, _least_stable_period(model, params), guess)
-    within = _within_budget(first_guess, fastest, dim, settings)
+    within = _within_budget(first_guess, fastest, settings)
     status[finite & ~within] = "too_long"
     settle = np.flatnonzero(finite & within & (unknown | (settings.settle_periods > 0)))
     if settle.size:
@@ -751,7 +757,7 @@ def _find_cycles(
         status[settle[~np.isfinite(state).all(axis=0)]] = "failed"
     status[np.isnan(period) & (status == "not_converged")] = "no_period"
     status[~finite] = "failed"
-    status[(status == "not_converged") & ~_within_budget(period, fastest, dim, settings)] = "too_long"
+    status[(status == "not_converged") & ~_within_budget(period, fastest, settings)] = "too_long"
     active = np.flatnonzero(status == "not_converged")
     f_ref = np.full_like(y_ref, np.nan)
     if active.size:
@@ -764,7 +770,7 @@ def _find_cycles(
             lambda index: field_of(active[index]), y_ref[:, active], period[active], fastest[active], settings
         )
     if active.size and settings.step_budget is not None:  # the first return may be a longer period
-        costly = ~_within_budget(period[active], fastest[active], dim, settings)
+        costly = ~_within_budget(period[active], fastest[active], settings)
         status[active[costly]] = "too_long"
         active = active[~costly]
     centre = period.copy()  # the range T must stay in is about the settled guess
@@ -904,12 +910,12 @@ def _find_cycles(
     return result
 
 
-def _within_budget(period: np.ndarray, fastest: np.ndarray, dim: int, settings: CycleSettings) -> np.ndarray:
+def _within_budget(period: np.ndarray, fastest: np.ndarray, settings: CycleSettings) -> np.ndarray:
     """(m,) bool: the runs whose Newton fits ``settings.step_budget`` (all of them when it
     is None; a NaN period fits: it is not shot for another reason)."""
     if settings.step_budget is None:
         return np.ones(period.shape, dtype=bool)
-    return ~(shooting_steps(period, fastest, dim, settings) > settings.step_budget)
+    return ~(shooting_steps(period, fastest, settings) > settings.step_budget)
 
 
 def _refine(
@@ -931,8 +937,8 @@ def _refine(
     for _ in range(settings.refinements):
         if not todo.size:
             return
-        finer = dataclasses.replace(
-            finer, steps_per_period=2 * finer.steps_per_period, settle_periods=0.0, refinements=0
+        finer = dataclasses.replace(  # the orbit converged within the budget: its refinement is not cut
+            finer, steps_per_period=2 * finer.steps_per_period, settle_periods=0.0, refinements=0, step_budget=None
         )
         start = np.array([result[f"cycle_start_{name}"][todo] for name in model.state_names])
         period = result["cycle_period"][todo]

@@ -49,6 +49,24 @@ def auto_step(model: Model, params: Parameters, growth_tol: float, s: np.ndarray
     return np.minimum.reduce([accurate, resolved, stable])
 
 
+#: An eigenvalue oscillates when |Im s| exceeds this fraction of |s| (LAPACK's
+#: rounding leaves real eigenvalues with imaginary parts of order 1e-16 |s|).
+OSCILLATING = 1e-9
+
+
+def longest_swing(model: Model, params: Parameters, s: np.ndarray | None = None) -> np.ndarray:
+    """2 pi / min |Im s| over the oscillating linear eigenvalues (n,) s: the longest
+    period of any oscillating mode, NaN where none oscillates. Unlike
+    ``longest_period`` a slow real eigenvalue (next to a divergence boundary) does not
+    enter: it swings nothing. ``s`` as for ``auto_step``."""
+    s = eigenvalues(model, params) if s is None else s
+    omega = np.abs(s.imag)
+    oscillating = omega > OSCILLATING * np.abs(s)
+    slowest = np.where(oscillating, omega, np.inf).min(axis=1)
+    with np.errstate(divide="ignore"):
+        return np.where(np.isfinite(slowest), 2.0 * np.pi / slowest, np.nan)
+
+
 def longest_period(model: Model, params: Parameters, s: np.ndarray | None = None) -> np.ndarray:
     """2 pi / min |s| over the linear eigenvalues (n,), s: the slowest time scale,
     used to size the envelope groups. ``s`` as for ``auto_step``.

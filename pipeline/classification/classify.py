@@ -1,7 +1,8 @@
 """Labels from measured features: the features -> labels step.
 
-The classifier keeps no state and never looks at the linear theory: a label follows
-only from what the integrator measured (envelope growth rates fitted over the
+The classifier keeps no state and never looks at the linear theory's verdict: a label
+follows only from what the integrator measured (time scales aside: the envelope
+windows and the rest rule's least duration are sized from the linear periods) (envelope growth rates fitted over the
 settled part of the run with their standard errors, amplitudes, stationarity of the
 envelope, zero crossings, the final speed, escape) and, for cycles, from the
 periodic orbit that ``pipeline.analysis.periodic`` found (``certify``).
@@ -23,6 +24,8 @@ import enum
 from dataclasses import dataclass, fields
 
 import numpy as np
+
+from pipeline.classification.features import GROUP_PERIODS
 
 
 class Label(enum.Enum):
@@ -136,6 +139,16 @@ def significant(rate: np.ndarray, stderr: np.ndarray, significance: float) -> np
         return np.isfinite(rate) & np.isfinite(stderr) & (np.abs(rate) > significance * stderr)
 
 
+def _saw_its_swing(features: dict[str, np.ndarray], thresholds: Thresholds) -> np.ndarray | bool:
+    """Whether each run lasted min_windows x GROUP_PERIODS of its longest swing (rule 6;
+    True where ``run_length`` or ``swing_period`` is not given, or no mode swings)."""
+    if "run_length" not in features or "swing_period" not in features:
+        return True
+    with np.errstate(invalid="ignore"):
+        short = features["run_length"] < thresholds.min_windows * GROUP_PERIODS * features["swing_period"]
+    return ~short
+
+
 def classify(features: dict[str, np.ndarray], damping: np.ndarray, c: np.ndarray, thresholds: Thresholds) -> np.ndarray:
     """One label per run (object array of ``Label`` values) from measured features,
     the run's damping (any non-negative measure of it, 0 exactly when undamped: the
@@ -161,12 +174,14 @@ def classify(features: dict[str, np.ndarray], damping: np.ndarray, c: np.ndarray
        clearly below the start: settled envelope at most start / resolve_factor
                                                                         -> stable
     6. at rest (final speed below rest_tol x sqrt(c) x settled amplitude, no zero
-       crossing in the settled part), grown past resolve_factor x the start, over
-       an envelope that was fitted (min_windows windows of two of the longest
-       linear periods: a run shorter than that cannot tell rest from the slow
-       swing of a mode far slower than sqrt(c), e.g. the 3-link chain's 14,000 s
-       mode under a tip mass of 1e6, labelled divergence after 4000 s)
-                                                                        -> divergence
+       crossing in the settled part), grown past resolve_factor x the start, in a
+       run that lasted min_windows x GROUP_PERIODS of its longest swing (features
+       ``run_length``, s, and ``swing_period``, s: the longest period of an
+       oscillating linear mode, NaN where none oscillates; either missing: no
+       bound). A shorter run cannot tell rest from the slow swing of a mode far
+       slower than sqrt(c): the 3-link chain's 14,000 s mode under a tip mass of
+       1e6 read divergence after 4000 s. A slow real eigenvalue (next to a
+       divergence boundary) swings nothing and sets no bound.   -> divergence
     7. flat (|late rate| / sqrt(c) <= growth_tol, or no significant late trend),
        stationary (spread <= stationarity_tol), and moved from its initial
        amplitude by resolve_factor or more (it was attracted)           -> limit_cycle
@@ -227,7 +242,7 @@ def classify(features: dict[str, np.ndarray], damping: np.ndarray, c: np.ndarray
         (undamped, Label.UNDETERMINED),
         (settled <= thresholds.decay_ratio * initial, Label.STABLE),
         (decaying & fallen, Label.STABLE),
-        (fitted & ~oscillating & at_rest & grown, Label.DIVERGENCE),
+        (~oscillating & at_rest & grown & _saw_its_swing(features, thresholds), Label.DIVERGENCE),
         (flat & stationary & oscillating & moved, Label.LIMIT_CYCLE),
     ]
     undecided = np.ones(n, dtype=bool)

@@ -18,7 +18,7 @@ import numpy as np
 
 from pipeline.analysis.linear import eigenvalues, spectral_abscissa
 from pipeline.analysis.periodic import CycleSettings, amplitude_columns, find_cycles
-from pipeline.analysis.timestep import auto_step, longest_period
+from pipeline.analysis.timestep import auto_step, longest_period, longest_swing
 from pipeline.classification.classify import (
     Label,
     Thresholds,
@@ -259,6 +259,7 @@ def _run_with_steps(
     a certified one is not rerun)."""
     n = len(params)
     slow_period = longest_period(model, params, s)
+    swing = longest_swing(model, params, s)
     damping = damping_measure(model, params)
     names = feature_columns(model)[: -len(CYCLE_COLUMNS)]
     columns: dict[str, np.ndarray] = {}
@@ -277,7 +278,10 @@ def _run_with_steps(
             if name not in columns:
                 columns[name] = np.zeros(n, dtype=features[name].dtype)
             columns[name][todo] = features[name]
-        labels[todo] = classify(features, damping[todo], sub.c, thresholds)
+        # What the rest rule needs besides the measurements: how long the run was and
+        # the longest swing it had to see (classify's rule 6).
+        timing = {"run_length": schedule.t_end, "swing_period": swing[todo]}
+        labels[todo] = classify(features | timing, damping[todo], sub.c, thresholds)
         if solver.certify and not certify_cycles:
             # A step check's finer run is not shot: a cycle still growing is extended
             # like an undetermined run (unsettled_cycles; it may escape later).
