@@ -291,9 +291,10 @@ def test_a_basins_file_whose_values_changed_is_refused_by_its_checksum(tmp_path,
     with pytest.raises(ResultsError, match="do not match their checksum") as caught:
         read_basins_table(path)
     assert "\n" not in str(caught.value) and str(path) in str(caught.value)
-    # A file of version 1 predates the checksum: read with the other checks; from 2 it must be there.
+    # A file of version 1 predates the checksum: refused ("re-run"); a version 2 file must carry one.
     _rewritten(fresh, edited, meta_edit=lambda meta: {**meta, "schema_version": 1}, drop_digest=True)
-    assert read_basins_table(fresh).frame.equals(edited)
+    with pytest.raises(ResultsError, match="basins schema version 1, this pipeline reads 2 .* re-run"):
+        read_basins_table(fresh)
     _rewritten(path, edited, drop_digest=True)
     with pytest.raises(ResultsError, match="no checksum"):
         read_basins_table(path)

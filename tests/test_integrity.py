@@ -76,13 +76,17 @@ def test_a_string_split_differently_changes_the_digest():
     assert table_digest(pa.table({"a": ["ab", "c"]})) != table_digest(pa.table({"a": ["a", "bc"]}))
 
 
-def test_the_record_checks_its_table():
+def test_the_record_checks_its_table_and_metadata():
     table = pa.table({"x": [1.0, 2.0]})
-    record = digest_metadata(table)[DIGEST_KEY]
-    check_digest(table, record)
+    meta = b'{"config": "study: a"}'
+    record = digest_metadata(table, meta)[DIGEST_KEY]
+    check_digest(table, record, meta)
     with pytest.raises(DigestMismatch, match="do not match their checksum"):
-        check_digest(pa.table({"x": [1.0, 2.5]}), record)
+        check_digest(pa.table({"x": [1.0, 2.5]}), record, meta)
     with pytest.raises(DigestMismatch, match="holds 1 rows, its data checksum was made over 2"):
-        check_digest(table.slice(0, 1), record)
+        check_digest(table.slice(0, 1), record, meta)
+    for other in (b'{"config": "study: b"}', None):  # an edited config, or none
+        with pytest.raises(DigestMismatch, match="its metadata .config, provenance. does not match"):
+            check_digest(table, record, other)
     with pytest.raises(ValueError, match="unknown digest algorithm"):
         TableDigest(table.schema, "crc32")

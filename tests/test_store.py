@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -380,7 +381,8 @@ def _grid_file(tmp_path, edit=None):
 def _forge(table, path):
     """Write ``table`` (with its schema metadata) at ``path`` with a checksum of its
     values: a deliberate edit, which only the other checks can refuse."""
-    pq.write_table(table.replace_schema_metadata({**(table.schema.metadata or {}), **digest_metadata(table)}), path)
+    meta = table.schema.metadata or {}
+    pq.write_table(table.replace_schema_metadata({**meta, **digest_metadata(table, meta[b"pipeline"])}), path)
 
 
 GRID_CASES = {
@@ -603,29 +605,37 @@ def test_an_intact_file_reads_and_its_checksum_is_in_the_footer(tmp_path):
     good = _good_file(tmp_path)
     record = json.loads(pq.read_metadata(good).metadata[DIGEST_KEY])
     table = pq.read_table(good)
-    assert record == {"algorithm": "sha256", "digest": table_digest(table), "rows": 5}
+    metadata = hashlib.sha256(pq.read_metadata(good).metadata[b"pipeline"]).hexdigest()
+    assert record == {"algorithm": "sha256", "digest": table_digest(table), "rows": 5, "metadata": metadata}
     frame, _ = read_results(good)
     pd.testing.assert_frame_equal(frame, to_frame(_columns()))
     pd.testing.assert_frame_equal(_read_frame_of(good), frame)
 
 
-def test_files_before_the_checksum_read_and_current_ones_need_it(tmp_path):
-    """Schema 4 files (before the checksum) read with the other checks; a schema 5
-    file without its checksum, or a schema 4 file whose checksum is wrong, does not."""
+def test_files_without_the_checksum_or_with_an_edited_config_are_refused(tmp_path):
+    """A schema 4 file (before the checksum) is refused with "re-run its sweep"; a schema
+    5 file without its checksum too; and one whose config was edited under the old
+    checksum (study x -> y; the reviewer edited t_end 60 -> 90, accepted before the checksum
+    covered the metadata)."""
     table = pq.read_table(_good_file(tmp_path))
     info = json.loads(table.schema.metadata[b"pipeline"])
     old = tmp_path / "old.parquet"
     pq.write_table(_with_metadata(table, json.dumps({**info, "schema_version": 4}).encode()), old)
-    assert len(read_results(old)[0]) == 5 and read_metadata(old)["schema_version"] == 4
+    with pytest.raises(ResultsError, match="schema version 4, this pipeline reads 5 .* re-run its sweep"):
+        read_results(old)
     stripped = tmp_path / "stripped.parquet"
     pq.write_table(table, stripped)  # schema 5 metadata, the footer's checksum dropped
     with pytest.raises(ResultsError, match="no checksum of its values .files of its version carry one.; the file was"):
         read_results(stripped)
-    wrong = json.dumps({"algorithm": "sha256", "digest": "0" * 64, "rows": 5}).encode()
-    meta = {b"pipeline": json.dumps({**info, "schema_version": 4}).encode(), DIGEST_KEY: wrong}
-    pq.write_table(table.replace_schema_metadata(meta), old)
-    with pytest.raises(ResultsError, match="changed or damaged"):
-        read_results(old)
+    footer = dict(pq.read_metadata(_good_file(tmp_path)).metadata)
+    footer.pop(b"ARROW:schema", None)
+    edited = json.loads(footer[b"pipeline"])
+    edited["config"] = edited["config"].replace("study: x", "study: y")
+    assert edited["config"] != json.loads(footer[b"pipeline"])["config"]
+    forged = tmp_path / "forged.parquet"
+    pq.write_table(table.replace_schema_metadata({**footer, b"pipeline": json.dumps(edited).encode()}), forged)
+    with pytest.raises(ResultsError, match="its metadata .config, provenance. does not match its checksum"):
+        read_results(forged)
 
 
 @pytest.mark.parametrize(

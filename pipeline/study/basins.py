@@ -702,9 +702,10 @@ def write_basins(frame: pd.DataFrame, path: str | os.PathLike, config: SweepConf
         **provenance(basins_metadata(config, basins)),
         "config": yaml.safe_dump(basins_metadata(config, basins), sort_keys=False),
     }
+    encoded = json.dumps(meta).encode()
     table = table.replace_schema_metadata(
-        {**(table.schema.metadata or {}), METADATA_KEY: json.dumps(meta).encode(), **digest_metadata(table)}
-    )  # the checksum of its values, as a results file's (``integrity``)
+        {**(table.schema.metadata or {}), METADATA_KEY: encoded, **digest_metadata(table, encoded)}
+    )  # the checksum of its values and metadata, as a results file's (``integrity``)
     buffer = io.BytesIO()
     pq.write_table(table, buffer)
     target = Path(path)

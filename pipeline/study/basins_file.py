@@ -8,9 +8,10 @@ rows are checked against its stored config before anything uses them, as
 the axis values of the grid, ``samples`` the config's K, and per label L of
 ``classify.LABELS`` a ``fraction_L`` in [0, 1] that is a whole number of samples /
 K, the fractions of a cell summing to 1, and ``stderr_L`` the binomial
-sqrt(f (1 - f) / K). From schema version 2 the footer holds the checksum of the
-values (``integrity``, as a results file's), recomputed here: a file whose values
-changed since it was written is refused. Any failure is one line (``store.ResultsError``).
+sqrt(f (1 - f) / K). The footer holds the checksum of the values and the metadata
+(``integrity``, as a results file's), recomputed here: a file whose values or config
+changed since it was written is refused (version 1, which had none, too). Any
+failure is one line (``store.ResultsError``).
 """
 
 from __future__ import annotations
@@ -53,8 +54,9 @@ class BasinsTable:
         return {label: int(round(float(self.frame[f"fraction_{label}"].sum()) * k)) for label in LABELS}
 
 
-#: The basins schema versions this pipeline reads: 1 (no checksum of the values), 2.
-READABLE_BASINS_VERSIONS = (1, 2)
+#: The basins schema versions this pipeline reads: 2 (version 1 carried no checksum of
+#: its values: refused, as results files before schema 5, with "re-run it").
+READABLE_BASINS_VERSIONS = (2,)
 
 
 def read_basins_table(path: str | os.PathLike) -> BasinsTable:
@@ -81,7 +83,10 @@ def read_basins_table(path: str | os.PathLike) -> BasinsTable:
     if metadata["schema_version"] not in READABLE_BASINS_VERSIONS:
         version = str(metadata["schema_version"])[:20]
         readable = ", ".join(map(str, READABLE_BASINS_VERSIONS))
-        raise ResultsError(f"{path}: basins schema version {version}, this pipeline reads {readable}")
+        raise ResultsError(
+            f"{path}: basins schema version {version}, this pipeline reads {readable} (version 1 carries no "
+            "checksum of its values); re-run its basins study"
+        )
     raw = metadata["config"]
     if not isinstance(raw.get("basins"), dict):
         raise ResultsError(f"{path}: its stored config has no basins section")
@@ -103,8 +108,7 @@ def read_basins_table(path: str | os.PathLike) -> BasinsTable:
     except _READ_ERRORS as err:
         raise ResultsError(f"{path}: not a readable Parquet file ({_one_line(err)})") from None
     check_basins_frame(path, frame, config, basins.samples)
-    # Version 1 predates the checksum of the values; from 2 on it must be there and hold.
-    verify_digest(path, table, footer_metadata(path), required=metadata["schema_version"] >= 2)
+    verify_digest(path, table, footer_metadata(path))  # its values and metadata as written
     return BasinsTable(path, frame, config, basins, metadata)
 
 

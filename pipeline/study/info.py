@@ -79,17 +79,16 @@ def results_info(path: str | os.PathLike) -> dict[str, Any]:
     }
 
 
-def _checksum_of(path: Path) -> str | None:
+def _checksum_of(path: Path) -> str:
     """The hash the file's values were checked against on reading ('sha256';
-    ``store.read_results`` has verified it), None for a file written before results
-    carried one (schema 4: read with the other checks only)."""
+    ``store.read_results`` has verified it, and refuses a file without one)."""
     import json
 
     from pipeline.study.integrity import DIGEST_KEY
     from pipeline.study.store import footer_metadata
 
     record = footer_metadata(path).get(DIGEST_KEY)
-    return None if record is None else str(json.loads(record)["algorithm"])
+    return str(json.loads(record)["algorithm"])
 
 
 def _cache_of(config, path: Path) -> dict[str, Any] | None:
@@ -118,9 +117,7 @@ def _computed(info: dict[str, Any]) -> str:
     return f"{when} by pipeline {info['package_version']} (schema {info['schema_version']}), engine {engine}"
 
 
-def _checksum_text(algorithm: str | None) -> str:
-    if algorithm is None:
-        return "none (written before results carried one; the other checks passed)"
+def _checksum_text(algorithm: str) -> str:
     from pipeline.study.integrity import ALGORITHM_NAMES
 
     return f"{ALGORITHM_NAMES.get(algorithm, algorithm)} of the values, verified"

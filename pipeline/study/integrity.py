@@ -17,7 +17,9 @@ chunking does not matter: ``values`` (fixed-width values as little-endian bytes,
 booleans one byte each, the bytes of strings end to end), ``sizes`` (each string's
 length, int64) and ``nulls`` (the row index of each null, int64; a null's value is
 hashed as 0 or ""). The file's digest is SHA-256 of the JSON list of every column's
-name, type, rows and its three stream digests.
+name, type, rows and its three stream digests. The record (``record``) also holds the
+digest of the file's pipeline metadata bytes (the config and provenance the rows claim
+to come from): an edited config under the old values is refused too.
 
 Cost: SHA-256 runs at about 1 GB/s on one core of the shared machine (its CPU has
 SHA instructions; no other hashlib hash is faster there): 0.28 s for 10^6 rows of
@@ -148,10 +150,15 @@ class TableDigest:
         summary = json.dumps([state.summary() for state in self._columns], separators=(",", ":"))
         return ALGORITHMS[self.algorithm](summary.encode()).hexdigest()
 
-    def record(self) -> bytes:
-        """The digest record stored under DIGEST_KEY (JSON: algorithm, digest, rows)."""
+    def record(self, metadata: bytes) -> bytes:
+        """The digest record stored under DIGEST_KEY (JSON: algorithm, digest, rows, and
+        ``metadata``, the digest of the file's pipeline metadata bytes ``metadata``: the
+        config and provenance the rows claim to come from are checked with them)."""
         rows = self._columns[0].rows if self._columns else 0
-        return json.dumps({"algorithm": self.algorithm, "digest": self.hexdigest(), "rows": rows}).encode()
+        return json.dumps(
+            {"algorithm": self.algorithm, "digest": self.hexdigest(), "rows": rows,
+             "metadata": ALGORITHMS[self.algorithm](metadata).hexdigest()}
+        ).encode()  # fmt: skip
 
 
 def table_digest(table: pa.Table, algorithm: str = ALGORITHM) -> str:
@@ -161,11 +168,12 @@ def table_digest(table: pa.Table, algorithm: str = ALGORITHM) -> str:
     return digest.hexdigest()
 
 
-def digest_metadata(table: pa.Table) -> dict[bytes, bytes]:
-    """The footer metadata entry that makes a file of ``table`` checkable."""
+def digest_metadata(table: pa.Table, metadata: bytes) -> dict[bytes, bytes]:
+    """The footer metadata entry that makes a file of ``table`` with the pipeline
+    metadata bytes ``metadata`` checkable."""
     digest = TableDigest(table.schema)
     digest.update(table)
-    return {DIGEST_KEY: digest.record()}
+    return {DIGEST_KEY: digest.record(metadata)}
 
 
 class DigestMismatch(ValueError):
@@ -173,18 +181,22 @@ class DigestMismatch(ValueError):
     differs (without the file's name, which the caller adds)."""
 
 
-def check_digest(table: pa.Table, record: bytes) -> None:
-    """``table`` (the rows as read) has the digest ``record`` (DIGEST_KEY's value)
-    states; DigestMismatch otherwise, also for a record that does not parse."""
+def check_digest(table: pa.Table, record: bytes, metadata: bytes | None) -> None:
+    """``table`` (the rows as read) and the pipeline metadata bytes ``metadata`` (None:
+    missing) have the digests ``record`` (DIGEST_KEY's value) states; DigestMismatch
+    otherwise, also for a record that does not parse."""
     if len(record) > MAX_RECORD_BYTES:
         raise DigestMismatch("its data checksum record is damaged (too long)")
     try:
         stored = json.loads(record)
-        algorithm, digest, rows = stored["algorithm"], stored["digest"], stored["rows"]
-        if algorithm not in ALGORITHMS or not isinstance(digest, str) or type(rows) is not int:
+        algorithm, digest, rows, meta = stored["algorithm"], stored["digest"], stored["rows"], stored["metadata"]
+        if algorithm not in ALGORITHMS or not all(isinstance(v, str) for v in (digest, meta)) or type(rows) is not int:
             raise TypeError("fields of the wrong type or an unknown algorithm")
     except (ValueError, TypeError, KeyError) as err:
         raise DigestMismatch(f"its data checksum record is damaged ({type(err).__name__})") from None
+    if metadata is None or ALGORITHMS[algorithm](metadata).hexdigest() != meta:
+        name = ALGORITHM_NAMES[algorithm]
+        raise DigestMismatch(f"its metadata (config, provenance) does not match its checksum ({name})")
     if rows != table.num_rows:
         raise DigestMismatch(f"it holds {table.num_rows} rows, its data checksum was made over {rows}")
     if table_digest(table, algorithm) != digest:

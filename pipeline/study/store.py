@@ -58,8 +58,10 @@ SCHEMA_VERSION = 5  # 2: decay_time; 3: the schema follows the model (any N), un
 # 5: the same columns, a checksum of the values in the footer (integrity.DIGEST_KEY)
 #: Schema versions read: the current one, and those whose files predate the data
 #: checksum (read with every other check, their values unchecksummed).
-READABLE_SCHEMA_VERSIONS: tuple[int, ...] = (4, 5)
-UNCHECKSUMMED_SCHEMA_VERSIONS: tuple[int, ...] = (4,)
+#: Only files with the checksum are read: an older file would be trusted on its
+#: structure alone (a changed value or config would pass); it is refused in one line
+#: saying to re-run its sweep.
+READABLE_SCHEMA_VERSIONS: tuple[int, ...] = (5,)
 METADATA_KEY = b"pipeline"
 LINEAR_LABELS: tuple[str, ...] = ("stable", "flutter", "neutral", "divergence")
 MODEL_NAMES: tuple[str, ...] = VARIANTS  # the ``model`` column holds the variant
@@ -499,7 +501,7 @@ class ResultsWriter:
         if self._writer is None:
             raise ValueError(f"{self.path}: already committed or aborted")
         self._flush()
-        self._writer.add_key_value_metadata({DIGEST_KEY: self._digest.record()})
+        self._writer.add_key_value_metadata({DIGEST_KEY: self._digest.record(self.schema.metadata[METADATA_KEY])})
         self._writer.close()
         self._writer = None
         os.replace(self._tmp, self.path)
@@ -693,7 +695,8 @@ def read_results(path: str | os.PathLike, *, grid: bool = False) -> tuple[pd.Dat
     version, lacking a column of its model or of the wrong type, a feature outside
     its range (``ranges.RULES``), no rows, repeated grid points, NaN or infinite grid
     values, unknown or missing labels, values that are not those its checksum was
-    made of or (schema 5 on) no checksum (``verify_digest``). With ``grid`` also one
+    made of, a config (metadata) other than the one it was made with, or no checksum
+    (``verify_digest``). With ``grid`` also one
     whose rows are not its stored config's grid (``check_grid``); ``info``,
     ``export`` and ``plot`` read with it."""
     footer = footer_metadata(path)
@@ -706,7 +709,10 @@ def read_results(path: str | os.PathLike, *, grid: bool = False) -> tuple[pd.Dat
     if info["schema_version"] not in READABLE_SCHEMA_VERSIONS:
         version = str(info["schema_version"])[:20]
         readable = " and ".join(map(str, READABLE_SCHEMA_VERSIONS))
-        raise ResultsError(f"{path}: schema version {version}, this pipeline reads {readable}")
+        raise ResultsError(
+            f"{path}: schema version {version}, this pipeline reads {readable} (files before 5 carry no checksum "
+            "of their values); re-run its sweep"
+        )
     try:
         model = results_model(info["config"])
     except (TypeError, ValueError, AttributeError, KeyError) as err:
@@ -727,7 +733,7 @@ def read_results(path: str | os.PathLike, *, grid: bool = False) -> tuple[pd.Dat
                 f"{path}: its stored config is not a valid sweep config ({err.key}: {err.problem})"
             ) from None
         check_grid(path, frame, config)
-    verify_digest(path, table, footer, required=info["schema_version"] not in UNCHECKSUMMED_SCHEMA_VERSIONS)
+    verify_digest(path, table, footer)
     return frame, info["config"]
 
 
@@ -735,22 +741,17 @@ def read_results(path: str | os.PathLike, *, grid: bool = False) -> tuple[pd.Dat
 DAMAGED_ADVICE = "the file was changed or damaged since it was written; re-run the sweep, or remove it"
 
 
-def verify_digest(
-    path: str | os.PathLike, table: pa.Table, footer: Mapping[bytes, bytes], *, required: bool = True
-) -> None:
-    """The rows ``table`` read from ``path`` are those the checksum in its footer
-    metadata ``footer`` (``footer_metadata``) was made of (``integrity``); a file
-    without one passes only when not ``required`` (results: a schema version that
-    predates the checksum, UNCHECKSUMMED_SCHEMA_VERSIONS). ResultsError (one line)
-    otherwise. ``read_results`` checks it after the other checks: a forged table
-    says what is wrong with it first, a damaged one that it was changed or damaged."""
+def verify_digest(path: str | os.PathLike, table: pa.Table, footer: Mapping[bytes, bytes]) -> None:
+    """The rows ``table`` read from ``path`` and its pipeline metadata are those the
+    checksum in its footer metadata ``footer`` (``footer_metadata``) was made of
+    (``integrity``); ResultsError (one line) otherwise, and for a file without one.
+    ``read_results`` checks it after the other checks: a forged table says what is
+    wrong with it first, a damaged one that it was changed or damaged."""
     record = footer.get(DIGEST_KEY)
     if record is None:
-        if not required:
-            return
         raise ResultsError(f"{path}: no checksum of its values (files of its version carry one); {DAMAGED_ADVICE}")
     try:
-        check_digest(table, record)
+        check_digest(table, record, footer.get(METADATA_KEY))
     except DigestMismatch as err:
         raise ResultsError(f"{path}: {err}; {DAMAGED_ADVICE}") from None
 
