@@ -983,9 +983,15 @@ def test_quoted_numbers_are_refused(data: dict, key: str, allowed: str) -> None:
 def test_plain_exponents_are_numbers_and_quoted_ones_strings() -> None:
     from pipeline.study.config import load_yaml
 
-    assert load_yaml("a: 1e6\nb: -2.5E-3\nc: .5e1\nd: '1e6'\ne: 1e\nf: e5\ng: 12") == {
-        "a": 1e6, "b": -2.5e-3, "c": 5.0, "d": "1e6", "e": "1e", "f": "e5", "g": 12,
+    assert load_yaml("a: 1e6\nb: -2.5E-3\nc: .5e1\nd: '1e6'\ne: 1e\nf: e5\ng: 12\nh: 1_0e6") == {
+        "a": 1e6, "b": -2.5e-3, "c": 5.0, "d": "1e6", "e": "1e", "f": "e5", "g": 12, "h": "1_0e6",  # not YAML 1.2
     }  # fmt: skip
+
+
+@pytest.mark.parametrize("key", ["study", "description"])
+def test_a_name_yaml_reads_as_a_number_says_to_quote_it(key: str) -> None:
+    with pytest.raises(ConfigError, match="YAML read it as a number: quote it"):
+        config_from_dict({key: 1e3, "grid": {"lam": {"values": [1.0]}}})
 
 
 @pytest.mark.parametrize("key", ["study", "description", "model", "parameters", "initial", "solver", "classifier",

@@ -308,3 +308,7 @@ def test_the_cache_index_names_the_sweep_file_so_its_cache_is_owned(smoke_dict, 
     monkeypatch.chdir(tmp_path)
     (entry,) = cachedir.list_caches(tmp_path / "results", [])
     assert not entry.stale and entry.owners == (str(mine.resolve()),)
+    # Edited (another t_end: another cache), the file no longer owns the old cache.
+    mine.write_text(yaml.safe_dump({**smoke_dict, "grid": one_point, "output": output, "solver": {"t_end": 150}}))
+    (entry,) = cachedir.list_caches(tmp_path / "results", [])
+    assert entry.stale

@@ -215,7 +215,7 @@ def index_config(directory: Path) -> Path | None:
 #: What can own a cache directory, in the order ``CacheEntry.owners`` lists them:
 #: a current config (given, or configs/*.yaml), a results file beside the cache
 #: folder that names it (``results_caches``), the config file its index names
-#: (``index_config``). A cache none owns is stale.
+#: (``index_config``) while that file, as it is now, still uses it. A cache none owns is stale.
 OWNERS = ("config", "results file", "indexed config")
 
 
@@ -245,10 +245,26 @@ def list_caches(folder: str | os.PathLike, config_paths: Iterable[str | os.PathL
         place = directory.resolve()
         found = [*owners.get(place, ()), *results.get(place, ())]
         indexed = index_config(directory)
-        if indexed is not None and not any(_same_file(indexed, owner) for owner in found):
+        if indexed is not None and _still_uses(indexed, place) and not any(_same_file(indexed, o) for o in found):
             found.append(str(indexed))
         entries.append(CacheEntry(directory, size, files, modified, tuple(dict.fromkeys(found))))
     return sorted(entries, key=lambda entry: entry.modified)
+
+
+def _still_uses(config_file: Path, place: Path) -> bool:
+    """Whether the sweep file ``config_file`` (an index's) would use the cache at
+    ``place`` (resolved) today: once the file is edited its new sweep has a new cache
+    and the old one is stale (else an edited file would own every cache it ever made).
+    A file that no longer loads is given the benefit of the doubt (it owns it: a typo
+    being fixed must not cost its interrupted sweep's chunks)."""
+    from pipeline.study.config import load_config
+    from pipeline.study.sweep import cache_directory
+
+    try:
+        config = load_config(config_file)
+    except Exception:  # noqa: BLE001 (any refusal of a file that no longer loads: keep its caches)
+        return True
+    return any(directory.resolve() == place for directory in _directories(config, cache_directory))
 
 
 def _same_file(path: Path, other: str) -> bool:

@@ -722,10 +722,14 @@ def _parse(raw: Mapping[str, Any], label: str, path: Path | None) -> SweepConfig
         study = stem or (from_label if _STUDY_PATTERN.fullmatch(from_label) else _DEFAULT_STUDY)
     if not isinstance(study, str) or not _STUDY_PATTERN.fullmatch(study):
         origin = "" if raw.get("study") is not None else " (from the file name; give study: explicitly)"
-        raise _Problem("study", f"bad study name {_show(study)}{origin}", "letters, digits and _ . - (at least one)")
+        quote = " (YAML read it as a number: quote it)" if isinstance(study, (int, float)) else ""
+        raise _Problem(
+            "study", f"bad study name {_show(study)}{origin}{quote}", "letters, digits and _ . - (at least one)"
+        )
     description = raw.get("description", "")
     if not isinstance(description, str):
-        raise _Problem("description", f"must be a string, got {_show(description)}", "any text")
+        quote = " (YAML read it as a number: quote it)" if isinstance(description, (int, float)) else ""
+        raise _Problem("description", f"must be a string, got {_show(description)}{quote}", "any text")
     output = raw.get("output")
     if output is None:
         output = Path("results") / f"{stem or study}.parquet"
@@ -1465,7 +1469,7 @@ _StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _c
 #: A plain scalar such as ``1e6`` or ``-2.5E-3``: a float in YAML 1.2, a string in
 #: PyYAML's YAML 1.1 (whose floats need a dot). Read as a float, so that a quoted
 #: ``'1e6'`` is the only string form of a number (and is refused where one is due).
-EXPONENT_FLOAT = re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$")
+EXPONENT_FLOAT = re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$")
 _StrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", EXPONENT_FLOAT, list("-+0123456789."))
 
 

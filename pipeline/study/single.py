@@ -27,20 +27,18 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pipeline.models import DEFAULT_MODEL, REGISTRY, Model
-from pipeline.models.spec import LOAD
-from pipeline.study.budget import check_step_budget
-from pipeline.study.config import axis_names, config_from_dict
-
-if TYPE_CHECKING:
-    import pandas as pd
 from pipeline.engines.registry import resolve_engine
 from pipeline.engines.schedule import Schedule
-from pipeline.models import Parameters
-from pipeline.study.config import SolverConfig
+from pipeline.models import DEFAULT_MODEL, REGISTRY, Model, Parameters
+from pipeline.models.spec import LOAD
+from pipeline.study.budget import check_step_budget
+from pipeline.study.config import SolverConfig, axis_names, config_from_dict
 from pipeline.study.grid import batch_inputs, grid_values
 from pipeline.study.simulate import RECORD_POINTS, record_trajectory, run_batch
 from pipeline.study.store import write_atomic_bytes
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 #: The source name that errors about command-line values carry.
 COMMAND_LINE = "command line"
