@@ -345,23 +345,32 @@ def test_the_api_refuses_a_bad_source_date_epoch_first(monkeypatch, tmp_path):
 
 
 # --- 7. outputs that are not ours: plot --out, simulate --out, basins --figure ------
-def _matplotlib_figure(path: Path) -> Path:
+def _figure(path: Path, ours: bool) -> Path:
+    """A one-line plot at ``path``: saved as this package saves figures (``ours``), or
+    as anyone saves a figure with matplotlib."""
     from matplotlib.figure import Figure
+
+    from pipeline.report.plots import save_figure
 
     figure = Figure(figsize=(1, 1))
     figure.add_subplot().plot([0, 1])
+    if ours:
+        return save_figure(figure, path)
     figure.savefig(path)
     return path
 
 
-def test_figures_matplotlib_wrote_are_ours_other_files_are_not(tmp_path):
+def test_figures_this_package_saved_are_ours_other_files_are_not(tmp_path):
+    """Ours: the creator entry of every figure the package saves; a figure of one's own
+    made with matplotlib is not (the reviewer's thesis.png was replaced without --force)."""
     from pipeline.study.figure_files import is_our_figure
 
     for suffix in ("png", "svg", "pdf"):
-        assert is_our_figure(_matplotlib_figure(tmp_path / f"m.{suffix}")), suffix
+        assert is_our_figure(_figure(tmp_path / f"m.{suffix}", ours=True)), suffix
+        assert not is_our_figure(_figure(tmp_path / f"thesis.{suffix}", ours=False)), suffix
     (tmp_path / "notes.png").write_text("someone's notes\n")
-    (tmp_path / "other.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 100)  # a PNG, not matplotlib's
-    (tmp_path / "m.png").rename(tmp_path / "renamed.svg")  # matplotlib's, but not the format its name says
+    (tmp_path / "other.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 100)  # a PNG, not ours
+    (tmp_path / "m.png").rename(tmp_path / "renamed.svg")  # ours, but not the format its name says
     for name in ("notes.png", "other.png", "renamed.svg", "missing.png"):
         assert not is_our_figure(tmp_path / name), name
 

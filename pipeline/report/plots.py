@@ -1565,6 +1565,19 @@ def _umask() -> int:
     return mask
 
 
+#: What every figure this package saves says it was made by (PNG's Software text, the
+#: Creator of SVG and PDF): how ``study.figure_files`` tells our earlier figures, which
+#: a command may replace, from anyone else's (matplotlib's own signature would not).
+FIGURE_CREATOR = "pipeline, follower-force stability maps"  # no parentheses: PDF strings escape them
+#: The metadata key that carries FIGURE_CREATOR, per format.
+CREATOR_KEYS = {"png": "Software", "svg": "Creator", "pdf": "Creator"}
+
+
+def figure_metadata(fmt: str) -> dict[str, str]:
+    """The ``savefig(metadata=...)`` of a figure in format ``fmt`` (png, svg, pdf)."""
+    return {CREATOR_KEYS[fmt]: FIGURE_CREATOR}
+
+
 def save_figure(fig: Figure, path: str | os.PathLike, fmt: str | None = None, dpi: float | None = None) -> Path:
     """Write ``fig`` as PNG, SVG or PDF (``fmt``, else the suffix of ``path``) at
     ``dpi`` (default: the active style's savefig.dpi, else SAVE_DPI), atomically: to
@@ -1590,7 +1603,7 @@ def save_figure(fig: Figure, path: str | os.PathLike, fmt: str | None = None, dp
     os.close(handle)
     tmp = Path(name)
     try:
-        fig.savefig(tmp, format=chosen, dpi=dpi if dpi is not None else style_dpi())
+        fig.savefig(tmp, format=chosen, dpi=dpi if dpi is not None else style_dpi(), metadata=figure_metadata(chosen))
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file ordinary permissions
         os.replace(tmp, path)
     finally:

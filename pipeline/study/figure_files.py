@@ -4,9 +4,11 @@ applies to results and metrics files (an earlier output of the same kind may be
 replaced, any other file only with ``--force``), for the kinds it does not know.
 
 "Ours" is judged from the file's own bytes, never from its name: a figure is ours
-when it is a PNG, SVG or PDF of the kind its suffix says that matplotlib wrote (its
-Software / creator / producer entry names matplotlib); a trajectory is ours when it
-is a Parquet file with the ``pipeline`` metadata entry that ``simulate`` writes."""
+when it is a PNG, SVG or PDF of the kind its suffix says whose creator entry is this
+package's (``report.plots.FIGURE_CREATOR``, written by every figure it saves; a
+figure of one's own made with matplotlib is not ours, nor one of an older version of
+this package, which wrote matplotlib's); a trajectory is ours when it is a Parquet
+file with the ``pipeline`` metadata entry that ``simulate`` writes."""
 
 from __future__ import annotations
 
@@ -22,17 +24,17 @@ FIGURE_MAGIC: dict[str, tuple[bytes, ...]] = {
     ".svg": (b"<?xml", b"<svg"),
     ".pdf": (b"%PDF-",),
 }
-#: Bytes read from each end of a figure to find matplotlib's signature (PNG and SVG
-#: carry it in their first kilobyte, a PDF in its info dictionary near the end).
+#: Bytes read from each end of a figure to find its creator entry (PNG and SVG carry
+#: it in their first kilobyte, a PDF in its info dictionary near the end).
 SIGNATURE_BYTES = 8192
-#: What matplotlib writes into every PNG, SVG and PDF it saves (lower case).
-MATPLOTLIB_SIGNATURE = b"matplotlib"
 #: The Parquet metadata key of simulate's trajectory files (``single._trajectory_parquet``).
 TRAJECTORY_KEY = b"pipeline"
 
 
 def is_our_figure(path: str | os.PathLike) -> bool:
-    """Whether ``path`` is a figure of the format its suffix names, saved by matplotlib."""
+    """Whether ``path`` is a figure of the format its suffix names, saved by this package."""
+    from pipeline.report.plots import FIGURE_CREATOR
+
     target = Path(path)
     magic = FIGURE_MAGIC.get(target.suffix.lower())
     if magic is None:
@@ -47,7 +49,8 @@ def is_our_figure(path: str | os.PathLike) -> bool:
         return False
     if not head.lstrip(b"\xef\xbb\xbf \t\r\n").startswith(magic):
         return False
-    return MATPLOTLIB_SIGNATURE in head.lower() or MATPLOTLIB_SIGNATURE in tail.lower()
+    signature = FIGURE_CREATOR.encode()
+    return signature in head or signature in tail
 
 
 def is_our_trajectory(path: str | os.PathLike) -> bool:

@@ -224,10 +224,11 @@ def simulate_point(
         f"q(0) = {_state_text(point, chosen.initial_names[: chosen.n_dof])} rad → {summary['label']}"
     )
     figure_path = out_dir / f"{stem}.png"
+    from pipeline.report.plots import figure_metadata
     from pipeline.report.trajectory import trajectory_figure
 
     buffer = BytesIO()
-    trajectory_figure(frame, title).savefig(buffer, format="png", dpi=110)
+    trajectory_figure(frame, title).savefig(buffer, format="png", dpi=110, metadata=figure_metadata("png"))
     write_atomic_bytes(figure_path, buffer.getvalue())
     return summary, [parquet_path, figure_path], frame
 
