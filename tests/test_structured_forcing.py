@@ -8,10 +8,10 @@ from __future__ import annotations
 import math
 import types
 
-import mpmath
 import numpy as np
 import pytest
 import sympy
+from printed_kernels import mpmath_accelerations  # tests/ is on sys.path
 
 from pipeline.models import codegen, get_model
 
@@ -29,24 +29,6 @@ def _batch(model, n_links: int, size: int):
     rng = np.random.default_rng(n_links)
     y = np.concatenate([rng.uniform(-2.5, 2.5, (n_links, size)), rng.uniform(-2, 2, (n_links, size))])
     return params, y
-
-
-def _reference(model, params, y) -> tuple[np.ndarray, np.ndarray]:
-    """q'' at 40 digits (the derived M and F, not split, evaluated and solved by
-    mpmath) and cond(M), per state (columns of y)."""
-    eq = model.equations
-    symbols = [*eq.state, *eq.lagrangian.parameters.values()]
-    mass, forcing = sympy.lambdify(symbols, eq.mass, "mpmath"), sympy.lambdify(symbols, eq.forcing, "mpmath")
-    size = y.shape[1]
-    values = [np.broadcast_to(v, (size,)) for v in params.arrays(model.parameter_names)]
-    out, cond = np.empty((model.n_dof, size)), np.empty(size)
-    with mpmath.workdps(40):
-        for k in range(size):
-            point = [mpmath.mpf(float(x)) for x in (*y[:, k], *[v[k] for v in values])]
-            m = mpmath.matrix(mass(*point))
-            out[:, k] = [float(x) for x in mpmath.lu_solve(m, mpmath.matrix(forcing(*point)))]
-            cond[k] = np.linalg.cond(np.array(m.tolist(), dtype=float))
-    return out, cond
 
 
 def _lane_accelerations(model, params, y) -> np.ndarray:
@@ -79,7 +61,7 @@ def _errors(n_links: int, size: int = 8) -> dict[str, np.ndarray]:
     split, source = printed_accelerations(model, params, y)
     dense, dense_source = printed_accelerations(model, params, y, STRUCTURED_FORCING_MIN=None)
     assert "ps0_" in source and "ps0_" not in dense_source  # the O(N) pair sums, and not
-    want, cond = _reference(model, params, y)
+    want, cond = mpmath_accelerations(model, params, y)
     scale = np.abs(want).max(axis=0)
 
     def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -161,30 +143,6 @@ def test_the_split_is_used_exactly_where_its_rule_holds():
     assert codegen.KernelExpressions(below).structured_forcing is None
     cubic = get_model("chain", "cubic", 5).equations  # no cosine structure: the forcing as it is
     assert codegen.KernelExpressions(cubic).structured_forcing is None
-
-
-def test_a_wheel_on_an_inner_link_still_splits_and_gives_the_derived_answer():
-    """The generic rule, not the chain's name: a rotary inertia on link 2 keeps the
-    cosine structure (alpha is not tridiagonal: the dense solve) and its D M0 D^T
-    tridiagonal, so the pair sums still apply; the kernel gives the derived M and
-    F's answer (numpy solve of the lambdified, unsplit equations)."""
-    from test_structured_solve import _user_model, _wheel_chain
-
-    model = _user_model("wheelchain", _wheel_chain)
-    eq = model.equations
-    ke = codegen.KernelExpressions(eq)
-    assert not ke.structured and ke.structured_forcing is not None
-    rng = np.random.default_rng(5)
-    params = model.batch(n=4, lam=[0.5, 1.0, 2.0, 3.0], m=[0.1, 1.0, 1e3, 1e5])
-    y = rng.uniform(-1.5, 1.5, (10, 4))
-    got = model.accelerations(params, y)
-    symbols = [*eq.state, *eq.lagrangian.parameters.values()]
-    mass, forcing = sympy.lambdify(symbols, eq.mass, "numpy"), sympy.lambdify(symbols, eq.forcing, "numpy")
-    arrays = params.arrays(model.parameter_names)
-    for k in range(4):
-        point = [*y[:, k], arrays[0][k], arrays[1][k]]
-        want = np.linalg.solve(np.array(mass(*point), dtype=float), np.array(forcing(*point), dtype=float).ravel())
-        np.testing.assert_allclose(got[:, k], want, rtol=1e-10, atol=1e-12 * np.abs(want).max())
 
 
 def test_the_symbolic_check_knows_pythagoras_and_nothing_more():

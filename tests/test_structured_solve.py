@@ -9,10 +9,10 @@ import itertools
 import warnings
 from pathlib import Path
 
-import mpmath
 import numpy as np
 import pytest
 import sympy
+from printed_kernels import derived_accelerations, mpmath_accelerations  # tests/ is on sys.path
 
 from pipeline.models import codegen, get_model
 from pipeline.models.model import Definition, Model
@@ -33,24 +33,6 @@ def _dense_accelerations(model, params, y) -> np.ndarray:
     return accelerations
 
 
-def _reference(model, params, y) -> tuple[np.ndarray, np.ndarray]:
-    """q'' at 40 digits (mpmath: the derived M and F evaluated and solved) and cond(M),
-    per state (columns of y)."""
-    eq = model.equations
-    symbols = [*eq.state, *eq.lagrangian.parameters.values()]
-    mass, forcing = sympy.lambdify(symbols, eq.mass, "mpmath"), sympy.lambdify(symbols, eq.forcing, "mpmath")
-    size = y.shape[1]
-    values = [np.broadcast_to(v, (size,)) for v in params.arrays(model.parameter_names)]
-    out, cond = np.empty((model.n_dof, size)), np.empty(size)
-    with mpmath.workdps(40):
-        for k in range(size):
-            point = [mpmath.mpf(float(x)) for x in (*y[:, k], *[v[k] for v in values])]
-            m = mpmath.matrix(mass(*point))
-            out[:, k] = [float(x) for x in mpmath.lu_solve(m, mpmath.matrix(forcing(*point)))]
-            cond[k] = np.linalg.cond(np.array(m.tolist(), dtype=float))
-    return out, cond
-
-
 def _check_accuracy(n_links: int) -> None:
     """Large angles, nonzero velocities, every parameter off its default, every heavy
     tip: the structured kernel's relative error (max norm) is within the forward-error
@@ -68,7 +50,7 @@ def _check_accuracy(n_links: int) -> None:
     y = np.concatenate([rng.uniform(-2.5, 2.5, (n_links, size)), rng.uniform(-2, 2, (n_links, size))])
     assert model.kernel.CONSTANTS[-1] == f"au{n_links - 2}"  # the shipped kernel is the structured one
     structured, dense = model.accelerations(params, y), _dense_accelerations(model, params, y)
-    want, cond = _reference(model, params, y)
+    want, cond = mpmath_accelerations(model, params, y)
     scale = np.abs(want).max(axis=0)
     error = np.abs(structured - want).max(axis=0) / scale
     dense_error = np.abs(dense - want).max(axis=0) / scale
@@ -170,22 +152,20 @@ def test_the_structured_solve_is_used_exactly_where_its_rule_holds():
 
 def test_a_model_whose_rest_inverse_is_not_tridiagonal_is_solved_densely():
     """The generic rule, not the chain's name: a rotary inertia on an inner link keeps
-    the cosine structure but not alpha's band, so the dense solve is printed, and it
-    gives the derived M's answer."""
+    the cosine structure but not alpha's band, so the dense solve is printed; its
+    D M0 D^T is still tridiagonal, so the forcing's pair sums still split (the two rules
+    are independent); and the kernel gives the derived M and F's answer."""
     model = _user_model("wheelchain", _wheel_chain)
     eq = model.equations
     assert codegen.has_cosine_structure(eq) and codegen.rest_inverse(eq) is None
-    assert not codegen.KernelExpressions(eq).structured
+    expressions = codegen.KernelExpressions(eq)
+    assert not expressions.structured and expressions.structured_forcing is not None
     rng = np.random.default_rng(3)
     params = model.batch(n=4, lam=[0.5, 1.0, 2.0, 3.0], m=[0.1, 1.0, 1e3, 1e5])
     y = rng.uniform(-1.5, 1.5, (10, 4))
-    got = model.accelerations(params, y)
-    symbols = [*eq.state, *eq.lagrangian.parameters.values()]
-    mass, forcing = sympy.lambdify(symbols, eq.mass, "numpy"), sympy.lambdify(symbols, eq.forcing, "numpy")
+    got, want = model.accelerations(params, y), derived_accelerations(model, params, y)
     for k in range(4):
-        point = [*y[:, k], params.arrays(model.parameter_names)[0][k], params.arrays(model.parameter_names)[1][k]]
-        want = np.linalg.solve(np.array(mass(*point), dtype=float), np.array(forcing(*point), dtype=float).ravel())
-        np.testing.assert_allclose(got[:, k], want, rtol=1e-10, atol=1e-12 * np.abs(want).max())
+        np.testing.assert_allclose(got[:, k], want[:, k], rtol=1e-10, atol=1e-12 * np.abs(want[:, k]).max())
 
 
 def test_a_zero_mass_gives_nan_accelerations_and_an_escape_not_a_traceback():
