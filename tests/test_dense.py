@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from pipeline.engines.dense import hermite_peak
@@ -22,18 +22,29 @@ def sampled_peak(q0, q1, v0, v1, h):
     return np.abs(values).max()
 
 
+def sampling_error(q0, q1, v0, v1, h):
+    """How far the grid's maximum may lie below the true one: |p''| Delta^2 / 8 near a
+    peak, |p''(s)| <= 2 |c| + 6 |d| for p = a + b s + c s^2 + d s^3 on [0, 1] (the
+    textbook basis's coefficients). CI found 1.6e-11 beyond a fixed 1e-12."""
+    c = -3 * q0 - 2 * h * v0 + 3 * q1 - h * v1
+    d = 2 * q0 + h * v0 - 2 * q1 + h * v1
+    spacing = SAMPLES[1] - SAMPLES[0]
+    return (2 * abs(c) + 6 * abs(d)) * spacing**2 / 8
+
+
 finite = st.floats(-3.0, 3.0)
 
 
 @settings(max_examples=300, deadline=None)
 @given(q0=finite, q1=finite, v0=finite, v1=finite, h=st.floats(1e-3, 1.0))
+@example(q0=1.0, q1=0.0, v0=0.00390625, v1=-2.0, h=1.0)  # a peak between grid points (CI, 2026-12-15)
 def test_the_peak_lies_between_the_end_points_and_the_interpolants_maximum(q0, q1, v0, v1, h):
     """A value the interpolant takes, never below the ends; equal to its maximum where
     the rate does not turn within the step."""
     with np.errstate(all="ignore"):
         peak = hermite_peak(np.float64(q0), np.float64(q1), np.float64(v0), np.float64(v1), np.float64(h))
     ends = max(abs(q0), abs(q1))
-    assert ends <= peak <= sampled_peak(q0, q1, v0, v1, h) + 1e-12
+    assert ends <= peak <= sampled_peak(q0, q1, v0, v1, h) + sampling_error(q0, q1, v0, v1, h) + 1e-12
     if v0 * v1 >= 0:
         assert peak == ends
 

@@ -299,6 +299,7 @@ def test_a_heavy_tips_slow_swing_is_not_taken_for_a_buckled_rest():
     assert out["t_end_used"][0] > 10 * 14_000.0  # extended past the slow mode's periods
 
 
+@pytest.mark.slow  # 1.1 s for the two
 @pytest.mark.parametrize(("lam", "gamma"), [(0.0, 0.234), (0.75, 0.3)])
 def test_a_buckled_column_next_to_its_divergence_boundary_is_divergence(lam, gamma):
     """Self-weight just past buckling (gamma 0.234 > (5 - sqrt 13)/6 = 0.2324 unloaded; lam

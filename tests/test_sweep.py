@@ -275,10 +275,11 @@ def test_a_results_file_of_another_study_is_not_replaced(smoke_dict, tmp_path):
     from pipeline.study.store import OutputPathError
 
     out = str(tmp_path / "shared.parquet")
-    first = config_from_dict({**smoke_dict, "study": "first", "output": out})
+    one_point = {"lam": {"values": [1.0]}, "mu": {"values": [2.0]}}  # stable: no cycle to shoot, fast
+    first = config_from_dict({**smoke_dict, "grid": one_point, "study": "first", "output": out})
     run_sweep(first, progress=False)
     kept = read_results(out)[0]
-    other = config_from_dict({**smoke_dict, "study": "other", "output": out})
+    other = config_from_dict({**smoke_dict, "grid": one_point, "study": "other", "output": out})
     with pytest.raises(OutputPathError, match="holds the results of study 'first', not of this study 'other'"):
         run_sweep(other, progress=False)
     pd.testing.assert_frame_equal(read_results(out)[0], kept)
