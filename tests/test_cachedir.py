@@ -255,3 +255,25 @@ def test_a_cache_whose_index_names_an_existing_config_is_not_stale(tmp_path, cap
     mine.unlink()  # the config is gone: nothing owns the cache
     assert main(["cache", "clean", str(tmp_path / "results")]) == 0
     assert "removed 1 stale caches" in capsys.readouterr().out and not directory.exists()
+
+
+def test_through_a_linked_cache_folder_the_results_beside_its_target_still_own_it(tmp_path, monkeypatch):
+    """other/.cache links to results/.cache: cleaning `other` kept nothing a results file
+    in results/ named (they were looked for beside the link only)."""
+    output = tmp_path / "results" / "mine.parquet"
+    mine = tmp_path / "my" / "mine.yaml"
+    mine.parent.mkdir()
+    mine.write_text(yaml.safe_dump({"study": "mine", "grid": {"lam": {"values": [1.0, 2.0]}}, "output": str(output)}))
+    config = load_config(mine)
+    mine.unlink()  # no config owns it: only the results file
+    directory = cache_directory(config)
+    directory.mkdir(parents=True)
+    (directory / "chunk-0000000000-0000000002.chunk").write_bytes(MAGIC + b"x" * 100)
+    _results_file(output, config)
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / ".cache").symlink_to(tmp_path / "results" / ".cache")
+    (tmp_path / "configs").mkdir()
+    monkeypatch.chdir(tmp_path)
+    (entry,) = cachedir.list_caches(tmp_path / "other", [])
+    assert not entry.stale and entry.owners == (str(output),)
+    assert main(["cache", "clean", str(tmp_path / "other")]) == 0 and directory.exists()

@@ -988,6 +988,29 @@ def test_plain_exponents_are_numbers_and_quoted_ones_strings() -> None:
     }  # fmt: skip
 
 
+def test_yaml_1_1_number_forms_are_not_numbers() -> None:
+    """PyYAML's YAML 1.1 read 017 as octal 15, 1:20 as 80, 0x10 as 16, 0b11 as 3 and
+    1_000 as 1000 (a t_end of 0400 ran 256 s); as YAML 1.2 reads them, 017 is 17 and the
+    others are text, which a number refuses."""
+    from pipeline.study.config import load_yaml
+
+    assert load_yaml("a: 017\nb: 1:20\nc: 0x10\nd: 0b11\ne: 1_000\nf: 0o17\ng: -0\nh: +3\ni: 5.\nj: .inf") == {
+        "a": 17, "b": "1:20", "c": "0x10", "d": "0b11", "e": "1_000", "f": "0o17", "g": 0, "h": 3, "i": 5.0,
+        "j": float("inf"),
+    }  # fmt: skip
+    with pytest.raises(ConfigError, match="solver.t_end: must be a number, not a string"):
+        config_from_dict({"grid": {"lam": {"values": [1.0]}}, "solver": {"t_end": load_yaml("x: 1:20")["x"]}})
+
+
+def test_a_number_too_long_to_read_is_one_line(tmp_path: Path) -> None:
+    """5001 digits: Python refuses to convert them (4300); a traceback before."""
+    path = tmp_path / "long.yaml"
+    path.write_text("grid:\n  lam: {start: 0, stop: 1, num: 1" + "0" * 5000 + "}\n")
+    with pytest.raises(ConfigError, match="a number it cannot read") as caught:
+        load_config(path)
+    assert "\n" not in str(caught.value)
+
+
 @pytest.mark.parametrize("key", ["study", "description"])
 def test_a_name_yaml_reads_as_a_number_says_to_quote_it(key: str) -> None:
     with pytest.raises(ConfigError, match="YAML read it as a number: quote it"):

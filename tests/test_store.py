@@ -623,6 +623,10 @@ def test_files_without_the_checksum_or_with_an_edited_config_are_refused(tmp_pat
     pq.write_table(_with_metadata(table, json.dumps({**info, "schema_version": 4}).encode()), old)
     with pytest.raises(ResultsError, match="schema version 4, this pipeline reads 5 .* re-run its sweep"):
         read_results(old)
+    newer = tmp_path / "newer.parquet"
+    pq.write_table(_with_metadata(table, json.dumps({**info, "schema_version": SCHEMA_VERSION + 1}).encode()), newer)
+    with pytest.raises(ResultsError, match="written by a newer pipeline: read it with that version"):
+        read_results(newer)
     stripped = tmp_path / "stripped.parquet"
     pq.write_table(table, stripped)  # schema 5 metadata, the footer's checksum dropped
     with pytest.raises(ResultsError, match="no checksum of its values .files of its version carry one.; the file was"):

@@ -162,9 +162,13 @@ def results_caches(folder: str | os.PathLike) -> dict[Path, list[str]]:
     from pipeline.study.sweep import cache_directory
 
     owners: dict[Path, list[str]] = {}
-    results_folder = cache_root(folder).parent
+    root = cache_root(folder)
+    # Beside the cache folder as given and, where it is a link, beside the folder it
+    # points to: the results there name these caches too (a clean through a linked
+    # .cache removed caches their results files named).
+    folders = dict.fromkeys([root.parent, root.resolve().parent])
     try:
-        files = sorted(path for path in results_folder.glob("*.parquet") if path.is_file())
+        files = sorted(path for place in folders for path in place.glob("*.parquet") if path.is_file())
     except OSError:
         return owners
     for path in files:

@@ -673,6 +673,17 @@ def _no_null_keys(raw: Mapping[str, Any]) -> None:
             raise _Problem(key, "is null (empty)", f"{TOP_ALLOWED[key]}; leave {key} out for its default")
 
 
+def _read_as(value: object) -> str:
+    """Why a name came out as no text: what YAML read it as, and to quote it."""
+    import datetime
+
+    kinds = ((bool, "true/false"), ((int, float), "a number"), ((datetime.date, datetime.datetime), "a date"))
+    for types, words in kinds:
+        if isinstance(value, types):
+            return f" (YAML read it as {words}: quote it, e.g. study: 'no')"
+    return ""
+
+
 def _parse(raw: Mapping[str, Any], label: str, path: Path | None) -> SweepConfig:
     _known_keys("", raw, TOP_KEYS, _other_file)
     _no_null_keys(raw)
@@ -722,13 +733,13 @@ def _parse(raw: Mapping[str, Any], label: str, path: Path | None) -> SweepConfig
         study = stem or (from_label if _STUDY_PATTERN.fullmatch(from_label) else _DEFAULT_STUDY)
     if not isinstance(study, str) or not _STUDY_PATTERN.fullmatch(study):
         origin = "" if raw.get("study") is not None else " (from the file name; give study: explicitly)"
-        quote = " (YAML read it as a number: quote it)" if isinstance(study, (int, float)) else ""
+        quote = _read_as(study)
         raise _Problem(
             "study", f"bad study name {_show(study)}{origin}{quote}", "letters, digits and _ . - (at least one)"
         )
     description = raw.get("description", "")
     if not isinstance(description, str):
-        quote = " (YAML read it as a number: quote it)" if isinstance(description, (int, float)) else ""
+        quote = _read_as(description)
         raise _Problem("description", f"must be a string, got {_show(description)}{quote}", "any text")
     output = raw.get("output")
     if output is None:
@@ -1233,7 +1244,7 @@ def _describe(bound: Range | tuple[float, bool] | None) -> str:
 def _number(key: str, value: object, bound: Range | tuple[float, bool] | None, allowed: str | None = None) -> float:
     """A finite float from an int or float within ``bound`` (a Range, or (lower,
     inclusive)). A string is refused, numeric or not: ``num: '50'`` is quoted text
-    (the loader reads a plain ``1e6`` as a number, ``EXPONENT_FLOAT``)."""
+    (the loader reads a plain ``1e6`` as a number, ``DECIMAL_FLOAT``)."""
     bound = _range(bound)
     allowed = allowed or bound.describe()
     if isinstance(value, str):  # a quoted '50' is text: refused, never read as a number
@@ -1280,7 +1291,7 @@ def _integer(key: str, value: object, minimum: int, allowed: str, also: tuple[in
 
 def _whole(key: str, value: object, minimum: int, maximum: int, allowed: str) -> int:
     """A whole number from minimum to maximum, given as an int or as a float of
-    integral value (a plain ``2e6`` is a float, ``EXPONENT_FLOAT``)."""
+    integral value (a plain ``2e6`` is a float, ``DECIMAL_FLOAT``)."""
     if isinstance(value, numbers.Integral) and not isinstance(value, bool):
         number = int(value)
     else:
@@ -1466,11 +1477,38 @@ def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool
 
 _StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
 
-#: A plain scalar such as ``1e6`` or ``-2.5E-3``: a float in YAML 1.2, a string in
-#: PyYAML's YAML 1.1 (whose floats need a dot). Read as a float, so that a quoted
-#: ``'1e6'`` is the only string form of a number (and is refused where one is due).
-EXPONENT_FLOAT = re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$")
-_StrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", EXPONENT_FLOAT, list("-+0123456789."))
+#: Numbers as YAML 1.2 writes them, not PyYAML's YAML 1.1: a plain ``1e6`` is a float
+#: (1.1 floats need a dot: it was a string), and 1.1's other integer and float forms are
+#: not numbers (``017`` was octal 15, ``1:20`` base-60 80, ``0x10`` 16, ``0b11`` 3,
+#: ``1_000`` 1000: silently other values) but strings, which a number refuses. Integers:
+#: decimal digits (``017`` is 17, as YAML 1.2 reads it); floats: digits with a dot
+#: and/or an exponent, and .inf / .nan (refused where a finite value is due).
+DECIMAL_INT = re.compile(r"^[-+]?[0-9]+$")
+DECIMAL_FLOAT = re.compile(
+    r"^(?:[-+]?(?:[0-9]+\.[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?|[-+]?[0-9]+[eE][-+]?[0-9]+"
+    r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"
+)
+_INT_TAG, _FLOAT_TAG = "tag:yaml.org,2002:int", "tag:yaml.org,2002:float"
+_StrictLoader.yaml_implicit_resolvers = {
+    first: [(tag, rule) for tag, rule in rules if tag not in (_INT_TAG, _FLOAT_TAG)]
+    for first, rules in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+_StrictLoader.add_implicit_resolver(_INT_TAG, DECIMAL_INT, list("-+0123456789"))
+
+
+def _construct_int(loader: _StrictLoader, node: yaml.ScalarNode) -> int:
+    """A YAML int in base 10 (PyYAML's reads a leading 0 as octal); one it cannot read
+    (an explicit !!int of another form, more digits than Python converts: 4300) is a
+    YAML error at its place, not a ValueError traceback."""
+    try:
+        return int(loader.construct_scalar(node), 10)
+    except ValueError as err:
+        problem = f"a number it cannot read ({err})"
+        raise yaml.constructor.ConstructorError(None, None, problem, node.start_mark) from None
+
+
+_StrictLoader.add_constructor(_INT_TAG, _construct_int)
+_StrictLoader.add_implicit_resolver(_FLOAT_TAG, DECIMAL_FLOAT, list("-+0123456789."))
 
 
 __all__ = [

@@ -709,10 +709,13 @@ def read_results(path: str | os.PathLike, *, grid: bool = False) -> tuple[pd.Dat
     if info["schema_version"] not in READABLE_SCHEMA_VERSIONS:
         version = str(info["schema_version"])[:20]
         readable = " and ".join(map(str, READABLE_SCHEMA_VERSIONS))
-        raise ResultsError(
-            f"{path}: schema version {version}, this pipeline reads {readable} (files before 5 carry no checksum "
-            "of their values); re-run its sweep"
+        newer = isinstance(info["schema_version"], int) and info["schema_version"] > SCHEMA_VERSION
+        advice = (
+            "written by a newer pipeline: read it with that version (a rerun here would replace it)"
+            if newer
+            else "files before 5 carry no checksum of their values; re-run its sweep"
         )
+        raise ResultsError(f"{path}: schema version {version}, this pipeline reads {readable} ({advice})")
     try:
         model = results_model(info["config"])
     except (TypeError, ValueError, AttributeError, KeyError) as err:
