@@ -222,10 +222,10 @@ def _features(**overrides):
         # at rest away from the equilibrium, never crossing zero: a buckled state
         ({"crossings": 0, "final_speed": 1e-9}, 0.1, Label.DIVERGENCE),
         # ... but not in a run shorter than min_windows x 2 of its longest swing (4 x 2 x
-        # 14,137 s: the heavy tip's slow mode looks at rest after 4000 s): extended
-        ({"crossings": 0, "final_speed": 1e-9, "run_length": 4000.0, "swing_period": 14137.0}, 0.1,
+        # 40,000 s: the heavy tip's slow mode looks at rest after 4000 s): extended
+        ({"crossings": 0, "final_speed": 1e-9, "run_length": 4000.0, "swing_period": 40_000.0}, 0.1,
          Label.UNDETERMINED),
-        ({"crossings": 0, "final_speed": 1e-9, "run_length": 113_100.0, "swing_period": 14137.0}, 0.1,
+        ({"crossings": 0, "final_speed": 1e-9, "run_length": 320_000.0, "swing_period": 40_000.0}, 0.1,
          Label.DIVERGENCE),
         # a slow real mode (next to a divergence boundary) swings nothing: no bound
         ({"crossings": 0, "final_speed": 1e-9, "run_length": 400.0, "swing_period": np.nan}, 0.1,

@@ -285,10 +285,10 @@ def test_certification_is_skipped_beyond_the_runs_step_budget():
 @pytest.mark.slow  # compiles the 3-link chain's kernels
 def test_a_heavy_tips_slow_swing_is_not_taken_for_a_buckled_rest():
     """The 3-link cubic chain under a tip mass of 1e6 at lam 0.6, mu 0.1: every
-    eigenvalue of its linearisation has Re s < 0 (the slowest mode, period 14,000 s,
+    eigenvalue of its linearisation has Re s < 0 (the slowest oscillating mode, 40,000 s,
     decays at 8e-11 1/s), so nothing buckles. A run of 4000 s saw a tenth of that swing,
     no zero crossing and a slow speed, and was labelled divergence (rest away from q = 0);
-    the rest rule now needs a fitted envelope: the run is extended and stays undecided."""
+    the rest rule now needs a run of 8 such swings: the run is extended and stays undecided."""
     chain = get_model("chain", "cubic", 3)
     params = chain.batch(lam=0.6, mu=0.1, tip_mass=1e6)
     assert linear.spectral_abscissa(chain, params)[0] < 0
@@ -296,19 +296,20 @@ def test_a_heavy_tips_slow_swing_is_not_taken_for_a_buckled_rest():
     solver = SolverConfig(t_end=1000.0, t_max=8000.0, dt=None, engine="auto", growth_times=20.0)
     out = simulate.run_batch(chain, params, y0, solver, Thresholds())
     assert out["label"][0] in ("stable", "undetermined")
-    assert out["t_end_used"][0] > 10 * 14_000.0  # extended past the slow mode's periods
+    assert out["t_end_used"][0] > 3 * 40_000.0  # extended over the slow mode's swings
 
 
 @pytest.mark.slow  # 1.1 s for the two
-@pytest.mark.parametrize(("lam", "gamma"), [(0.0, 0.234), (0.75, 0.3)])
-def test_a_buckled_column_next_to_its_divergence_boundary_is_divergence(lam, gamma):
+@pytest.mark.parametrize(("lam", "gamma", "mu"), [(0.0, 0.234, 0.5), (0.75, 0.3, 0.5), (0.0, 0.3, 2.0)])
+def test_a_buckled_column_next_to_its_divergence_boundary_is_divergence(lam, gamma, mu):
     """Self-weight just past buckling (gamma 0.234 > (5 - sqrt 13)/6 = 0.2324 unloaded; lam
     0.75 just below the restabilisation 5 - 3 gamma - 1/gamma = 0.7667 at gamma 0.3): one
     small real eigenvalue > 0 beside a decaying oscillating pair, so the linear kind is
     divergence and the column comes to rest displaced. That slow real mode swings
     nothing: it must not hold the rest rule back (it did, for a 531 s 'period', and the
-    runs ended undetermined at t_max)."""
-    params = CUBIC.batch(lam=lam, mu=0.5, gamma=gamma)
+    runs ended undetermined at t_max); nor a nearly critically damped pair (gamma 0.3,
+    mu 2: -0.413 +- 0.017i, whose 365 s 'swing' did the same)."""
+    params = CUBIC.batch(lam=lam, mu=mu, gamma=gamma)
     s = linear.eigenvalues(CUBIC, params)[0]
     unstable = s[s.real > 0]
     assert unstable.size == 1 and unstable[0].imag == 0  # static: divergence

@@ -773,3 +773,14 @@ def test_a_folder_no_file_can_be_made_in_is_named_not_the_temporary(tmp_path, mo
     assert isinstance(caught.value, OSError) and caught.value.filename == str(target)
     assert str(caught.value) == f"{target}: cannot write in {target.parent} (Read-only file system)"
     assert ".tmp" not in str(caught.value) and not target.exists()
+
+
+def test_a_name_that_looks_like_a_number_reads_back_as_written(tmp_path):
+    """study '1e3' (quoted, as the loader asks): YAML 1.1's safe_dump wrote it bare and the
+    stored config read back as 1000.0, a bad study name; every such string round-trips."""
+    from pipeline.study.config import dump_yaml, load_yaml
+
+    config = {"study": "1e3", "description": "2.5e3", "names": ["017", "0x10", "1:20", "yes"], "a": 1e-6, "b": True}
+    assert load_yaml(dump_yaml(config)) == config
+    path = write_results(to_frame(_columns()), tmp_path / "r.parquet", {"study": "1e3", "description": "2.5e3"})
+    assert read_metadata(path)["config"]["study"] == "1e3" and read_results(path)[1]["description"] == "2.5e3"

@@ -309,6 +309,11 @@ def test_the_cache_index_names_the_sweep_file_so_its_cache_is_owned(smoke_dict, 
     monkeypatch.chdir(tmp_path)
     (entry,) = cachedir.list_caches(tmp_path / "results", [])
     assert not entry.stale and entry.owners == (str(mine.resolve()),)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)  # whatever the working directory (the reviewer's case)
+    (entry,) = cachedir.list_caches(tmp_path / "results", [])
+    assert not entry.stale
     # Edited (another t_end: another cache), the file no longer owns the old cache.
     mine.write_text(yaml.safe_dump({**smoke_dict, "grid": one_point, "output": output, "solver": {"t_end": 150}}))
     (entry,) = cachedir.list_caches(tmp_path / "results", [])

@@ -55,14 +55,16 @@ OSCILLATING = 1e-9
 
 
 def longest_swing(model: Model, params: Parameters, s: np.ndarray | None = None) -> np.ndarray:
-    """2 pi / min |Im s| over the oscillating linear eigenvalues (n,) s: the longest
-    period of any oscillating mode, NaN where none oscillates. Unlike
+    """2 pi / min max(|Im s|, |Re s|) over the oscillating linear eigenvalues (n,) s:
+    the longest time scale of any oscillating mode, NaN where none oscillates. Unlike
     ``longest_period`` a slow real eigenvalue (next to a divergence boundary) does not
-    enter: it swings nothing. ``s`` as for ``auto_step``."""
+    enter: it swings nothing; nor does a pair damped nearly critically (|Im s| -> 0
+    with |Re s| large: it dies within its swing, so its decay time is its time scale;
+    -0.413 +- 0.017i at gamma 0.3, mu 2 gave a 365 s 'swing'). ``s`` as for ``auto_step``."""
     s = eigenvalues(model, params) if s is None else s
     omega = np.abs(s.imag)
     oscillating = omega > OSCILLATING * np.abs(s)
-    slowest = np.where(oscillating, omega, np.inf).min(axis=1)
+    slowest = np.where(oscillating, np.maximum(omega, np.abs(s.real)), np.inf).min(axis=1)
     with np.errstate(divide="ignore"):
         return np.where(np.isfinite(slowest), 2.0 * np.pi / slowest, np.nan)
 

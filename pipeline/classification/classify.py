@@ -176,12 +176,13 @@ def classify(features: dict[str, np.ndarray], damping: np.ndarray, c: np.ndarray
     6. at rest (final speed below rest_tol x sqrt(c) x settled amplitude, no zero
        crossing in the settled part), grown past resolve_factor x the start, in a
        run that lasted min_windows x GROUP_PERIODS of its longest swing (features
-       ``run_length``, s, and ``swing_period``, s: the longest period of an
-       oscillating linear mode, NaN where none oscillates; either missing: no
-       bound). A shorter run cannot tell rest from the slow swing of a mode far
-       slower than sqrt(c): the 3-link chain's 14,000 s mode under a tip mass of
-       1e6 read divergence after 4000 s. A slow real eigenvalue (next to a
-       divergence boundary) swings nothing and sets no bound.   -> divergence
+       ``run_length``, s, and ``swing_period``, s: ``timestep.longest_swing``,
+       the longest time scale of an oscillating linear mode, NaN where none
+       oscillates; either missing: no bound). A shorter run cannot tell rest from
+       the slow swing of a mode far slower than sqrt(c): the 3-link chain's
+       40,000 s swing under a tip mass of 1e6 read divergence after 4000 s. A slow
+       real eigenvalue (next to a divergence boundary) swings nothing and sets no
+       bound.                                                   -> divergence
     7. flat (|late rate| / sqrt(c) <= growth_tol, or no significant late trend),
        stationary (spread <= stationarity_tol), and moved from its initial
        amplitude by resolve_factor or more (it was attracted)           -> limit_cycle

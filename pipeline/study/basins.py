@@ -67,6 +67,7 @@ from pipeline.study.config import (
     ConfigError,
     SweepConfig,
     config_from_dict,
+    dump_yaml,
     load_yaml,
 )
 
@@ -700,7 +701,7 @@ def write_basins(frame: pd.DataFrame, path: str | os.PathLike, config: SweepConf
         "kind": BASINS_KIND,
         "package_version": __version__,
         **provenance(basins_metadata(config, basins)),
-        "config": yaml.safe_dump(basins_metadata(config, basins), sort_keys=False),
+        "config": dump_yaml(basins_metadata(config, basins)),
     }
     encoded = json.dumps(meta).encode()
     table = table.replace_schema_metadata(

@@ -218,9 +218,9 @@ def to_xarray(table: BasinsTable):
     variables over the grid (units '1', descriptions as attributes), the config as
     the ``config`` attribute."""
     import xarray as xr
-    import yaml
 
     from pipeline import __version__
+    from pipeline.study.config import dump_yaml
 
     config, frame = table.config, table.frame
     dims = tuple(axis.name for axis in config.axes)
@@ -254,7 +254,7 @@ def to_xarray(table: BasinsTable):
             "kind": "basins",
             "model": config.model.resolve().key,
             "source": f"pipeline {__version__}",
-            "config": yaml.safe_dump(table.metadata["config"], sort_keys=False),
+            "config": dump_yaml(table.metadata["config"]),
         }
     )
     return dataset

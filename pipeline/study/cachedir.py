@@ -191,8 +191,20 @@ def results_caches(folder: str | os.PathLike) -> dict[Path, list[str]]:
 
 
 #: The key of a cache index's header (``reuse.INDEX_NAME``) that names the sweep
-#: file the sweep ran from, when the sweep recorded it.
+#: file the sweep ran from, when the sweep recorded it, and the key of that file's
+#: SHA-256 then (``file_hash``): the file owns the cache while it still hashes so.
 INDEX_CONFIG_KEY = "config"
+INDEX_CONFIG_HASH_KEY = "config_sha256"
+
+
+def file_hash(path: Path) -> str | None:
+    """SHA-256 (hex) of the bytes of the file at ``path``, None if it cannot be read."""
+    import hashlib
+
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return None
 
 
 def index_config(directory: Path) -> Path | None:
@@ -219,7 +231,7 @@ def index_config(directory: Path) -> Path | None:
 #: What can own a cache directory, in the order ``CacheEntry.owners`` lists them:
 #: a current config (given, or configs/*.yaml), a results file beside the cache
 #: folder that names it (``results_caches``), the config file its index names
-#: (``index_config``) while that file, as it is now, still uses it. A cache none owns is stale.
+#: (``index_config``) while that file is unchanged since (``_unchanged``). A cache none owns is stale.
 OWNERS = ("config", "results file", "indexed config")
 
 
@@ -249,26 +261,28 @@ def list_caches(folder: str | os.PathLike, config_paths: Iterable[str | os.PathL
         place = directory.resolve()
         found = [*owners.get(place, ()), *results.get(place, ())]
         indexed = index_config(directory)
-        if indexed is not None and _still_uses(indexed, place) and not any(_same_file(indexed, o) for o in found):
+        if indexed is not None and _unchanged(directory, indexed) and not any(_same_file(indexed, o) for o in found):
             found.append(str(indexed))
         entries.append(CacheEntry(directory, size, files, modified, tuple(dict.fromkeys(found))))
     return sorted(entries, key=lambda entry: entry.modified)
 
 
-def _still_uses(config_file: Path, place: Path) -> bool:
-    """Whether the sweep file ``config_file`` (an index's) would use the cache at
-    ``place`` (resolved) today: once the file is edited its new sweep has a new cache
-    and the old one is stale (else an edited file would own every cache it ever made).
-    A file that no longer loads is given the benefit of the doubt (it owns it: a typo
-    being fixed must not cost its interrupted sweep's chunks)."""
-    from pipeline.study.config import load_config
-    from pipeline.study.sweep import cache_directory
+def _unchanged(directory: Path, config_file: Path) -> bool:
+    """Whether the sweep file ``config_file`` its index names is as it was when the sweep
+    of the cache ``directory`` ran (its SHA-256 then, INDEX_CONFIG_HASH_KEY): edited, its
+    new sweep has a new cache and the old one is stale (else an edited file would own
+    every cache it ever made). By the file's bytes, not by loading it: the answer does not
+    depend on the working directory, on --set overrides of that sweep, or on whether the
+    file still loads. An index without the hash (none recorded) keeps its cache."""
+    from pipeline.study.chunks import ChunkError, read_bytes, split
+    from pipeline.study.reuse import INDEX_NAME
 
     try:
-        config = load_config(config_file)
-    except Exception:  # noqa: BLE001 (any refusal of a file that no longer loads: keep its caches)
+        header, _ = split(read_bytes(directory / INDEX_NAME))
+    except (ChunkError, OSError):
         return True
-    return any(directory.resolve() == place for directory in _directories(config, cache_directory))
+    recorded = header.get(INDEX_CONFIG_HASH_KEY)
+    return not isinstance(recorded, str) or file_hash(config_file) == recorded
 
 
 def _same_file(path: Path, other: str) -> bool:

@@ -470,7 +470,7 @@ class SweepConfig:
         }
 
     def to_yaml(self) -> str:
-        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+        return dump_yaml(self.to_dict())
 
     def fingerprint(self) -> str:
         """SHA-256 (hex) of what determines the numbers: the model, axes, fixed values,
@@ -673,14 +673,14 @@ def _no_null_keys(raw: Mapping[str, Any]) -> None:
             raise _Problem(key, "is null (empty)", f"{TOP_ALLOWED[key]}; leave {key} out for its default")
 
 
-def _read_as(value: object) -> str:
-    """Why a name came out as no text: what YAML read it as, and to quote it."""
+def _read_as(value: object, key: str) -> str:
+    """Why the text of ``key`` came out as no text: what YAML read it as, and to quote it."""
     import datetime
 
     kinds = ((bool, "true/false"), ((int, float), "a number"), ((datetime.date, datetime.datetime), "a date"))
     for types, words in kinds:
         if isinstance(value, types):
-            return f" (YAML read it as {words}: quote it, e.g. study: 'no')"
+            return f" (YAML read it as {words}: quote it, e.g. {key}: '{value}')"
     return ""
 
 
@@ -733,13 +733,13 @@ def _parse(raw: Mapping[str, Any], label: str, path: Path | None) -> SweepConfig
         study = stem or (from_label if _STUDY_PATTERN.fullmatch(from_label) else _DEFAULT_STUDY)
     if not isinstance(study, str) or not _STUDY_PATTERN.fullmatch(study):
         origin = "" if raw.get("study") is not None else " (from the file name; give study: explicitly)"
-        quote = _read_as(study)
+        quote = _read_as(study, "study")
         raise _Problem(
             "study", f"bad study name {_show(study)}{origin}{quote}", "letters, digits and _ . - (at least one)"
         )
     description = raw.get("description", "")
     if not isinstance(description, str):
-        quote = _read_as(description)
+        quote = _read_as(description, "description")
         raise _Problem("description", f"must be a string, got {_show(description)}{quote}", "any text")
     output = raw.get("output")
     if output is None:
@@ -1509,6 +1509,22 @@ def _construct_int(loader: _StrictLoader, node: yaml.ScalarNode) -> int:
 
 _StrictLoader.add_constructor(_INT_TAG, _construct_int)
 _StrictLoader.add_implicit_resolver(_FLOAT_TAG, DECIMAL_FLOAT, list("-+0123456789."))
+
+
+class _StrictDumper(yaml.SafeDumper):
+    """A SafeDumper that quotes what ``_StrictLoader`` would read as another type: a
+    string '1e3' (no number in YAML 1.1, so safe_dump wrote it bare, and the stored
+    config then read back as 1000.0, a bad study name)."""
+
+
+_StrictDumper.yaml_implicit_resolvers = {
+    first: list(rules) for first, rules in _StrictLoader.yaml_implicit_resolvers.items()
+}
+
+
+def dump_yaml(data: object) -> str:
+    """``data`` as YAML that ``load_yaml`` reads back as it is (keys in their order)."""
+    return yaml.dump(data, Dumper=_StrictDumper, sort_keys=False)
 
 
 __all__ = [

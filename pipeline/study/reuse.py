@@ -96,15 +96,17 @@ def write_index(
     ``cachedir.INDEX_CONFIG_KEY``: ``cache list`` and ``cache clean`` count a cache
     whose config file exists as owned, wherever the file lives); nothing when an
     intact one with these keys is there."""
-    from pipeline.study.cachedir import INDEX_CONFIG_KEY
+    from pipeline.study.cachedir import INDEX_CONFIG_HASH_KEY, INDEX_CONFIG_KEY, file_hash
 
     path = directory / INDEX_NAME
     named = str(Path(config_file).resolve()) if config_file is not None else None
-    extra = ((INDEX_CONFIG_KEY, named),) if named is not None else ()
+    digest = file_hash(Path(named)) if named is not None else None
+    extra = ((INDEX_CONFIG_KEY, named), (INDEX_CONFIG_HASH_KEY, digest)) if named is not None and digest else ()
     claim = ChunkClaim(INDEX_CLAIM, grid, np.zeros(0, np.int64), point_key, extra)
     try:
         header, body = split(read_bytes(path))
-        same = (header.get("grid"), header.get("point_key"), header.get(INDEX_CONFIG_KEY)) == (grid, point_key, named)
+        recorded = (header.get("grid"), header.get("point_key"), header.get(INDEX_CONFIG_KEY))
+        same = recorded == (grid, point_key, named) and header.get(INDEX_CONFIG_HASH_KEY) == (digest if named else None)
         if same:
             body_table(header, body)
             return

@@ -364,6 +364,8 @@ def results_schema(schema: pa.Schema, config: Mapping) -> pa.Schema:
     """``schema`` (Arrow) as a results file stores it: each column of the config's
     model with its unit and description in the field metadata, and the pipeline
     metadata (config as YAML, package and schema version) in the file metadata."""
+    from pipeline.study.config import dump_yaml  # config imports nothing of this module
+
     known = columns_for(results_model(config))
     fields = [f.with_metadata(_field_metadata(known[f.name])) if f.name in known else f for f in schema]
     meta = dict(schema.metadata or {})
@@ -372,7 +374,7 @@ def results_schema(schema: pa.Schema, config: Mapping) -> pa.Schema:
             "schema_version": SCHEMA_VERSION,
             "package_version": __version__,
             **provenance(config),
-            "config": yaml.safe_dump(dict(config), sort_keys=False),
+            "config": dump_yaml(dict(config)),
         }
     ).encode()
     return pa.schema(fields, metadata=meta)
