@@ -209,8 +209,13 @@ def file_hash(path: Path) -> str | None:
 
 def index_config(directory: Path) -> Path | None:
     """The sweep file the index of the cache ``directory`` names (INDEX_CONFIG_KEY),
-    if it names one and it exists (anywhere: my/chain3.yaml as well as configs/);
-    None otherwise (no index, a damaged one, no such key, the file gone)."""
+    if it names one, it exists (anywhere: my/chain3.yaml as well as configs/) and its
+    bytes are as when the sweep ran (INDEX_CONFIG_HASH_KEY; an index without the hash
+    keeps it): edited, its new sweep has a new cache and the old one is stale, else an
+    edited file would own every cache it ever made. By the file's bytes, not by loading
+    it: the answer does not depend on the working directory, on --set overrides of that
+    sweep, or on whether the file still loads. None otherwise (no index, a damaged one,
+    no such key, the file gone or changed)."""
     from pipeline.study.chunks import ChunkError, read_bytes, split
     from pipeline.study.reuse import INDEX_NAME
 
@@ -223,15 +228,18 @@ def index_config(directory: Path) -> Path | None:
         return None
     path = Path(named)
     try:
-        return path if path.is_file() else None
+        if not path.is_file():
+            return None
     except OSError:
         return None
+    recorded = header.get(INDEX_CONFIG_HASH_KEY)
+    return path if not isinstance(recorded, str) or file_hash(path) == recorded else None
 
 
 #: What can own a cache directory, in the order ``CacheEntry.owners`` lists them:
 #: a current config (given, or configs/*.yaml), a results file beside the cache
 #: folder that names it (``results_caches``), the config file its index names
-#: (``index_config``) while that file is unchanged since (``_unchanged``). A cache none owns is stale.
+#: (``index_config``) while that file is unchanged since. A cache none owns is stale.
 OWNERS = ("config", "results file", "indexed config")
 
 
@@ -261,28 +269,10 @@ def list_caches(folder: str | os.PathLike, config_paths: Iterable[str | os.PathL
         place = directory.resolve()
         found = [*owners.get(place, ()), *results.get(place, ())]
         indexed = index_config(directory)
-        if indexed is not None and _unchanged(directory, indexed) and not any(_same_file(indexed, o) for o in found):
+        if indexed is not None and not any(_same_file(indexed, owner) for owner in found):
             found.append(str(indexed))
         entries.append(CacheEntry(directory, size, files, modified, tuple(dict.fromkeys(found))))
     return sorted(entries, key=lambda entry: entry.modified)
-
-
-def _unchanged(directory: Path, config_file: Path) -> bool:
-    """Whether the sweep file ``config_file`` its index names is as it was when the sweep
-    of the cache ``directory`` ran (its SHA-256 then, INDEX_CONFIG_HASH_KEY): edited, its
-    new sweep has a new cache and the old one is stale (else an edited file would own
-    every cache it ever made). By the file's bytes, not by loading it: the answer does not
-    depend on the working directory, on --set overrides of that sweep, or on whether the
-    file still loads. An index without the hash (none recorded) keeps its cache."""
-    from pipeline.study.chunks import ChunkError, read_bytes, split
-    from pipeline.study.reuse import INDEX_NAME
-
-    try:
-        header, _ = split(read_bytes(directory / INDEX_NAME))
-    except (ChunkError, OSError):
-        return True
-    recorded = header.get(INDEX_CONFIG_HASH_KEY)
-    return not isinstance(recorded, str) or file_hash(config_file) == recorded
 
 
 def _same_file(path: Path, other: str) -> bool:
