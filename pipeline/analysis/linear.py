@@ -18,12 +18,19 @@ and its first-order Jacobian has the 2N eigenvalues s. Two kinds of points:
   |x|, LAPACK's rounding) made exactly real, so the abscissa of a stable undamped
   point is exactly 0, not a rounding error around it.
 
-The critical load is the load at which q = 0 loses stability: scanning [0, lam_max],
-every change of stability between neighbouring scan points brackets one, and
-batched bisection on the stability predicate above (exact on both kinds of points)
-narrows each bracket to float64 resolution. The kind of each change is read off the
-eigenvalues on its unstable side: ``divergence`` when the most unstable eigenvalue
-is real (a static loss of stability), ``flutter`` otherwise. ``stability_window``
+The critical load is the load at which q = 0 loses stability. S is affine in lam, so
+the loads where an eigenvalue can reach the imaginary axis are the real roots of
+small pencils (``_candidate_loads_of``): det S = 0 (s = 0), the bialternate sum
+2 A (.) I singular (s = +-i omega, damped points) and (2 W (.) I)^2 - 4 W (.) W
+singular (a Krein collision of squared frequencies, undamped points). Those loads and
+the points of a scan of [0, lam_max] cut it into sub-intervals of constant stability,
+decided by the stability predicate above (exact on both kinds of points) at their
+midpoints; every change is confirmed at its breakpoint and narrowed to float64
+resolution by batched bisection (``_transitions``), so a stable or unstable interval
+narrower than the scan step is not missed (up to CANDIDATES['max_dof'] links; above,
+only det S = 0 is a candidate and the scan finds the rest). The kind of each change
+is read off the eigenvalues on its unstable side: ``divergence`` when the most
+unstable eigenvalue is real (a static loss of stability), ``flutter`` otherwise. ``stability_window``
 gives the first stable interval [lam_stable, lam_cr): lam_stable = 0 where q = 0 is
 stable unloaded; where it is not (self-weight gamma beyond the springs: divergence
 at lam = 0), the follower force can restabilise it, and lam_stable is that load,
@@ -51,6 +58,21 @@ SEARCH = {
     "bisections": 60,  # halvings of the bracket: far below float64 resolution
     "vanishing_zeta": 1e-2,  # largest modal damping ratio at the first level of the vanishing-damping sequence
     "richardson_levels": 4,  # damping s, s/2, s/4, ...; lam_cr is even in the damping scale
+}
+#: Settings of the exact candidate breakpoints (``_candidate_loads``), in units of
+#: t = lam / lam_max unless said otherwise.
+CANDIDATES = {
+    # Largest N given the Hopf / Krein pencils (N (2N - 1), N (N - 1) rows); above it only
+    # the N x N det S pencil and the scan. QZ per point, one core (2026-12-15, shared
+    # machine): 0.6 ms at 45 rows (N = 5), 1.8 ms at 66 (N = 6), 13 ms at 91 (N = 7),
+    # 73 ms at 120 (N = 8: a 200-point critical_load 4.7x the scan-only one).
+    "max_dof": 6,
+    "imaginary": 1e-6,  # |Im t| at or below which a root of a real pencil counts as real (a double root: ~ sqrt(eps))
+    "affine": 1e-9,  # |S(lam) - S0 - lam S1| / |S| (and the change of M0, C) below which S counts as affine in lam
+    "singular": 1e-13,  # sigma_min / sigma_max at both probe loads at or below which a pencil is degenerate
+    "probes": (0.381966011250105, 0.723606797749979),  # loads t of the degeneracy probe (no special values)
+    "merge": 1e-13,  # breakpoints closer than this are one
+    "window": 1e-11,  # relative half-width of the bracket that confirms a change at a candidate
 }
 #: |spectral abscissa| / sqrt(c) below which an undamped system counts as neutral.
 NEUTRAL_ABSCISSA = 1e-9
@@ -147,8 +169,13 @@ def squared_frequencies(model: Model, params: Parameters) -> np.ndarray:
 def _spectrum(model: Model, params: Parameters) -> tuple[np.ndarray, np.ndarray]:
     """(s (n, 2N) complex, undamped (n,) bool)."""
     mass, damping, stiffness, _ = model.linear_matrices(params)
-    undamped = undamped_points(model, params, damping)
-    n, dof = len(params), model.n_dof
+    return _spectrum_of(mass, damping, stiffness)
+
+
+def _spectrum_of(mass: np.ndarray, damping: np.ndarray, stiffness: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(s (n, 2N) complex, undamped (n,) bool) of the matrices (n, N, N)."""
+    undamped = ~np.any(damping != 0.0, axis=(1, 2))
+    n, dof = mass.shape[0], mass.shape[1]
     s = np.empty((n, 2 * dof), dtype=np.complex128)
     damped = ~undamped
     if damped.any():
@@ -242,10 +269,158 @@ def stability_margin(model: Model, params: Parameters) -> np.ndarray:
 
 
 def _is_stable(model: Model, params: Parameters) -> tuple[np.ndarray, np.ndarray]:
-    """(stable (n,) bool, s): the exact predicate of the load search."""
-    s, undamped = _spectrum(model, params)
+    """(stable (n,) bool, s): the exact predicate of the load search.
+
+    Besides the sign of the abscissa (module docstring) it requires det S / det M0 > 0
+    (the product of the 2N eigenvalues, positive at every stable point: complex pairs
+    give |s|^2, the real ones are negative and even in number). That necessary
+    condition is exact where the abscissa is not: under heavy damping the eigenvalue
+    that passes through 0 at det S = 0 is ~ det S / |C|, below the ~ eps |M0^-1 C| the
+    2N x 2N eigensolver resolves (two-bar, mu = 1e6: +-1e-10 over loads 1e-4 wide)."""
+    mass, damping, stiffness, _ = model.linear_matrices(params)
+    s, undamped = _spectrum_of(mass, damping, stiffness)
     abscissa = s.real.max(axis=1)
-    return np.where(undamped, abscissa <= 0.0, abscissa < 0.0), s
+    positive = np.linalg.slogdet(stiffness)[0] * np.linalg.slogdet(mass)[0] > 0
+    return positive & np.where(undamped, abscissa <= 0.0, abscissa < 0.0), s
+
+
+# ------------------------------------------------------------------ exact candidate loads
+
+
+def bialternate_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The bialternate product A (.) B (..., K, K), K = m (m - 1) / 2, of (..., m, m)
+    matrices: 1/2 (A x B + B x A) restricted to the exterior square (basis e_p ^ e_q,
+    p > q, in ``np.tril_indices`` order; Govaerts, Numerical Methods for Bifurcations
+    of Dynamical Equilibria, 2000, ch. 4):
+
+        (A (.) B)_(p,q),(r,s) = 1/2 (a_pr b_qs - a_ps b_qr + b_pr a_qs - b_ps a_qr).
+
+    A (.) A has the eigenvalues x_i x_j (i < j) of A's x; 2 A (.) I the sums x_i + x_j."""
+    p, q = np.tril_indices(a.shape[-1], -1)
+    rp, rq, cp, cq = p[:, None], q[:, None], p[None, :], q[None, :]
+    return 0.5 * (
+        a[..., rp, cp] * b[..., rq, cq] - a[..., rp, cq] * b[..., rq, cp]
+        + b[..., rp, cp] * a[..., rq, cq] - b[..., rp, cq] * a[..., rq, cp]
+    )  # fmt: skip
+
+
+def bialternate_sum(a: np.ndarray) -> np.ndarray:
+    """2 A (.) I (..., K, K): A x I + I x A on the exterior square, eigenvalues
+    s_i + s_j (i < j); singular iff two eigenvalues of A sum to zero (a pair +-i omega:
+    the Hopf test function of Guckenheimer, Myers and Sturmfels 1997)."""
+    eye = np.broadcast_to(np.eye(a.shape[-1]), a.shape)
+    return 2.0 * bialternate_product(a, eye)
+
+
+def _pencil_roots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The real roots t in (0, 1) of det(a - t b) = 0, per pencil (n, K, K) -> (n, K),
+    NaN-padded: QZ (``scipy.linalg.eigvals``, homogeneous, so that the infinite
+    eigenvalues of a singular b are no division); |Im t| <= CANDIDATES['imaginary'].
+    A degenerate pencil (det(a - t b) == 0 for every t: sigma_min / sigma_max <=
+    CANDIDATES['singular'] at both probe loads), or one QZ does not converge on, gives
+    no roots (the scan alone decides that point)."""
+    n, size = a.shape[0], a.shape[-1]
+    roots = np.full((n, size), np.nan)
+    if n == 0 or size == 0:
+        return roots
+    import scipy.linalg
+
+    with np.errstate(all="ignore"):
+        singular = np.ones(n, dtype=bool)
+        for probe in CANDIDATES["probes"]:
+            sigma = np.linalg.svd(a - probe * b, compute_uv=False)
+            singular &= ~(sigma[:, -1] > CANDIDATES["singular"] * sigma[:, 0])
+        try:
+            alpha, beta = np.moveaxis(scipy.linalg.eigvals(a, b, homogeneous_eigvals=True), -2, 0)
+        except (np.linalg.LinAlgError, ValueError):
+            alpha, beta = np.full((n, size), np.nan + 0j), np.ones((n, size), dtype=np.complex128)
+            for i in range(n):
+                try:
+                    alpha[i], beta[i] = scipy.linalg.eigvals(a[i], b[i], homogeneous_eigvals=True)
+                except (np.linalg.LinAlgError, ValueError):
+                    singular[i] = True
+        t = np.where(beta != 0, alpha / np.where(beta != 0, beta, 1.0), np.inf)
+        real = np.isfinite(t) & (np.abs(t.imag) <= CANDIDATES["imaginary"]) & (t.real > 0) & (t.real < 1)
+    real &= ~singular[:, None]
+    roots[real] = t.real[real]
+    return roots
+
+
+def _candidate_loads_of(
+    mass: np.ndarray, damping: np.ndarray, s0: np.ndarray, s1: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(t (n, k), static (n, k) bool): every load t in (0, 1) at which an eigenvalue of
+    M0 q'' + C q' + (s0 + t s1) q = 0 can reach the imaginary axis (NaN-padded, in no
+    order), and whether it is a root of det S (an eigenvalue through s = 0). Matrices
+    (n, N, N); M0 and C independent of t.
+
+    1. s = 0: det(s0 + t s1) = 0, the N x N pencil (s0, -s1); any N.
+    2. damped points (C != 0), s = +-i omega: two eigenvalues of the first-order
+       matrix A(t) = A0 + t A1 sum to zero, det(2 A(t) (.) I) = 0; 2 A (.) I is linear
+       in A, so a pencil of N (2N - 1) rows (Govaerts; only A's lower-left block
+       -M0^-1 S depends on t).
+    3. undamped points (C = 0): s = +-sqrt(-x), x the eigenvalues of W(t) = M0^-1 S(t),
+       so (2) vanishes identically; stability changes where two x collide (Krein):
+       P(t) = (2 W (.) I)^2 - 4 W (.) W has the eigenvalues (x_i - x_j)^2 (the two
+       commute on the exterior square) and is quadratic in t, P0 + t P1 + t^2 P2, a
+       quadratic eigenvalue problem of size N (N - 1) / 2, linearised as
+       [[0, I], [-P0, -P1]] - t [[I, 0], [0, P2]].
+    (2) and (3) only up to CANDIDATES['max_dof']; spurious roots (a real pair s, -s;
+    a double x that does not split) cost only time, as every candidate is checked."""
+    n, dof = mass.shape[0], mass.shape[1]
+    parts = [_pencil_roots(s0, -s1)]
+    static = [np.ones(parts[0].shape, dtype=bool)]
+    if dof >= 2 and dof <= int(CANDIDATES["max_dof"]):
+        undamped = ~np.any(damping != 0.0, axis=(1, 2))
+        w0, w1 = np.linalg.solve(mass, s0), np.linalg.solve(mass, s1)
+        damped = np.flatnonzero(~undamped)
+        hopf = np.full((n, dof * (2 * dof - 1)), np.nan)
+        if damped.size:
+            a0 = first_order(mass[damped], damping[damped], s0[damped])
+            a1 = np.zeros_like(a0)
+            a1[:, dof:, :dof] = -w1[damped]
+            hopf[damped] = _pencil_roots(bialternate_sum(a0), -bialternate_sum(a1))
+        still = np.flatnonzero(undamped)
+        krein = np.full((n, dof * (dof - 1)), np.nan)
+        if still.size:
+            v0, v1 = w0[still], w1[still]
+            b0, b1 = bialternate_sum(v0), bialternate_sum(v1)
+            p0 = b0 @ b0 - 4.0 * bialternate_product(v0, v0)
+            p1 = b0 @ b1 + b1 @ b0 - 8.0 * bialternate_product(v0, v1)
+            p2 = b1 @ b1 - 4.0 * bialternate_product(v1, v1)
+            k = p0.shape[-1]
+            eye, zero = np.broadcast_to(np.eye(k), p0.shape), np.zeros_like(p0)
+            left = np.block([[zero, eye], [-p0, -p1]])
+            right = np.block([[eye, zero], [zero, p2]])
+            krein[still] = _pencil_roots(left, right)
+        parts += [hopf, krein]
+        static += [np.zeros(hopf.shape, dtype=bool), np.zeros(krein.shape, dtype=bool)]
+    return np.concatenate(parts, axis=1), np.concatenate(static, axis=1)
+
+
+def _candidate_loads(model: Model, base: Parameters, lam_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """(lam (n, k), static (n, k) bool): ``_candidate_loads_of`` for the points of
+    ``base`` on (0, lam_max), in units of lam. S(lam) = S(0) + (lam / lam_max) (S(lam_max)
+    - S(0)) is checked at a third load (CANDIDATES['affine']; M0 and C must not
+    change); a point where the model is not affine in lam gets no candidates."""
+    n = len(base)
+    probe = CANDIDATES["probes"][0]
+    values = {k: np.tile(v, 3) for k, v in base.as_dict().items() if k != "lam"}
+    loads = np.repeat(np.array([0.0, lam_max, probe * lam_max]), n)
+    matrices = model.linear_matrices(model.batch(**values, lam=loads))
+    mass, damping, stiffness, _ = (m.reshape(3, n, *m.shape[1:]) for m in matrices)
+    s0, s1 = stiffness[0], stiffness[1] - stiffness[0]
+
+    def size(m: np.ndarray) -> np.ndarray:
+        return np.abs(m).max(axis=(-2, -1))
+
+    tolerance = CANDIDATES["affine"]
+    affine = size(stiffness[2] - s0 - probe * s1) <= tolerance * (size(s0) + size(s1))
+    for m in (mass, damping):
+        affine &= np.all(size(m[1:] - m[0]) <= tolerance * size(m[0]), axis=0)
+    t, static = _candidate_loads_of(mass[0], damping[0], s0, s1)
+    t[~affine] = np.nan
+    return t * lam_max, static
 
 
 # ------------------------------------------------------------------ critical load
@@ -290,36 +465,79 @@ class StabilityWindow:
 def _transitions(
     model: Model, base: Parameters, lam_max: float, keep: int | None = None
 ) -> tuple[np.ndarray, list[list[tuple]]]:
-    """(stable at lam = 0 (n,) bool, per point the list of its changes of stability on
-    [0, lam_max] in increasing lam: (lam, becomes_stable, kind of the unstable side);
-    only the first ``keep`` of each point when given).
+    """(stable at lam = 0 (n,) bool, per point the list of its changes of
+    stability on [0, lam_max] in increasing lam: (lam, becomes_stable, kind of the
+    unstable side); only the first ``keep`` of each point when given).
 
-    Each change is bracketed by neighbouring points of the scan with different
-    stability and narrowed by batched bisection on the exact predicate; the kind is
+    The breakpoints of each point are the scan points and its exact candidate loads
+    (``_candidate_loads``: every load where an eigenvalue can reach the imaginary axis,
+    up to CANDIDATES['max_dof']); between two neighbouring ones stability cannot
+    change, so the exact predicate at each sub-interval's midpoint decides it, and a
+    change sits at the breakpoint between two sub-intervals that differ, however
+    narrow they are. At a candidate b it is confirmed by the predicate at b -+ h (h =
+    CANDIDATES['window'] |b|) and narrowed by bisection inside; where the predicate
+    cannot resolve it there but det S changes sign across it (an eigenvalue through
+    0, whose sign the eigensolver loses under heavy damping), it is b itself; where the
+    predicate disagrees at b -+ h (a candidate off by more than h, or a change missed
+    beside it), and at a scan point (a change no candidate predicted), it is bisected
+    between the evaluation points that bracket it, as the plain scan did. Above
+    CANDIDATES['max_dof'] only det S roots are candidates: there an interval narrower
+    than the scan step lam_max / (scan_points - 1) can still be missed. The kind is
     read off the eigenvalues at the bracket's end on the unstable side."""
     n = len(base)
     scan = np.linspace(0.0, lam_max, int(SEARCH["scan_points"]))
-    values = base.as_dict()
-    tiled = model.batch(**{k: np.repeat(v, scan.size) for k, v in values.items() if k != "lam"}, lam=np.tile(scan, n))
-    stable = _is_stable(model, tiled)[0].reshape(n, scan.size)
-    rows, cols = np.nonzero(stable[:, 1:] != stable[:, :-1])  # row-major: by point, then by lam
+    candidates, static = _candidate_loads(model, base, lam_max)
+    merge = CANDIDATES["merge"] * lam_max
+    points = np.sort(np.concatenate([np.broadcast_to(scan, (n, scan.size)), candidates], axis=1), axis=1)
+    duplicate = np.zeros(points.shape, dtype=bool)
+    duplicate[:, 1:] = points[:, 1:] - points[:, :-1] <= merge  # NaN (padding) compares False
+    points = np.sort(np.where(duplicate, np.nan, points), axis=1)
+    # Evaluated at lam = 0 itself and at every sub-interval's midpoint: a change between
+    # evaluations c and c + 1 sits at breakpoint c (breakpoint 0 is lam = 0, where a
+    # change missed by the breakpoints, above CANDIDATES['max_dof'], is still bisected).
+    middle = np.concatenate([np.zeros((n, 1)), 0.5 * (points[:, :-1] + points[:, 1:])], axis=1)
+    valid = ~np.isnan(middle)  # a prefix of each row
+    at = np.nonzero(valid)
+    stable = np.zeros(middle.shape, dtype=bool)
+    stable[at] = _is_stable(model, base.take(at[0]).with_values(lam=middle[at]))[0]
+    rows, cols = np.nonzero(valid[:, 1:] & (stable[:, 1:] != stable[:, :-1]))  # by point, then by lam
     if keep is not None and rows.size:
         rank = np.arange(rows.size) - np.searchsorted(rows, rows)  # position within its point
         rows, cols = rows[rank < keep], cols[rank < keep]
     changes: list[list[tuple]] = [[] for _ in range(n)]
     if not rows.size:
         return stable[:, 0], changes
+    where, was_stable = points[rows, cols], stable[rows, cols]
+    lower, upper = middle[rows, cols].copy(), middle[rows, cols + 1].copy()
+    near = np.abs(candidates[rows] - where[:, None]) <= merge
+    candidate, by_det = near.any(axis=1), (near & static[rows]).any(axis=1)
+    half = CANDIDATES["window"] * np.maximum(np.abs(where), merge)
+    h = np.minimum(half, 0.5 * np.minimum(where - lower, upper - where))  # inside both sub-intervals
+    fixed = np.zeros(rows.size, dtype=bool)
+    if candidate.any():
+        c = np.flatnonzero(candidate)
+        points_c = base.take(rows[c])
+        ends = np.concatenate([where[c] - h[c], where[c] + h[c]])
+        both = model.batch(**{k: np.tile(v, 2) for k, v in points_c.as_dict().items() if k != "lam"}, lam=ends)
+        side = _is_stable(model, both)[0].reshape(2, c.size)
+        det = np.linalg.slogdet(model.linear_matrices(both)[2])[0].reshape(2, c.size)
+        left_ok, right_ok = side[0] == was_stable[c], side[1] != was_stable[c]
+        fixed[c] = ~(left_ok & right_ok) & by_det[c] & (det[0] * det[1] < 0)
+        inside = left_ok & right_ok | fixed[c]
+        lower[c] = np.where(inside, ends[: c.size], np.where(left_ok, ends[c.size :], lower[c]))
+        upper[c] = np.where(inside, ends[c.size :], np.where(left_ok, upper[c], ends[: c.size]))
     points = base.take(rows)
-    was_stable = stable[rows, cols]
-    lower, upper = scan[cols].copy(), scan[cols + 1].copy()
     for _ in range(int(SEARCH["bisections"])):
-        middle = 0.5 * (lower + upper)
-        same = _is_stable(model, points.with_values(lam=middle))[0] == was_stable
-        lower = np.where(same, middle, lower)
-        upper = np.where(same, upper, middle)
+        halfway = 0.5 * (lower + upper)
+        if np.all(fixed | (halfway <= lower) | (halfway >= upper)):
+            break  # every bracket at float64 resolution: further halvings change nothing
+        same = (_is_stable(model, points.with_values(lam=halfway))[0] == was_stable) | fixed
+        lower = np.where(same & ~fixed, halfway, lower)
+        upper = np.where(same, upper, halfway)
     kind = _kind_of(_is_stable(model, points.with_values(lam=np.where(was_stable, upper, lower)))[1])
-    for row, lam, stable_below, how in zip(rows, 0.5 * (lower + upper), was_stable, kind, strict=True):
-        changes[row].append((float(lam), not bool(stable_below), str(how)))
+    lam = np.where(fixed, where, 0.5 * (lower + upper))
+    for row, load, stable_below, how in zip(rows, lam, was_stable, kind, strict=True):
+        changes[row].append((float(load), not bool(stable_below), str(how)))
     return stable[:, 0], changes
 
 
@@ -334,8 +552,10 @@ def _checked_lam_max(model: Model, lam_max: float | None) -> float:
 def stability_window(model: Model, lam_max: float | None = None, **fixed: float | np.ndarray) -> StabilityWindow:
     """The first stable interval of lam in [0, lam_max] per point (broadcast over the
     ``fixed`` parameter values, any of the model's parameters but lam; see
-    ``StabilityWindow``). An interval (stable or unstable) narrower than the scan
-    step lam_max / (scan_points - 1) can be missed."""
+    ``StabilityWindow``). Up to CANDIDATES['max_dof'] degrees of freedom every
+    interval is found however narrow (exact candidate breakpoints, ``_transitions``);
+    above it an interval (stable or unstable) narrower than the scan step
+    lam_max / (scan_points - 1) can be missed unless it ends at a root of det S."""
     base = _base(model, fixed)
     lam_max = _checked_lam_max(model, lam_max)
     stable_at_0, changes = _transitions(model, base, lam_max, keep=2)  # the window's ends at most
@@ -364,7 +584,7 @@ def stable_intervals(
 ) -> list[list[tuple[float, float]]]:
     """Per point (broadcast over ``fixed``), every interval (start, end) of lam in
     [0, lam_max] on which q = 0 is stable, in increasing lam; end = NaN where it stays
-    stable up to lam_max. Same scan and bisection as ``stability_window``."""
+    stable up to lam_max. Same breakpoints and bisection as ``stability_window``."""
     base = _base(model, fixed)
     stable_at_0, changes = _transitions(model, base, _checked_lam_max(model, lam_max))
     out = []
@@ -387,8 +607,9 @@ def critical_load(
 
     NaN where q = 0 is stable nowhere in [0, lam_max] or stays stable up to
     ``lam_max`` (default ``default_lam_max``; e.g. the chain of one link, on which
-    the follower force does no work). An unstable window narrower than the scan step
-    lam_max / (scan_points - 1) can be missed.
+    the follower force does no work). Above CANDIDATES['max_dof'] degrees of freedom
+    an unstable window narrower than the scan step lam_max / (scan_points - 1) can be
+    missed (``stability_window``).
     """
     window = stability_window(model, lam_max, **fixed)
     return window.lam_cr, window.kind
