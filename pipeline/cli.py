@@ -11,7 +11,7 @@ import json
 import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from pipeline.study.config import SOLVER_DEFAULTS, ConfigError
@@ -40,6 +40,7 @@ class _Parser(argparse.ArgumentParser):
             given = re.search(r"invalid choice: '([^']*)'", message)
             options = re.findall(r"'([^']*)'", message.split("(choose from", 1)[1])
             close = difflib.get_close_matches(given[1], options, n=1) if given else []
+            message = message.split(" (choose from", 1)[0] + f"; allowed: {', '.join(options)}"
             if close:
                 message = f"{message}; did you mean {close[0]!r}?"
         elif "allowed:" not in message:  # argparse's own words name the option, not what it takes
@@ -533,7 +534,32 @@ def _unknown_set(err: ConfigError, bare: Sequence[str]) -> ConfigError:
     return ConfigError(
         err.source, err.key, err.problem,
         f"{err.allowed}; or a top-level key ({', '.join(TOP_KEYS)}), or a dotted key such as solver.t_end",
+        err.override, err.shown,
     )  # fmt: skip
+
+
+def override_origins(args: argparse.Namespace) -> dict[str, str]:
+    """Dotted config key -> the command-line words that set it (``--set study=x y``,
+    ``--t-end 5``), for the overrides of sweep_overrides(args) that were given."""
+    origins = {key: f"--{flag.replace('_', '-')} {getattr(args, flag)}" for flag, key in SWEEP_OVERRIDES.items()}
+    origins |= {"model.name": f"--model {args.model}", "model.variant": f"--variant {args.variant}",
+                "model.n_links": f"--n-links {args.n_links}", "solver.dt": f"--dt {args.dt}"}  # fmt: skip
+    if args.model in ("cubic", "exact"):  # the legacy --model VARIANT
+        origins["model.variant"] = f"--model {args.model}"
+    for text in args.set:
+        key = text.partition("=")[0].strip()
+        origins[key if "." in key else set_key(key)] = f"--set {text}"
+    return origins
+
+
+def blame_override(err: ConfigError, args: argparse.Namespace) -> ConfigError:
+    """A sweep file's ConfigError that an override of the command line caused, naming
+    that override (``command line: --set study=a b: study: ...``) instead of the file,
+    whose text is not at fault; any other as it is."""
+    origin = override_origins(args).get(err.override) if err.override is not None else None
+    if origin is None:
+        return err
+    return ConfigError(f"command line: {origin}", err.key, err.problem, err.allowed)
 
 
 def sweep_overrides(args: argparse.Namespace) -> dict[str, object]:
@@ -554,24 +580,57 @@ def sweep_overrides(args: argparse.Namespace) -> dict[str, object]:
     return overrides
 
 
+def check_bare_names(args: argparse.Namespace, overrides: Mapping[str, object]) -> None:
+    """Refuse a bare ``--set NAME=...`` whose NAME is both a shortcut (``api.bare_keys``,
+    a top-level key: dt -> solver.dt, levels, output) and a parameter or initial value
+    of the sweep's model (a model of one's own may name a parameter dt): the shortcut
+    would shadow the parameter silently. UsageError asking for the full key. The
+    model is the file's with the model overrides (a file that does not load is left
+    to the load, which says why)."""
+    from pipeline.api import bare_keys
+    from pipeline.study.config import TOP_KEYS, load_config
+
+    given = [text for text in args.set if "." not in text.partition("=")[0]]
+    shortcuts = {*bare_keys(), *TOP_KEYS}
+    if not any(text.partition("=")[0].strip() in shortcuts for text in given):
+        return
+    model_only = {key: value for key, value in overrides.items() if key.startswith("model")}
+    try:
+        model = load_config(args.config, model_only).model.resolve()
+    except ConfigError:
+        return
+    own = {*model.parameter_names, *model.initial_names}
+    for text in given:
+        name = text.partition("=")[0].strip()
+        if name in shortcuts and name in own:
+            section, kind = (
+                ("initial", "an initial value") if name in model.initial_names else ("parameters", "a parameter")
+            )
+            raise UsageError(
+                f"pipeline sweep: error: command line: --set {text}: {name} is both {set_key(name)} and {kind} of "
+                f"model {model.key}; allowed: the full key, --set {section}.{name}=... or --set {set_key(name)}=..."
+            )
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from pipeline.study.config import check_no_basins, load_config
     from pipeline.study.store import OutputPathError, check_output
     from pipeline.study.sweep import SchedulerUnreachable, run_sweep
 
     overrides = sweep_overrides(args)
+    check_bare_names(args, overrides)
     bare = [set_key(text.partition("=")[0].strip()) for text in args.set if "." not in text.partition("=")[0]]
     try:
         config = load_config(args.config, overrides)
     except ConfigError as err:
-        raise _unknown_set(err, bare) from None
+        raise blame_override(_unknown_set(err, bare), args) from None
     check_no_basins(config, args.config)
     if config.run.backend == "dask":
         require_distributed("sweep")
     try:  # every output path is checked before any work
         if args.metrics:
             check_output(args.metrics, "metrics", force=args.force, inputs=(args.config, config.output))
-        check_output(config.output, "results", force=args.force, inputs=(args.config,), study=config.study)
+        check_output(config.output, "results", force=args.force, inputs=(args.config,), study=config)
         compile_kernels(config, force=args.force)
         outcome = run_sweep(config, force=args.force, progress=False if args.quiet else None, inputs=(args.config,))
     except OutputPathError as err:
@@ -580,7 +639,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UsageError(scheduler_unreachable("sweep", err.address, err.cause)) from None
     counts = ", ".join(f"{label} {count}" for label, count in outcome.label_counts().items() if count)
     print(outcome.summary())
-    print(f"labels: {counts}")
+    print(f"labels: {counts}{too_costly(outcome.path)}")
     if args.metrics:
         from pipeline.study.store import write_atomic_bytes
 
@@ -588,6 +647,27 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         path.parent.mkdir(parents=True, exist_ok=True)
         write_atomic_bytes(path, (json.dumps(outcome.metrics(), indent=2) + "\n").encode(), clean_stale=True)
     return EXIT_OK
+
+
+def too_costly(path: Path) -> str:
+    """What the sweep's label line adds about the runs of the results file ``path``
+    left uncertified because shooting them was too costly (``cycle_status`` too_long:
+    their Newton would exceed solver.max_steps per lane); "" when there are none."""
+    import pyarrow.parquet as pq
+
+    from pipeline.study.simulate import TOO_LONG
+
+    try:
+        column = pq.read_table(path, columns=["cycle_status"]).column(0).to_pandas()
+    except (OSError, KeyError, ValueError):
+        return ""
+    count = int((column.astype(str) == TOO_LONG).sum())
+    if not count:
+        return ""
+    return (
+        f"; {count} not certified, shooting too costly (cycle_status too_long: its Newton would take more "
+        "RK4 steps per lane than solver.max_steps)"
+    )
 
 
 def require_distributed(command: str) -> None:
@@ -639,7 +719,9 @@ def results_file(command: str, given: str) -> Path:
         hint = f", e.g. {found[0]}" if found else ""
         raise UsageError(f"pipeline {command}: error: {given}: is a directory; {RESULTS_EXPECTED}{hint}")
     if not path.exists():
-        raise UsageError(f"pipeline {command}: error: {given}: no such file; {RESULTS_EXPECTED}")
+        from pipeline.study.store import missing_reason
+
+        raise UsageError(f"pipeline {command}: error: {given}: {missing_reason(path)}; {RESULTS_EXPECTED}")
     if not path.is_file():
         raise UsageError(f"pipeline {command}: error: {given}: not a regular file; {RESULTS_EXPECTED}")
     return path
@@ -691,7 +773,9 @@ def _current_configs(given: list[str]) -> list[Path]:
     if given:
         missing = [path for path in given if not Path(path).is_file()]
         if missing:
-            what = "is a directory" if Path(missing[0]).is_dir() else "no such file"
+            from pipeline.study.store import missing_reason
+
+            what = "is a directory" if Path(missing[0]).is_dir() else missing_reason(missing[0])
             raise UsageError(
                 f"pipeline cache: error: command line: --config {missing[0]}: {what}; allowed: a sweep file (YAML)"
             )

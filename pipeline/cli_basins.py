@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     basins.check(config)
     out = Path(args.out) if args.out is not None else config.output
     try:
-        check_output(out, "results", force=args.force, inputs=(args.config,), study=config.study)
+        check_output(out, "results", force=args.force, inputs=(args.config,), study=config)
     except OutputPathError as err:
         raise UsageError(f"pipeline basins: error: {err}") from None
     from pipeline.classification.classify import LABELS

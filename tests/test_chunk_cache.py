@@ -31,7 +31,8 @@ def _rows(config, points):
     n = points.size
     columns = {name: np.linspace(0.5, 1.0, n) for name in chunk_schema(model).names}
     columns.update(values)
-    columns.update(model=["cubic"] * n, label=["stable"] * n, linear_label=["flutter"] * n, inferred=np.zeros(n, bool))
+    columns.update(model=["cubic"] * n, label=["stable"] * n, linear_label=["flutter"] * n, inferred=np.zeros(n, bool),
+                   cycle_status=["not_shot"] * n)  # fmt: skip
     for name in ("envelope_groups", "crossings"):
         columns[name] = np.arange(n)
     return to_table(columns, model)

@@ -180,7 +180,10 @@ def test_model_flags_and_the_legacy_variant_spelling():
         (["simulate", "--set", "q3_0=0.1"], ("--set q3_0:", "model ziegler has 2 links")),
         (["simulate", "--set", "mu"], ("NAME=VALUE",)),
         (["simulate", "--variant", "quintic"], ("cubic", "exact")),
-        (["sweep", str(ROOT / "configs" / "smoke.yaml"), "--n-links", "3"], ("model.n_links", "from override")),
+        (
+            ["sweep", str(ROOT / "configs" / "smoke.yaml"), "--n-links", "3"],
+            ("command line: --n-links 3: model.n_links:",),
+        ),
     ],
 )
 def test_bad_model_input_is_one_line(capsys, tmp_path, argv, needles):
@@ -666,3 +669,24 @@ def test_simulate_says_it_compiles_before_it_runs(tmp_path, monkeypatch, capsys)
     err = capsys.readouterr().err
     assert "compiling the numba kernels (integrator and shooting flow) of ziegler-cubic" in err
     assert "compiled in" in err
+
+
+def test_the_sweep_summary_counts_runs_too_costly_to_certify(tmp_path, capsys):
+    """The paper cycle (lam 4, mu 2) under solver.max_steps 7,999, one step short of its
+    Newton's 16 flows x 500 steps per lane: not shot, limit_cycle uncertified; the
+    results say so (cycle_status too_long) and so does the label line."""
+    from pipeline.study.store import read_results
+
+    config = tmp_path / "costly.yaml"
+    out = tmp_path / "costly.parquet"
+    config.write_text(yaml.safe_dump({
+        "study": "costly", "grid": {"lam": {"values": [4.0]}, "mu": {"values": [2.0]}},
+        "initial": {"q1_0": 0.01, "q2_0": 0.01},
+        "solver": {"t_end": 400, "t_max": 1200, "engine": "numpy", "max_steps": 7999},  # 7,640 steps to t_max
+        "run": {"backend": "sequential"}, "output": str(out),
+    }))  # fmt: skip
+    assert main(["sweep", str(config), "--quiet"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[-1].startswith("labels: limit_cycle 1; 1 not certified, shooting too costly (cycle_status too_long")
+    frame, _ = read_results(out)
+    assert list(frame["cycle_status"]) == ["too_long"] and not frame["certified"].any()

@@ -518,7 +518,11 @@ def test_set_takes_top_level_keys_and_names_them_when_a_name_is_unknown(tmp_path
      (["plot"], ("required: results", "allowed: the arguments in `pipeline plot --help`")),
      (["boundary", "--n-links", "x"], ("invalid int value: 'x'", "allowed: an integer")),
      (["simulate", "--mu", "abc"], ("invalid float value: 'abc'", "allowed: a number")),
-     (["export", "{r}", "--to", "xml"], ("invalid choice: 'xml' (choose from",)),
+     (["export", "{r}", "--to", "xml"], ("invalid choice: 'xml'; allowed: netcdf, csv",)),
+     (["simulate", "--engine", "cuda"], ("argument --engine: invalid choice: 'cuda'; allowed: auto, numpy, numba",)),
+     (["info", "{loop}"], ("{loop}: a symbolic link loop (it never reaches a file)", "allowed: a results .parquet")),
+     (["cache", "list", "--config", "{loop}"], ("--config {loop}: a symbolic link loop",)),
+     (["plot", "{dangling}"], ("{dangling}: a symbolic link to gone.parquet, which does not exist",)),
      (["info", "{foreign}"], ("{foreign}: not a readable Parquet file",
                               "allowed: a results .parquet file written by `pipeline sweep`")),
      (["info", "{cut}"], ("{cut}: ", "allowed: a results .parquet file")),
@@ -533,8 +537,11 @@ def test_command_line_mistakes_are_one_line_with_what_is_allowed(tmp_path, capsy
     (tmp_path / "foreign.parquet").write_text("someone's notes\n")
     (tmp_path / "cut.parquet").write_bytes(results.read_bytes()[:200])  # a truncated results file
     pd.DataFrame({"a": [1.0]}).to_parquet(tmp_path / "plain.parquet")
+    (tmp_path / "loop.parquet").symlink_to("loop2.parquet")
+    (tmp_path / "loop2.parquet").symlink_to("loop.parquet")
+    (tmp_path / "dangling.parquet").symlink_to("gone.parquet")
     names = {"r": str(results), "s": str(write_yaml(tmp_path / "s.yaml", tiny(tmp_path)))}
-    names.update({key: str(tmp_path / f"{key}.parquet") for key in ("foreign", "cut", "plain")})
+    names.update({key: str(tmp_path / f"{key}.parquet") for key in ("foreign", "cut", "plain", "loop", "dangling")})
     before = sorted(p.name for p in tmp_path.iterdir())
     assert main([part.format(**names) for part in argv]) == 2
     err = one_line(capsys.readouterr().err)
@@ -568,3 +575,79 @@ def test_pfluger_figures_do_not_replace_foreign_files(tmp_path, capsys, monkeypa
     assert (tmp_path / "umbrella.png").read_text() == "keep me"
     assert main(["pfluger", "curve", "--force"]) == 2
     assert "--force: not used by `pfluger curve`; allowed with: figures" in one_line(capsys.readouterr().err)
+
+
+# --- 10. study-overwrite protection by the sweep file, not the study name ---------------
+def test_a_copied_sweep_file_does_not_replace_the_originals_results(tmp_path, capsys):
+    """A copy of a sweep file that keeps its study: and output: lines is another
+    sweep: its results would replace the original's; refused (naming the file, the
+    other source and --force) before any work. The original, also edited, reruns over
+    its own file."""
+    one_point = {"lam": {"values": [1.0]}, "mu": {"values": [2.0]}}  # stable: no cycle to shoot, fast
+    solver = {"t_end": 200, "engine": "numpy"}  # long enough to decay: stable at once
+    original = write_yaml(tmp_path / "orig.yaml", tiny(tmp_path, grid=one_point, solver=solver))
+    copy = tmp_path / "copy.yaml"
+    copy.write_bytes(original.read_bytes())
+    out = tmp_path / "out" / "t.parquet"
+    assert main(["sweep", str(original), "--quiet"]) == 0
+    written = out.read_bytes()
+    capsys.readouterr()
+    assert main(["sweep", str(copy), "--quiet"]) == 2
+    err = one_line(capsys.readouterr().err)
+    for needle in (str(out), f"from {original.resolve()}", f"not of this sweep file {copy.resolve()}",
+                   "--force replaces it"):  # fmt: skip
+        assert needle in err, (needle, err)
+    assert out.read_bytes() == written
+    write_yaml(original, tiny(tmp_path, grid=one_point, solver={**solver, "t_end": 210}))  # edited
+    assert main(["sweep", str(original), "--quiet"]) == 0
+    assert out.read_bytes() != written  # (--force: store's test_a_results_file_is_replaced_only_by_...)
+
+
+def test_an_override_error_names_the_override_not_the_file(tmp_path, capsys):
+    """The file is not at fault when a --set or flag value is bad: the line names the
+    command line's words as given (not the parsed value) and never the file."""
+    path = write_yaml(tmp_path / "tiny.yaml", tiny(tmp_path))
+    cases = [
+        (["--set", "study=a b"], "command line: --set study=a b: study: bad study name 'a b'"),
+        (["--set", "t_end=-1e0"], "command line: --set t_end=-1e0: solver.t_end: must be > 0"),
+        (["--set", "solver={dt: -1}"], "command line: --set solver={dt: -1}: solver.dt: must be > 0"),
+        (["--t-end", "-5"], "command line: --t-end -5.0: solver.t_end: must be > 0"),
+    ]
+    for argv, start in cases:
+        assert main(["sweep", str(path), "--quiet", *argv]) == 2
+        err = one_line(capsys.readouterr().err)
+        assert err.startswith(f"pipeline: error: {start}") and "tiny.yaml" not in err and "allowed: " in err, err
+    write_yaml(path, tiny(tmp_path, study="a b"))  # the file's own mistake still names the file
+    assert main(["sweep", str(path), "--quiet", "--set", "t_end=5"]) == 2
+    assert one_line(capsys.readouterr().err).startswith(f"pipeline: error: {path}: study: bad study name")
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_bare_set_name_that_is_also_a_parameter_of_the_model_is_refused(tmp_path, capsys, monkeypatch):
+    """A model of one's own with a parameter named levels (also refine.levels): a bare
+    --set levels=... would silently set the refinement; refused, asking for the full
+    key. The full keys work; so does a bare shortcut the model does not shadow."""
+    from pipeline.models import unregister_model
+
+    source = (Path(__file__).parent / "models_example" / "pendulum.py").read_text()
+    (tmp_path / "pendulum_levels.py").write_text(source.replace('"alpha"', '"levels"'))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    data = tiny(tmp_path, model={"name": "pendulum", "variant": "exact", "module": "pendulum_levels"},
+                grid={"lam": {"values": [0.5, 1.0]}})  # fmt: skip
+    path = write_yaml(tmp_path / "p.yaml", data)
+    try:
+        assert main(["sweep", str(path), "--quiet", "--set", "levels=0.3"]) == 2
+        err = one_line(capsys.readouterr().err)
+        assert "command line: --set levels=0.3: levels is both refine.levels and a parameter of model pendulum" in err
+        assert "allowed: the full key, --set parameters.levels=... or --set refine.levels=..." in err
+        from pipeline.cli import build_parser, sweep_overrides
+
+        args = build_parser().parse_args(["sweep", str(path), "--set", "parameters.levels=0.3", "--set", "t_end=5"])
+        assert {k: v for k, v in sweep_overrides(args).items() if v is not None} == {
+            "parameters.levels": 0.3, "solver.t_end": 5}  # fmt: skip
+        from pipeline.cli import check_bare_names
+
+        check_bare_names(args, sweep_overrides(args))  # t_end: no parameter of the model
+    finally:
+        unregister_model("pendulum")
+    assert not (tmp_path / "out").exists()

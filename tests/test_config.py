@@ -137,6 +137,8 @@ def test_non_finite_is_refused_everywhere(where: str, bad: object) -> None:
         section, name = where.split(".")
         data = base(**{section: {name: bad}})
     problem = "must be a number, not a string" if isinstance(bad, str) else "must be finite"  # quoted 'nan': text
+    if isinstance(bad, int):  # a whole number beyond the largest float: finite, too large
+        problem = "is too large, beyond the float range"
     assert_message(error_for(data), where, problem, "a finite number")
 
 
@@ -1046,3 +1048,41 @@ def test_a_sweep_refuses_a_basins_section(tmp_path: Path) -> None:
     for name in ("basins_lambda.yaml", "basins_subcritical.yaml"):  # the shipped basins files still load
         assert load_config(ROOT / "configs" / name).basins is not None
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_401_digit_number_is_out_of_the_float_range_not_infinite(tmp_path: Path) -> None:
+    """10^400 is a whole number (finite) beyond the largest float, 1.798e308: the
+    refusal says so, not "must be finite"."""
+    path = tmp_path / "big.yaml"
+    path.write_text("grid: {lam: {values: [1]}}\nsolver: {t_end: 1" + "0" * 400 + "}\n")
+    with pytest.raises(ConfigError) as caught:
+        load_config(path)
+    message = str(caught.value)
+    assert "solver.t_end: is too large, beyond the float range (|x| <= 1.798e+308)" in message, message
+    assert "finite, got" not in message and "\n" not in message
+    assert_message(error_for(base(parameters={"kappa": -(10**400)})), "parameters.kappa", "beyond the float range")
+
+
+@pytest.mark.parametrize("word", ["yes", "no", "on", "off", "Yes", "OFF"])
+def test_yaml_1_1_booleans_are_text_and_a_flag_refuses_them(tmp_path: Path, word: str) -> None:
+    """YAML 1.2 core schema: only true/false are booleans; ``certify: off`` used to be
+    False silently. The word is text: a true-or-false key says what it takes."""
+    from pipeline.study.config import dump_yaml, load_yaml
+
+    assert load_yaml(f"a: {word}") == {"a": word}
+    assert load_yaml(dump_yaml({"a": word})) == {"a": word} and f"'{word}'" in dump_yaml({"a": word})
+    path = tmp_path / "flag.yaml"
+    path.write_text(f"grid: {{lam: {{values: [1]}}}}\nsolver: {{certify: {word}}}\n")
+    with pytest.raises(ConfigError) as caught:
+        load_config(path)
+    assert f"solver.certify: must be true or false, got '{word}'; allowed: true or false" in str(caught.value)
+
+
+def test_true_and_false_stay_booleans_and_the_shipped_configs_load() -> None:
+    from pipeline.study.config import load_yaml
+
+    assert load_yaml("a: true\nb: False\nc: TRUE\nd: 'true'") == {"a": True, "b": False, "c": True, "d": "true"}
+    assert load_config(ROOT / "configs" / "lambda_mu.yaml").solver.certify is True
+    for path in sorted((ROOT / "configs").glob("*.yaml")):  # no word of theirs changes meaning
+        text = path.read_text()
+        assert load_yaml(text) == yaml.safe_load(text), path

@@ -55,7 +55,7 @@ def synthetic(tmp_path, grid=None):
         elif dtype == "bool":
             columns[name] = np.arange(n) % 2 == 0
     columns.update(label=labels, linear_label=np.full(n, "stable", dtype=object),
-                   model=np.full(n, "cubic", dtype=object))  # fmt: skip
+                   model=np.full(n, "cubic", dtype=object), cycle_status=np.full(n, "not_shot", dtype=object))  # fmt: skip
     return to_frame(columns, model), config
 
 

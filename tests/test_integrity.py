@@ -90,3 +90,21 @@ def test_the_record_checks_its_table_and_metadata():
             check_digest(table, record, other)
     with pytest.raises(ValueError, match="unknown digest algorithm"):
         TableDigest(table.schema, "crc32")
+
+
+@pytest.mark.parametrize(
+    ("record", "says"),
+    [(b'{"algorithm": "md5", "digest": "d41d8cd98f00b204e9800998ecf8427e", "rows": 6}',
+      "record is of algorithm 'md5'; allowed: sha256"),
+     (b'"d41d8cd98f00b204e9800998ecf8427e"', "not a JSON mapping of algorithm, digest, rows, metadata"),
+     (b'{"algorithm": "sha256", "digest": "ab", "rows": 6}', "has no checksum of the metadata"),
+     (b'{"algorithm": "sha256", "rows": 6, "metadata": "ab"}', "damaged (no digest)"),
+     (b'{"algorithm": "sha256", "digest": 5, "rows": "6", "metadata": "ab"}',
+      "damaged (digest, rows of the wrong type; allowed: digest: the hex digest")],
+)  # fmt: skip
+def test_a_bad_record_says_which_field_is_wrong(record, says):
+    """An md5 record, a bare hex digest, a record before the metadata checksum: each
+    says what it is (not "damaged (TypeError)" / "(KeyError)")."""
+    with pytest.raises(DigestMismatch) as refused:
+        check_digest(_table("float"), record, b"{}")
+    assert says in str(refused.value) and "\n" not in str(refused.value), str(refused.value)

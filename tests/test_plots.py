@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from pipeline.study.store import CATEGORIES
 import pytest
 from matplotlib.figure import Figure
 from matplotlib.image import imread
@@ -90,8 +92,10 @@ def results(model=ZIEGLER, **axes) -> pd.DataFrame:
         linear_abscissa=0.05 * (lam - critical),
         linear_label=np.where(unstable, "flutter", "stable"),
         inferred=np.zeros(n, dtype=bool),
+        cycle_status=np.full(n, "not_shot", dtype=object),
     )
     frame = pd.DataFrame(columns)
+    frame["cycle_status"] = pd.Categorical(frame["cycle_status"], categories=CATEGORIES["cycle_status"])
     frame["label"] = pd.Categorical(frame["label"], categories=LABEL_ORDER)
     frame["model"] = pd.Categorical(frame["model"], categories=("cubic", "exact"))
     frame["linear_label"] = pd.Categorical(

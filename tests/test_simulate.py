@@ -271,15 +271,30 @@ def test_certification_can_be_switched_off():
 def test_certification_is_skipped_beyond_the_runs_step_budget():
     """Shooting integrates each lane no longer than the run may be: with solver.max_steps
     below what the paper cycle's Newton takes per lane (16 flows x 500 steps = 8,000) the
-    run keeps its label, uncertified; at exactly that budget it certifies."""
+    run keeps its label, uncertified, and says why (cycle_status 'too_long'); at
+    exactly that budget it certifies ('converged')."""
     params = CUBIC.batch(lam=4.0, mu=2.0)
     y0 = initial_state(1, 0.01, 0.01)
     tight = SolverConfig(**{**SOLVER.__dict__, "engine": "auto", "max_steps": 7_999})
     out = run_batch(params, y0, tight, Thresholds())
     assert out["label"][0] == "limit_cycle" and not out["certified"][0] and np.isnan(out["cycle_period"][0])
+    assert out["cycle_status"][0] == "too_long"
     roomy = SolverConfig(**{**SOLVER.__dict__, "engine": "auto", "max_steps": 8_000})
     out = run_batch(params, y0, roomy, Thresholds())
     assert out["label"][0] == "limit_cycle" and out["certified"][0] and 0 < out["floquet_max"][0] < 1
+    assert out["cycle_status"][0] == "converged"
+
+
+def test_a_run_no_orbit_can_decide_is_not_shot():
+    """A fast decay at lam 1, mu 2 is no certification candidate: cycle_status
+    'not_shot' (and with certification off, every run)."""
+    params = CUBIC.batch(lam=1.0, mu=2.0)
+    y0 = initial_state(1, 0.01, 0.01)
+    solver = SolverConfig(**{**SOLVER.__dict__, "engine": "numpy", "t_end": 200.0})
+    out = run_batch(params, y0, solver, Thresholds())
+    assert out["label"][0] == "stable" and list(out["cycle_status"]) == ["not_shot"]
+    off = run_batch(params, y0, SolverConfig(**{**solver.__dict__, "certify": False}), Thresholds())
+    assert list(off["cycle_status"]) == ["not_shot"]
 
 
 @pytest.mark.slow  # compiles the 3-link chain's kernels
@@ -315,3 +330,9 @@ def test_a_buckled_column_next_to_its_divergence_boundary_is_divergence(lam, gam
     assert unstable.size == 1 and unstable[0].imag == 0  # static: divergence
     out = run_batch(params, initial_state(1, 0.01, 0.01), SOLVER, Thresholds())
     assert out["label"][0] == "divergence"
+
+
+def test_too_long_is_periodics_status_of_a_run_not_shot_for_its_cost():
+    from pipeline.analysis.periodic import STATUSES
+
+    assert simulate.TOO_LONG in STATUSES and simulate.CYCLE_STATUSES == (simulate.NOT_SHOT, *STATUSES)

@@ -48,6 +48,7 @@ def _columns(n=5, model=None):
     columns["model"] = ["cubic"] * n
     columns["label"] = (["stable", "limit_cycle", "flutter", "neutral", "undetermined"] * n)[:n]
     columns["linear_label"] = (["stable", "flutter", "neutral", "stable", "flutter"] * n)[:n]
+    columns["cycle_status"] = (["not_shot", "converged", "too_long", "not_shot", "decaying"] * n)[:n]
     columns["escape_time"][1] = np.nan
     return columns
 
@@ -613,16 +614,17 @@ def test_an_intact_file_reads_and_its_checksum_is_in_the_footer(tmp_path):
 
 
 def test_files_without_the_checksum_or_with_an_edited_config_are_refused(tmp_path):
-    """A schema 4 file (before the checksum) is refused with "re-run its sweep"; a schema
-    5 file without its checksum too; and one whose config was edited under the old
+    """A schema 4 file (before the checksum) or 5 (before cycle_status) is refused with
+    "re-run its sweep"; a schema 6 file without its checksum too; and one whose config was edited under the old
     checksum (study x -> y; the reviewer edited t_end 60 -> 90, accepted before the checksum
     covered the metadata)."""
     table = pq.read_table(_good_file(tmp_path))
     info = json.loads(table.schema.metadata[b"pipeline"])
     old = tmp_path / "old.parquet"
-    pq.write_table(_with_metadata(table, json.dumps({**info, "schema_version": 4}).encode()), old)
-    with pytest.raises(ResultsError, match="schema version 4, this pipeline reads 5 .* re-run its sweep"):
-        read_results(old)
+    for version in (4, 5):  # 5: no cycle_status column (the shooting's outcome)
+        pq.write_table(_with_metadata(table, json.dumps({**info, "schema_version": version}).encode()), old)
+        with pytest.raises(ResultsError, match=f"schema version {version}, this pipeline reads 6 .* re-run its sweep"):
+            read_results(old)
     newer = tmp_path / "newer.parquet"
     pq.write_table(_with_metadata(table, json.dumps({**info, "schema_version": SCHEMA_VERSION + 1}).encode()), newer)
     with pytest.raises(ResultsError, match="written by a newer pipeline: read it with that version"):
@@ -784,3 +786,75 @@ def test_a_name_that_looks_like_a_number_reads_back_as_written(tmp_path):
     assert load_yaml(dump_yaml(config)) == config
     path = write_results(to_frame(_columns()), tmp_path / "r.parquet", {"study": "1e3", "description": "2.5e3"})
     assert read_metadata(path)["config"]["study"] == "1e3" and read_results(path)[1]["description"] == "2.5e3"
+
+
+# ------------------------------------------------------------ whose results a file holds
+def test_a_results_file_is_replaced_only_by_the_sweep_it_came_from(tmp_path):
+    """check_output(study=config): a file recording its sweep file (SOURCE_KEY) is an
+    earlier output of a sweep of that file only (edited or not); a sweep not from a
+    file (a dict) replaces it when study name and model match."""
+    from dataclasses import replace
+
+    from pipeline.study.store import SOURCE_KEY, OutputPathError, check_output, chunk_schema, stored_sources
+
+    mine, other = tmp_path / "mine.yaml", tmp_path / "other.yaml"
+    mine.write_text("study: x\n")
+    other.write_text("study: x\n")
+    out = tmp_path / "r.parquet"
+    config = config_from_dict({"study": "x", "grid": {"lam": {"values": [1.0]}}, "output": str(out)})
+    with ResultsWriter(out, chunk_schema(), config.to_dict(), source=mine) as writer:
+        writer.write(to_table(_columns(2)))
+        writer.commit()
+    assert read_metadata(out)[SOURCE_KEY] == "mine.yaml"  # relative to the results' folder
+    assert stored_sources(out) == {mine.resolve()}
+    assert check_output(out, "results", study=replace(config, source=mine)) == out
+    mine.write_text("study: x\ndescription: edited\n")  # edited: still the same sweep file
+    assert check_output(out, "results", study=replace(config, source=mine)) == out
+    with pytest.raises(OutputPathError) as refused:
+        check_output(out, "results", study=replace(config, source=other))
+    assert str(refused.value) == (
+        f"{out}: holds the results of study 'x' from {mine.resolve()}, not of this sweep file {other.resolve()}; "
+        "not replaced (choose another output, or --force replaces it)"
+    )
+    assert check_output(out, "results", study=replace(config, source=other), force=True) == out
+    assert check_output(out, "results", study=config) == out  # pipeline.sweep(dict): same name and model
+    chain = config_from_dict(
+        {"study": "x", "model": {"name": "chain", "n_links": 3}, "grid": {"lam": {"values": [1.0]}}}
+    )
+    with pytest.raises(OutputPathError, match="of model ziegler-cubic, not of this study's model chain3-cubic"):
+        check_output(out, "results", study=chain)
+    with pytest.raises(OutputPathError, match="holds the results of study 'x', not of this study 'y'"):
+        check_output(out, "results", study=replace(config, study="y"))
+
+
+def test_a_moved_project_keeps_its_results_source(tmp_path):
+    """The source is recorded relative to the results' folder: a project directory
+    moved (or cloned) as a whole still replaces its own results without --force."""
+    from dataclasses import replace
+
+    from pipeline.study.store import check_output, chunk_schema
+
+    project = tmp_path / "a"
+    (project / "configs").mkdir(parents=True)
+    (project / "results").mkdir()
+    (project / "configs" / "s.yaml").write_text("study: x\n")
+    out = project / "results" / "s.parquet"
+    config = config_from_dict({"study": "x", "grid": {"lam": {"values": [1.0]}}})
+    with ResultsWriter(out, chunk_schema(), config.to_dict(), source=project / "configs" / "s.yaml") as writer:
+        writer.write(to_table(_columns(2)))
+        writer.commit()
+    moved = project.rename(tmp_path / "b")
+    sweep = replace(config, source=moved / "configs" / "s.yaml")
+    assert check_output(moved / "results" / "s.parquet", "results", study=sweep) == moved / "results" / "s.parquet"
+
+
+def test_a_link_loop_or_a_dangling_link_says_what_it_is(tmp_path):
+    (tmp_path / "a.parquet").symlink_to("b.parquet")
+    (tmp_path / "b.parquet").symlink_to("a.parquet")
+    (tmp_path / "d.parquet").symlink_to("gone.parquet")
+    with pytest.raises(ResultsError, match=r"a\.parquet: a symbolic link loop \(it never reaches a file\)"):
+        read_results(tmp_path / "a.parquet")
+    with pytest.raises(ResultsError, match=r"d\.parquet: a symbolic link to gone\.parquet, which does not exist"):
+        read_results(tmp_path / "d.parquet")
+    with pytest.raises(ResultsError, match="no such results file"):
+        read_results(tmp_path / "none.parquet")

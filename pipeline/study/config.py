@@ -30,8 +30,10 @@ num}`` axis are rounded to 15 significant digits (the endpoints are kept exactly
 ``frame[frame.mu == 0.15]`` selects its row. The change is below 1e-15 relative.
 
 Units: times in s, angles in rad, the model parameters as in ``shared/model.md``.
-Numbers may be given as YAML ints, floats or numeric strings (PyYAML reads ``1e-3``
-as a string), never as booleans, and must be finite and in range: model parameters
+Numbers are YAML 1.2 ints and floats (a plain ``1e-3`` is a float; a quoted ``'50'``
+is text, refused where a number is due), never booleans (only ``true`` / ``false``
+are: YAML 1.2's core schema, ``TRUE_FALSE``; ``yes`` / ``off`` are text), and must be
+finite and in range (an integer beyond the float range says so): model parameters
 as their ParameterSpec says (|value| <= 1e6), |q_i(0)| <= pi rad and inside the
 escape radius, |v_i(0)| <= 1e6 rad/s, times <= 1e12 s. A file is bounded while it
 is parsed, before anything is built from it (MAX_YAML_BYTES, MAX_YAML_NODES with
@@ -222,12 +224,19 @@ class ConfigError(ValueError):
     allowed>"``; the four parts are also attributes.
     """
 
-    def __init__(self, source: str, key: str, problem: str, allowed: str) -> None:
+    def __init__(
+        self, source: str, key: str, problem: str, allowed: str, override: str | None = None, shown: str = ""
+    ) -> None:
         self.source, self.key, self.problem, self.allowed = source, key, problem, allowed
-        super().__init__(" ".join(f"{source}: {key}: {problem}; allowed: {allowed}".splitlines()))
+        #: The dotted key of the override (``load_config(path, overrides)``) the problem
+        #: came from (``shown``: its value, short), None when it is the file's: the
+        #: command line names its --set or flag instead of the file.
+        self.override, self.shown = override, shown
+        said = problem if override is None else f"{problem} (from override {override}={shown})"
+        super().__init__(" ".join(f"{source}: {key}: {said}; allowed: {allowed}".splitlines()))
 
-    def __reduce__(self) -> tuple[type, tuple[str, str, str, str]]:
-        return type(self), (self.source, self.key, self.problem, self.allowed)
+    def __reduce__(self) -> tuple[type, tuple[str, str, str, str, str | None, str]]:
+        return type(self), (self.source, self.key, self.problem, self.allowed, self.override, self.shown)
 
 
 class _Problem(Exception):
@@ -586,12 +595,9 @@ def _build(data: object, label: str, path: Path | None, overrides: Mapping[str, 
         raw, applied = _merge_overrides(data, overrides)
         config = _parse(raw, label, path)
     except _Problem as p:
-        problem = p.problem
-        for key, value in applied.items():
-            if p.key == key or p.key.startswith((key + ".", key + "[")):
-                problem += f" (from override {key}={_show(value)})"
-                break
-        raise ConfigError(label, p.key, problem, p.allowed) from None
+        override = next((key for key in applied if p.key == key or p.key.startswith((key + ".", key + "["))), None)
+        shown = "" if override is None else _show(applied[override])
+        raise ConfigError(label, p.key, p.problem, p.allowed, override, shown) from None
     saved = json.dumps({"label": label, "data": raw}, default=_plain)
     return replace(config, _raw=saved)
 
@@ -1241,6 +1247,10 @@ def _describe(bound: Range | tuple[float, bool] | None) -> str:
     return _range(bound).describe()
 
 
+#: The largest finite float (an integer beyond it is out of the float range).
+FLOAT_MAX = float(np.finfo(np.float64).max)
+
+
 def _number(key: str, value: object, bound: Range | tuple[float, bool] | None, allowed: str | None = None) -> float:
     """A finite float from an int or float within ``bound`` (a Range, or (lower,
     inclusive)). A string is refused, numeric or not: ``num: '50'`` is quoted text
@@ -1256,7 +1266,9 @@ def _number(key: str, value: object, bound: Range | tuple[float, bool] | None, a
     except (ValueError, TypeError):  # a Real that refuses float() (a signalling Decimal NaN)
         raise _Problem(key, f"must be a number, got {_show(value)}", allowed) from None
     except OverflowError:  # an int beyond the float range
-        number = math.inf
+        raise _Problem(
+            key, f"is too large, beyond the float range (|x| <= {FLOAT_MAX:.4g}): got {_show(value)}", allowed
+        ) from None
     if not math.isfinite(number):
         raise _Problem(key, f"must be finite, got {_show(value)}", allowed)
     problem = bound.violation(number)
@@ -1488,12 +1500,17 @@ DECIMAL_FLOAT = re.compile(
     r"^(?:[-+]?(?:[0-9]+\.[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?|[-+]?[0-9]+[eE][-+]?[0-9]+"
     r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"
 )
-_INT_TAG, _FLOAT_TAG = "tag:yaml.org,2002:int", "tag:yaml.org,2002:float"
+#: Booleans as YAML 1.2's core schema has them: true / false (any of three cases).
+#: YAML 1.1's yes / no / on / off (booleans to PyYAML's loader) are text, which a true-or-false key
+#: refuses ("allowed: true or false"): ``certify: off`` meant False silently.
+TRUE_FALSE = re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$")
+_INT_TAG, _FLOAT_TAG, _BOOL_TAG = "tag:yaml.org,2002:int", "tag:yaml.org,2002:float", "tag:yaml.org,2002:bool"
 _StrictLoader.yaml_implicit_resolvers = {
-    first: [(tag, rule) for tag, rule in rules if tag not in (_INT_TAG, _FLOAT_TAG)]
+    first: [(tag, rule) for tag, rule in rules if tag not in (_INT_TAG, _FLOAT_TAG, _BOOL_TAG)]
     for first, rules in yaml.SafeLoader.yaml_implicit_resolvers.items()
 }
 _StrictLoader.add_implicit_resolver(_INT_TAG, DECIMAL_INT, list("-+0123456789"))
+_StrictLoader.add_implicit_resolver(_BOOL_TAG, TRUE_FALSE, list("tTfF"))
 
 
 def _construct_int(loader: _StrictLoader, node: yaml.ScalarNode) -> int:
@@ -1520,6 +1537,12 @@ class _StrictDumper(yaml.SafeDumper):
 _StrictDumper.yaml_implicit_resolvers = {
     first: list(rules) for first, rules in _StrictLoader.yaml_implicit_resolvers.items()
 }
+# ... and a string YAML 1.1 reads as a boolean ('yes', 'off') is quoted too, so that a
+# stored config reads the same in any YAML reader.
+for _first, _rules in yaml.SafeLoader.yaml_implicit_resolvers.items():
+    _StrictDumper.yaml_implicit_resolvers.setdefault(_first, []).extend(
+        (tag, rule) for tag, rule in _rules if tag == _BOOL_TAG
+    )
 
 
 def dump_yaml(data: object) -> str:

@@ -181,19 +181,59 @@ class DigestMismatch(ValueError):
     differs (without the file's name, which the caller adds)."""
 
 
-def check_digest(table: pa.Table, record: bytes, metadata: bytes | None) -> None:
-    """``table`` (the rows as read) and the pipeline metadata bytes ``metadata`` (None:
-    missing) have the digests ``record`` (DIGEST_KEY's value) states; DigestMismatch
-    otherwise, also for a record that does not parse."""
+#: The fields of a digest record (``TableDigest.record``), and what each holds.
+RECORD_FIELDS: dict[str, str] = {
+    "algorithm": f"one of {', '.join(ALGORITHMS)}",
+    "digest": "the hex digest of the values",
+    "rows": "the row count",
+    "metadata": "the hex digest of the pipeline metadata",
+}
+
+
+def parse_record(record: bytes) -> tuple[str, str, int, str]:
+    """(algorithm, digest, rows, metadata digest) of a digest record; DigestMismatch
+    (one line: which field is missing or wrong, what is allowed) otherwise."""
     if len(record) > MAX_RECORD_BYTES:
         raise DigestMismatch("its data checksum record is damaged (too long)")
     try:
         stored = json.loads(record)
-        algorithm, digest, rows, meta = stored["algorithm"], stored["digest"], stored["rows"], stored["metadata"]
-        if algorithm not in ALGORITHMS or not all(isinstance(v, str) for v in (digest, meta)) or type(rows) is not int:
-            raise TypeError("fields of the wrong type or an unknown algorithm")
-    except (ValueError, TypeError, KeyError) as err:
-        raise DigestMismatch(f"its data checksum record is damaged ({type(err).__name__})") from None
+    except (ValueError, RecursionError):
+        stored = None
+    if not isinstance(stored, dict):
+        fields = ", ".join(RECORD_FIELDS)
+        raise DigestMismatch(f"its data checksum record is damaged (not a JSON mapping of {fields})")
+    algorithm = stored.get("algorithm")
+    if "algorithm" in stored and (not isinstance(algorithm, str) or algorithm not in ALGORITHMS):
+        shown = repr(algorithm)[:40]
+        raise DigestMismatch(
+            f"its data checksum record is of algorithm {shown}; allowed: {', '.join(ALGORITHMS)} "
+            "(what this pipeline writes)"
+        )
+    missing = [name for name in RECORD_FIELDS if name not in stored]
+    if missing == ["metadata"]:
+        raise DigestMismatch(
+            "its data checksum record has no checksum of the metadata (a development version before it covered "
+            "the config wrote it)"
+        )
+    if missing:
+        raise DigestMismatch(f"its data checksum record is damaged (no {', '.join(missing)})")
+    algorithm, digest, rows, meta = (stored[name] for name in RECORD_FIELDS)
+    wrong = [name for name, value in (("digest", digest), ("metadata", meta)) if not isinstance(value, str)]
+    wrong += ["rows"] if type(rows) is not int else []
+    if wrong:
+        raise DigestMismatch(
+            f"its data checksum record is damaged ({', '.join(wrong)} of the wrong type; allowed: "
+            + "; ".join(f"{name}: {RECORD_FIELDS[name]}" for name in wrong)
+            + ")"
+        )
+    return algorithm, digest, rows, meta
+
+
+def check_digest(table: pa.Table, record: bytes, metadata: bytes | None) -> None:
+    """``table`` (the rows as read) and the pipeline metadata bytes ``metadata`` (None:
+    missing) have the digests ``record`` (DIGEST_KEY's value) states; DigestMismatch
+    otherwise, also for a record that does not parse (``parse_record``)."""
+    algorithm, digest, rows, meta = parse_record(record)
     if metadata is None or ALGORITHMS[algorithm](metadata).hexdigest() != meta:
         name = ALGORITHM_NAMES[algorithm]
         raise DigestMismatch(f"its metadata (config, provenance) does not match its checksum ({name})")

@@ -17,7 +17,7 @@ import dataclasses
 import numpy as np
 
 from pipeline.analysis.linear import eigenvalues, spectral_abscissa
-from pipeline.analysis.periodic import CycleSettings, amplitude_columns, find_cycles
+from pipeline.analysis.periodic import STATUSES, CycleSettings, amplitude_columns, find_cycles
 from pipeline.analysis.timestep import auto_step, longest_period, longest_swing
 from pipeline.classification.classify import (
     Label,
@@ -67,8 +67,17 @@ ENVELOPE_COLUMNS: tuple[str, ...] = (
     "final_speed",
 )
 
-#: Columns of the periodic orbit a run shot for (NaN / False where it did not).
-CYCLE_COLUMNS: tuple[str, ...] = ("certified", "cycle_period", "cycle_amplitude", "floquet_max")
+#: Columns of the periodic orbit a run shot for (NaN / False / NOT_SHOT where it did not).
+CYCLE_COLUMNS: tuple[str, ...] = ("certified", "cycle_status", "cycle_period", "cycle_amplitude", "floquet_max")
+#: ``cycle_status`` of a run that was no certification candidate (or a step check's
+#: finer run, never shot); a candidate's is its shooting's outcome (``periodic.STATUSES``:
+#: 'too_long' where its Newton would cost more RK4 steps per lane than solver.max_steps,
+#: so it was not shot and keeps its label uncertified).
+NOT_SHOT = "not_shot"
+#: Every value of ``cycle_status``, in category order.
+CYCLE_STATUSES: tuple[str, ...] = (NOT_SHOT, *STATUSES)
+#: The status of a candidate not shot because its Newton is too costly.
+TOO_LONG = "too_long"
 
 
 def feature_columns(model: Model) -> tuple[str, ...]:
@@ -321,7 +330,11 @@ def run_length_limit(solver: SolverConfig, abscissa: np.ndarray, dt: np.ndarray)
 
 def _no_cycles(n: int) -> dict[str, np.ndarray]:
     """CYCLE_COLUMNS for n runs that shot for no orbit."""
-    return {"certified": np.zeros(n, dtype=bool), **{name: np.full(n, np.nan) for name in CYCLE_COLUMNS[1:]}}
+    return {
+        "certified": np.zeros(n, dtype=bool),
+        "cycle_status": np.full(n, NOT_SHOT, dtype=object),
+        **{name: np.full(n, np.nan) for name in CYCLE_COLUMNS[2:]},
+    }
 
 
 def _certify(
@@ -363,6 +376,7 @@ def _certify(
             values[retry] = again[name][retry]
     labels, certified = certify(labels, cycles, candidates, thresholds)
     columns["certified"] = certified
+    columns["cycle_status"][index] = cycles["cycle_status"]
     converged = cycles["cycle_converged"]
     amplitude = np.max([cycles[name] for name in amplitude_columns(model)], axis=0)
     columns["cycle_period"][index] = np.where(converged, cycles["cycle_period"], np.nan)
@@ -391,8 +405,9 @@ def _shoot(
         values = found[name]
         cycles[name] = np.zeros(index.size, dtype=bool) if values.dtype == bool else np.full(index.size, np.nan)
         cycles[name][mask] = values
-    cycles["too_long"] = np.zeros(index.size, dtype=bool)
-    cycles["too_long"][mask] = found["cycle_status"] == "too_long"
+    cycles["cycle_status"] = np.full(index.size, NOT_SHOT, dtype=object)
+    cycles["cycle_status"][mask] = found["cycle_status"]
+    cycles["too_long"] = cycles["cycle_status"] == TOO_LONG
     return cycles
 
 

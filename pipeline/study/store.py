@@ -9,7 +9,9 @@ key-value metadata carries the resolved config as YAML (its ``model`` section na
 the model: ``results_model(config)`` gives it back), the package version, the schema
 version and provenance: ``engine`` (the engine "auto" resolved to, numba or numpy)
 and ``computed_at`` (UTC, ISO 8601, when the table was written: metadata only, the
-rows of a rerun are byte-identical), so a results file explains itself;
+rows of a rerun are byte-identical), and, when the writer is told, ``source`` (the
+sweep file it ran from: ``check_output`` lets only that file's sweeps replace it),
+so a results file explains itself;
 ``pd.read_parquet(path)`` alone gives the tidy frame. ``ResultsWriter`` streams
 tables into row groups (memory flat at any row count) and writes a SHA-256 of the
 rows' values (``pipeline.study.integrity``: over the values, not the encoding) into
@@ -17,8 +19,8 @@ the footer metadata; ``read_results`` refuses anything that is not a complete
 results table with one line (``ResultsError``): a feature outside its physical
 range (``pipeline.study.ranges``), values that do not match their checksum (the
 file was changed or damaged), and with ``grid=True`` a table whose rows are not its
-stored config's grid (``check_grid``). Files of schema 4 predate the checksum: they
-are read with every other check.
+stored config's grid (``check_grid``). Files of older schemas (4: no checksum; 5:
+no ``cycle_status``) are refused: re-run their sweeps.
 
 Temporaries: every output goes to ``.<name>.<8 random characters>.tmp`` beside it
 and is renamed into place. A run killed while writing leaves that temporary; the
@@ -29,6 +31,7 @@ live writer), never any other file.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import re
@@ -49,19 +52,26 @@ from pipeline.classification.classify import LABELS
 from pipeline.models import DEFAULT_MODEL, VARIANTS, Model
 from pipeline.study.integrity import DIGEST_KEY, DigestMismatch, TableDigest, check_digest
 from pipeline.study.ranges import RangeViolation, check_ranges
+from pipeline.study.simulate import CYCLE_STATUSES
 
 if TYPE_CHECKING:  # pandas is imported by pyarrow when a frame is made, not here:
     import pandas as pd  # sweep workers only write Arrow chunks and never pay for it
 
-SCHEMA_VERSION = 5  # 2: decay_time; 3: the schema follows the model (any N), units in field metadata;
+    from pipeline.study.config import SweepConfig
+
+SCHEMA_VERSION = 6  # 2: decay_time; 3: the schema follows the model (any N), units in field metadata;
 # 4: fit standard errors, late fit, start/peak amplitude, final speed, certified cycles, divergence;
-# 5: the same columns, a checksum of the values in the footer (integrity.DIGEST_KEY)
-#: Schema versions read: the current one, and those whose files predate the data
-#: checksum (read with every other check, their values unchecksummed).
-#: Only files with the checksum are read: an older file would be trusted on its
-#: structure alone (a changed value or config would pass); it is refused in one line
-#: saying to re-run its sweep.
-READABLE_SCHEMA_VERSIONS: tuple[int, ...] = (5,)
+# 5: the same columns, a checksum of the values in the footer (integrity.DIGEST_KEY);
+# 6: cycle_status (the shooting's outcome: 'too_long' runs were not shot, too costly)
+#: Schema versions read: the current one only. Files before 5 carry no checksum (an
+#: older file would be trusted on its structure alone: a changed value or config
+#: would pass), files of 5 no cycle_status; each is refused in one line saying to
+#: re-run its sweep (OLDER_SCHEMA_ADVICE).
+READABLE_SCHEMA_VERSIONS: tuple[int, ...] = (6,)
+#: Why a file of an older schema is refused, and what to do.
+OLDER_SCHEMA_ADVICE = (
+    "files of 5 lack the cycle_status column, files before 5 a checksum of their values; re-run its sweep"
+)
 METADATA_KEY = b"pipeline"
 LINEAR_LABELS: tuple[str, ...] = ("stable", "flutter", "neutral", "divergence")
 MODEL_NAMES: tuple[str, ...] = VARIANTS  # the ``model`` column holds the variant
@@ -137,6 +147,13 @@ def _columns_for(model: Model | None) -> dict[str, Column]:
                 "True where shooting found a stable periodic orbit (Floquet multipliers "
                 "inside the unit circle): a certified limit_cycle",
             ),
+            "cycle_status": (
+                "category",
+                "",
+                f"outcome of the shooting for a periodic orbit: {' / '.join(CYCLE_STATUSES)} (not_shot: no "
+                "candidate; too_long: not shot, its Newton would integrate each lane for more RK4 steps than "
+                "solver.max_steps, so the label stands uncertified)",
+            ),
             "cycle_period": ("float64", "s", "period of the periodic orbit found by shooting (NaN if none)"),
             "cycle_amplitude": ("float64", "rad", "max_i |q_i| along that orbit"),
             "floquet_max": ("float64", "", "largest modulus of its nontrivial Floquet multipliers (< 1: stable)"),
@@ -177,6 +194,7 @@ CATEGORIES: dict[str, tuple[str, ...]] = {
     "label": LABELS,
     "linear_label": LINEAR_LABELS,
     "model": MODEL_NAMES,
+    "cycle_status": CYCLE_STATUSES,
 }
 
 
@@ -360,10 +378,11 @@ def write_atomic_bytes(path: Path, data: bytes, *, clean_stale: bool = False) ->
         tmp.unlink(missing_ok=True)
 
 
-def results_schema(schema: pa.Schema, config: Mapping) -> pa.Schema:
+def results_schema(schema: pa.Schema, config: Mapping, source: str | os.PathLike | None = None) -> pa.Schema:
     """``schema`` (Arrow) as a results file stores it: each column of the config's
     model with its unit and description in the field metadata, and the pipeline
-    metadata (config as YAML, package and schema version) in the file metadata."""
+    metadata (config as YAML, package and schema version; with ``source``, the sweep
+    file it ran from as SOURCE_KEY, as given) in the file metadata."""
     from pipeline.study.config import dump_yaml  # config imports nothing of this module
 
     known = columns_for(results_model(config))
@@ -374,6 +393,7 @@ def results_schema(schema: pa.Schema, config: Mapping) -> pa.Schema:
             "schema_version": SCHEMA_VERSION,
             "package_version": __version__,
             **provenance(config),
+            **({SOURCE_KEY: str(source)} if source is not None else {}),
             "config": dump_yaml(dict(config)),
         }
     ).encode()
@@ -456,11 +476,16 @@ class ResultsWriter:
     removes the temporary and leaves ``path`` as it was.
 
     ``schema``: the Arrow schema of the tables (``chunk_schema(model)`` for a sweep);
-    ``config``: the plain config dict stored in the metadata."""
+    ``config``: the plain config dict stored in the metadata; ``source``: the sweep
+    file it ran from (``config_source``), recorded for ``check_output``."""
 
-    def __init__(self, path: str | os.PathLike, schema: pa.Schema, config: Mapping) -> None:
+    def __init__(
+        self, path: str | os.PathLike, schema: pa.Schema, config: Mapping, source: str | os.PathLike | None = None
+    ) -> None:
         self.path = Path(path)
-        self.schema = results_schema(schema, config)
+        if source is not None:  # relative to the results' folder: a moved project keeps its record
+            source = os.path.relpath(Path(source).resolve(), self.path.resolve().parent)
+        self.schema = results_schema(schema, config, source)
         self.rows = 0
         self._pending: list[pa.Table] = []
         self._pending_rows = 0
@@ -579,12 +604,33 @@ def _load_yaml(text: str):
     return yaml.load(text, Loader=loader)  # noqa: S506 (SafeLoader or a subclass)
 
 
+def missing_reason(path: str | os.PathLike) -> str:
+    """Why nothing is read at ``path``, which does not exist as a file: "no such file",
+    or what a symbolic link there is instead (a loop, or a link to a missing target)."""
+    target = Path(path)
+    if not os.path.lexists(target):
+        return "no such file"
+    try:
+        target.resolve(strict=True)
+    except RuntimeError:  # Python < 3.13: a loop
+        return "a symbolic link loop (it never reaches a file)"
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            return "a symbolic link loop (it never reaches a file)"
+        try:
+            return f"a symbolic link to {os.readlink(target)}, which does not exist"
+        except OSError:
+            return "a symbolic link whose target does not exist"
+    return "not a regular file"
+
+
 def _checked_file(path: str | os.PathLike) -> Path:
     target = Path(path)
     if target.is_dir():
         raise ResultsError(f"{path}: is a directory, not a results file")
     if not target.is_file():
-        raise ResultsError(f"{path}: no such results file" if not target.exists() else f"{path}: not a regular file")
+        reason = "no such results file" if not os.path.lexists(target) else missing_reason(target)
+        raise ResultsError(f"{path}: {reason}" if not target.exists() else f"{path}: not a regular file")
     if target.stat().st_size == 0:
         raise ResultsError(f"{path}: empty file, not a results table")
     return target
@@ -715,7 +761,7 @@ def read_results(path: str | os.PathLike, *, grid: bool = False) -> tuple[pd.Dat
         advice = (
             "written by a newer pipeline: read it with that version (a rerun here would replace it)"
             if newer
-            else "files before 5 carry no checksum of their values; re-run its sweep"
+            else OLDER_SCHEMA_ADVICE
         )
         raise ResultsError(f"{path}: schema version {version}, this pipeline reads {readable} ({advice})")
     try:
@@ -870,7 +916,12 @@ def check_folder(path: str | os.PathLike) -> Path:
 
 
 def check_output(
-    path: str | os.PathLike, kind: str, *, force: bool = False, inputs: tuple = (), study: str | None = None
+    path: str | os.PathLike,
+    kind: str,
+    *,
+    force: bool = False,
+    inputs: tuple = (),
+    study: SweepConfig | str | None = None,
 ) -> Path:
     """Check an output path before any work is done; returns it resolved.
 
@@ -879,9 +930,11 @@ def check_output(
     the kind's suffix (.parquet for results, .json for metrics); and, unless
     ``force``, an existing file that is not an earlier output of the same kind (a
     results table, a JSON file), so that no other file is ever overwritten, nor (with
-    ``study``, the study about to be written) a results file of another study: a
-    config copied with its output line unchanged would otherwise replace the study it
-    came from (a rerun of the same study, grid changed or not, replaces its file).
+    ``study``, the SweepConfig about to be written) a results file of another study
+    (``other_study``): a config copied with its ``study:`` and ``output:`` lines
+    unchanged would otherwise replace the study it came from. A rerun of the same
+    sweep file (edited or not, any --set) replaces its own file. ``study`` may also
+    be a study name alone (then only the names are compared).
     """
     suffix, same_kind = REPLACEABLE[kind]
     target = Path(path).expanduser().resolve()
@@ -897,20 +950,79 @@ def check_output(
             f"{path}: exists and is not an earlier {kind} file of this pipeline; not replaced (--force replaces it)"
         )
     if study is not None and kind == "results" and target.exists() and not force:
-        other = _stored_study(target)
-        if other is not None and other != study:
-            raise OutputPathError(
-                f"{path}: holds the results of study {other!r}, not of this study {study!r}; not replaced "
-                "(choose another output, or --force replaces it)"
-            )
+        problem = other_study(target, study)
+        if problem is not None:
+            raise OutputPathError(f"{path}: {problem}; not replaced (choose another output, or --force replaces it)")
     return target
 
 
-def _stored_study(path: Path) -> str | None:
-    """The study name in the stored config of the results file at ``path`` (None if
-    it has none or cannot be read: then the other checks decide)."""
-    try:
-        study = read_metadata(path)["config"].get("study")
-    except (ResultsError, AttributeError):
+def config_source(config: SweepConfig) -> Path | None:
+    """The sweep file (resolved) a SweepConfig was loaded from, None when it was not
+    loaded from a file that is still there (``pipeline.sweep(dict)``, the command line)."""
+    source = getattr(config, "source", None)
+    if source is None:
         return None
-    return study if isinstance(study, str) else None
+    try:
+        path = Path(source).expanduser()
+        return path.resolve() if path.is_file() else None
+    except (OSError, TypeError, ValueError, RuntimeError):
+        return None
+
+
+def other_study(path: Path, study: SweepConfig | str) -> str | None:
+    """Why the results file at ``path`` is not an earlier output of the sweep
+    ``study`` (a SweepConfig, or a study name), or None when it is one (or cannot be
+    read: then the other checks decide).
+
+    Same sweep: when both sources are known, the stored results' sweep file
+    (``stored_sources``) resolves to this sweep's config file (its bytes may have
+    changed: an edited config replaces its results; a project moved as a whole keeps
+    the relative record); otherwise (a sweep not from a file, or results whose source
+    is not recorded) the study name and the model match."""
+    try:
+        info = read_metadata(path)
+    except ResultsError:
+        return None
+    stored = info["config"]
+    name = stored.get("study") if isinstance(stored.get("study"), str) else None
+    if isinstance(study, str):
+        if name is not None and name != study:
+            return f"holds the results of study {name!r}, not of this study {study!r}"
+        return None
+    source = config_source(study)
+    if source is not None:
+        sources = stored_sources(path, info)
+        if sources:
+            if source in sources:
+                return None
+            shown = ", ".join(str(other) for other in sorted(sources))
+            return f"holds the results of study {name!r} from {shown}, not of this sweep file {source}"
+    new_name = getattr(study, "study", None)
+    if name is not None and name != new_name:
+        return f"holds the results of study {name!r}, not of this study {new_name!r}"
+    try:
+        old_model = results_model(stored).key
+    except (TypeError, ValueError, AttributeError, KeyError):
+        old_model = None
+    new_model = study.model.resolve().key
+    if old_model != new_model:
+        return f"holds the results of study {name!r} of model {old_model}, not of this study's model {new_model}"
+    return None
+
+
+#: The key of the pipeline metadata naming the sweep file a results table was
+#: computed from (relative to the results file's folder; absent for a sweep not from
+#: a file: then the study name and model decide, ``other_study``).
+SOURCE_KEY = "source"
+
+
+def stored_sources(path: Path, info: Mapping | None = None) -> set[Path]:
+    """The sweep file (resolved, existing or not) the results file at ``path`` was
+    computed from, as its metadata's SOURCE_KEY records it (relative to the file's
+    folder, so that a project moved or cloned elsewhere keeps it); empty when not
+    recorded (a sweep not from a file, or a file of an older writer)."""
+    info = read_metadata(path) if info is None else info
+    recorded = info.get(SOURCE_KEY)
+    if not isinstance(recorded, str) or not recorded:
+        return set()
+    return {(Path(path).resolve().parent / recorded).resolve()}
