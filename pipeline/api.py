@@ -455,6 +455,73 @@ def _simulate_in_memory(section: dict, parameters: dict, initial: dict, solver: 
 # --------------------------------------------------------------------------- boundary
 
 
+#: ``boundary``'s own defaults, not the model's: without ``limit`` the damping mu is 0
+#: (the undamped column: its flutter load, Ziegler's 7/2 - sqrt 2 for the two bars)
+#: unless given, as ``python -m pipeline boundary`` documents it; the model's mu (0.1,
+#: simulate's) would give a damped column's load. With ``limit`` the damping values
+#: give the direction in which damping vanishes (default mu = 1, the others 0).
+BOUNDARY_DEFAULTS: dict[str, float] = {"mu": 0.0}
+
+
+class UnknownParameterError(TypeError):
+    """A keyword of ``boundary`` that names no parameter of the model (a TypeError, as
+    Python's own for an unexpected keyword); ``name``, ``model`` (its key) and
+    ``allowed`` (the parameters it takes) as attributes."""
+
+    def __init__(self, name: str, model: str, allowed: str) -> None:
+        self.name, self.model, self.allowed = name, model, allowed
+        super().__init__(f"{name} is not a parameter of {model}; allowed: {allowed}")
+
+
+#: The source ``boundary``'s ConfigErrors name: its keyword arguments.
+ARGUMENTS = "<arguments>"
+
+
+def boundary_values(model: Model, values: Mapping[str, Any], limit: bool = False) -> dict[str, np.ndarray]:
+    """``boundary``'s parameter values for ``model``, checked and broadcast together:
+    1-d arrays by name, in the model's parameter order, mu = 0 added unless given or
+    ``limit`` (``BOUNDARY_DEFAULTS``). Raises TypeError for lam,
+    ``UnknownParameterError`` for a name the model lacks and ``ConfigError`` (key: the
+    parameter's name, or ``limit``) for a value outside its range, lists that do not
+    broadcast, or a damping direction of zero with ``limit``."""
+    if "lam" in values:
+        raise TypeError("boundary() searches the load lam; do not give it")
+    unknown = sorted(set(values) - set(model.parameter_names))
+    if unknown:
+        raise UnknownParameterError(unknown[0], model.key, ", ".join(n for n in model.parameter_names if n != "lam"))
+    defaults = {} if limit else {k: v for k, v in BOUNDARY_DEFAULTS.items() if k in model.parameter_names}
+    given = {**defaults, **values}
+    arrays: dict[str, np.ndarray] = {}
+    for name in (n for n in model.parameter_names if n in given):
+        spec = model.spec(name)
+        try:
+            array = np.atleast_1d(np.asarray(given[name], dtype=float)).ravel()
+        except (TypeError, ValueError):
+            raise ConfigError(ARGUMENTS, name, "is not a number", spec.allowed()) from None
+        bad = [v for v in array if not spec.admits(float(v))]
+        if bad:
+            raise ConfigError(ARGUMENTS, name, f"{bad[0]:g} is outside its range", spec.allowed())
+        arrays[name] = array
+    try:
+        arrays = dict(zip(arrays, np.broadcast_arrays(*arrays.values()), strict=True)) if arrays else {}
+    except ValueError:
+        raise ConfigError(
+            ARGUMENTS, ", ".join(arrays), "list arguments must have equal lengths or length 1",
+            "lists of one length, and single values (broadcast to it)",
+        ) from None  # fmt: skip
+    if limit:
+        # The direction in which damping vanishes: mu = 1 and the other dampers 0
+        # unless given (linear.vanishing_damping_estimate); all zero has none.
+        damping = [spec.name for spec in model.parameters if spec.damping]
+        direction = [np.abs(arrays.get(name, 1.0 if name == "mu" else 0.0)) for name in damping]
+        if np.any(sum(np.broadcast_arrays(*direction)) == 0):
+            raise ConfigError(
+                ARGUMENTS, "limit", f"the damping direction ({', '.join(damping)}) is zero",
+                "damping values, not all 0, that give the direction in which damping vanishes",
+            )  # fmt: skip
+    return arrays
+
+
 def boundary(
     model: str = DEFAULT_MODEL,
     *,
@@ -466,7 +533,8 @@ def boundary(
 ) -> pd.DataFrame:
     """The linear stability boundary of ``model`` at the parameter ``values`` (scalars
     or arrays, broadcast together; every parameter but lam, the rest the model's
-    defaults), one row per point.
+    defaults except mu = 0, the undamped column, unless given: ``BOUNDARY_DEFAULTS``),
+    one row per point; ``python -m pipeline boundary`` prints this table.
 
     Default: the first interval lam_stable <= lam < lam_cr on which q = 0 is stable
     (``analysis.linear.stability_window``): ``lam_cr``, the load at which q = 0 loses
@@ -478,29 +546,23 @@ def boundary(
     lam < lam_stable (divergence | flutter; none: stable from lam = 0).
     ``limit=True``: ``lam_0``, the limit of lam_cr as the damping vanishes along the
     direction the damping values give (default mu = 1, the others 0;
-    ``vanishing_damping_estimate``), with ``error``. Columns: the given parameters,
-    then ``lam_cr``/``lam_0``, ``p_cr``/``p_0`` (the chain's load N^2 lam) and
-    ``kind``/``error``; by default then ``lam_stable``, ``p_stable`` and ``below``."""
+    ``vanishing_damping_estimate``), with ``error`` and ``kind`` (flutter; none where
+    no lam_0 was found). Columns: the parameters given (and mu when defaulted), in the
+    model's order, then ``lam_cr``/``lam_0``, ``p_cr``/``p_0`` (the chain's load N^2
+    lam) and ``kind`` (``error`` before it with ``limit``); by default then
+    ``lam_stable``, ``p_stable`` and ``below``. Bad values: ``boundary_values``."""
     import pandas as pd
 
     from pipeline.analysis.linear import stability_window, vanishing_damping_estimate
 
     chosen = get_model(model, variant, n_links)
-    if "lam" in values:
-        raise TypeError("boundary() searches the load lam; do not give it")
-    unknown = sorted(set(values) - set(chosen.parameter_names))
-    if unknown:
-        allowed = ", ".join(n for n in chosen.parameter_names if n != "lam")
-        raise TypeError(f"{unknown[0]} is not a parameter of {chosen.key}; allowed: {allowed}")
-    arrays = {name: np.asarray(value, dtype=float) for name, value in values.items()}
-    if arrays:
-        arrays = dict(zip(arrays, np.broadcast_arrays(*arrays.values()), strict=True))
-    flat = {name: np.atleast_1d(value).ravel() for name, value in arrays.items()}
+    flat = boundary_values(chosen, values, limit)
     columns: dict[str, Any] = dict(flat)
     scale = chosen.n_dof**2
     if limit:
         lam, error = vanishing_damping_estimate(chosen, **flat)
         columns.update({"lam_0": lam, "p_0": scale * lam, "error": error})
+        columns["kind"] = np.where(np.isfinite(lam), "flutter", "none")
     else:
         window = stability_window(chosen, lam_max, **flat)
         columns.update({"lam_cr": window.lam_cr, "p_cr": scale * window.lam_cr, "kind": window.kind.astype(str)})

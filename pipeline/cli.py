@@ -344,7 +344,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         except OutputPathError as err:
             raise UsageError(f"pipeline simulate: error: command line: --out {err}") from None
         check_step_budget(config)  # a refused point compiles nothing
-        compile_point_kernels(config)
+        compile_kernels(config, point=True)
         summary, written, _ = simulate_point(parameters, initial, solver=solver, out_dir=Path(args.out), model=section)
     except ConfigError as err:
         raise UsageError(
@@ -375,59 +375,40 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def compile_point_kernels(config) -> bool:
-    """``study.kernels.compile_kernels`` for simulate's one-point ``config`` (no chunk
-    cache: whatever numba's disk cache lacks), saying COMPILING on stderr as sweep does.
-    Both kernels, even with solver.certify off: the shooting's flow also records the
-    trajectory (``single.record_run``)."""
-    import dataclasses
-
-    from pipeline.study.kernels import compile_kernels as compile_first
-
-    recording = dataclasses.replace(config, solver=dataclasses.replace(config.solver, certify=True))
-    return compile_first(recording, cache=False, say=lambda text: print(text, file=sys.stderr, flush=True))
-
-
 # --------------------------------------------------------------------------- boundary
-def cmd_boundary(args: argparse.Namespace) -> int:
-    """Critical loads (flutter or divergence) from the eigenvalues, per model and per
-    number of links (--n-links 2 5 10: one block of rows per N; p = N^2 lam). Without
-    --limit also the start of the stable interval below lam_cr (lam_stable: 0, or the
-    load that restabilises a q = 0 unstable unloaded) and how it is unstable below
-    (``linear.stability_window``)."""
-    import numpy as np
+def _flag(name: str) -> str:
+    """The command-line flag of the parameter (or option) ``name``: tip_mass -> --tip-mass."""
+    return f"--{name.replace('_', '-')}"
 
-    from pipeline.analysis.linear import stability_window, vanishing_damping_estimate
-    from pipeline.models import DEFAULT_MODEL, get_model
+
+def _with_allowed(message: str, section: dict[str, object]) -> str:
+    """``message`` with an "allowed:" part: the model's range of links when it has none
+    (``get_model``'s "takes n_links from 1 to 40, got 99")."""
+    from pipeline.models import DEFAULT_MODEL, REGISTRY
+
+    if "allowed:" in message:
+        return message
+    definition = REGISTRY.get(str(section["name"] or DEFAULT_MODEL))
+    if definition is None:
+        return f"{message}; allowed: the arguments in `pipeline boundary --help`"
+    low, high = definition.n_links_range
+    return f"{message}; allowed: --n-links {low}" if low == high else f"{message}; allowed: --n-links {low} to {high}"
+
+
+def cmd_boundary(args: argparse.Namespace) -> int:
+    """``api.boundary``'s table per number of links (--n-links 2 5 10: one block of
+    rows per N, p = N^2 lam), printed: critical loads (flutter or divergence) from the
+    eigenvalues and, without --limit, the stable interval's start lam_stable and how
+    q = 0 is unstable below it; with --limit the vanishing-damping load lam_0. The
+    parameters not given take api.boundary's defaults (mu = 0: the undamped column)."""
+    import pandas as pd
+
+    from pipeline.api import UnknownParameterError, boundary
+    from pipeline.models import DEFAULT_MODEL
 
     section = model_section(args, "boundary")
-
-    def model_of(n_links):
-        try:
-            return get_model(section["name"] or DEFAULT_MODEL, section["variant"] or "cubic", n_links)
-        except ValueError as err:
-            raise UsageError(f"pipeline boundary: error: {err}") from err
-
-    def checked(model, given: dict) -> dict:
-        unknown = sorted(set(given) - set(model.parameter_names))
-        if unknown:
-            raise UsageError(
-                f"pipeline boundary: error: --{unknown[0].replace('_', '-')} is not a parameter of {model.key}; "
-                f"allowed: {', '.join(n for n in model.parameter_names if n != 'lam')}"
-            )
-        out = {}
-        for name, values in given.items():
-            spec, array = model.spec(name), np.asarray(values, dtype=float)
-            bad = [v for v in np.atleast_1d(array) if not spec.admits(float(v))]
-            if bad:
-                raise UsageError(
-                    f"pipeline boundary: error: --{name.replace('_', '-')} {bad[0]:g}; allowed: {spec.allowed()}"
-                )
-            out[name] = array
-        return out
-
-    given = {name: value for name, value in vars(args).items() if name.startswith("param_") and value is not None}
-    given = {name[len("param_") :]: value for name, value in given.items()}
+    given = {name[len("param_") :]: value for name, value in vars(args).items()
+             if name.startswith("param_") and value is not None}  # fmt: skip
     links = args.n_links or [None]
     repeated = sorted({n for n in links if links.count(n) > 1})
     if repeated:  # each N is one block of rows: twice would print it twice
@@ -435,56 +416,34 @@ def cmd_boundary(args: argparse.Namespace) -> int:
             f"pipeline boundary: error: command line: --n-links {' '.join(map(str, args.n_links))}: "
             f"{repeated[0]} given twice; allowed: each number of links once"
         )
-    rows: dict[str, list] = {}
-    axis_names: list[str] = []
+    blocks = []
     for n_links in links:
-        model = model_of(n_links)
-        values = checked(model, given)
-        if not args.limit:
-            values.setdefault("mu", np.array(0.0))
         try:
-            arrays = dict(zip(values, np.broadcast_arrays(*values.values()), strict=True)) if values else {}
-        except ValueError as err:
-            raise UsageError("pipeline boundary: error: list arguments must have equal lengths or length 1") from err
-        shown = [name for name in model.parameter_names if name in arrays] or (["beta"] if args.limit else ["mu"])
-        axis_names = axis_names or shown
-        if args.limit:
-            # The direction in which damping vanishes: mu = 1 and the other dampers 0
-            # unless given (linear.vanishing_damping_estimate); all zero has none.
-            damping = [spec.name for spec in model.parameters if spec.damping]
-            direction = [np.abs(arrays.get(name, 1.0 if name == "mu" else 0.0)) for name in damping]
-            if np.any(sum(np.broadcast_arrays(*direction)) == 0):
-                raise UsageError(
-                    "pipeline boundary: error: command line: --limit: the damping direction "
-                    f"({', '.join('--' + n.replace('_', '-') for n in damping)}) is zero; "
-                    "allowed: damping values, not all 0, that give the direction in which damping vanishes"
-                )
-            lam, error = vanishing_damping_estimate(model, **arrays)
-            kind = np.where(np.isfinite(lam), "flutter", "none")
-            key = "lam_0"
-        else:
-            window = stability_window(model, **arrays)
-            lam, kind, error, key = window.lam_cr, window.kind, None, "lam_cr"
-        points = model.batch(lam=0.0, **arrays)
-        scale = model.n_dof**2
-        columns = {"n_links": [model.n_dof] * len(lam)}
-        columns.update({name: getattr(points, name).tolist() for name in shown})
-        columns[key] = lam.tolist()
-        columns["p_0" if args.limit else "p_cr"] = (scale * lam).tolist()
-        if error is not None:
-            columns["error"] = error.tolist()
-        columns["kind"] = [str(k) for k in kind]
-        if not args.limit:
-            columns["lam_stable"] = window.lam_stable.tolist()
-            columns["p_stable"] = (scale * window.lam_stable).tolist()
-            columns["below"] = [str(k) for k in window.below]
-        for name, column in columns.items():
-            rows.setdefault(name, []).extend(column)
+            table = boundary(section["name"] or DEFAULT_MODEL, variant=section["variant"] or "cubic",
+                             n_links=n_links, limit=args.limit, **given)  # fmt: skip
+        except UnknownParameterError as err:
+            raise UsageError(
+                f"pipeline boundary: error: {_flag(err.name)} is not a parameter of {err.model}; allowed: {err.allowed}"
+            ) from None
+        except ConfigError as err:
+            flags = ", ".join(_flag(name) for name in err.key.split(", "))
+            raise UsageError(
+                f"pipeline boundary: error: command line: {flags}: {err.problem}; allowed: {err.allowed}"
+            ) from None
+        except ValueError as err:  # the model (links outside its range) or the analysis's one-line ParameterError
+            raise UsageError(f"pipeline boundary: error: {_with_allowed(str(err), section)}") from err
+        table.insert(0, "n_links", _links_of({**section, "n_links": n_links}))
+        blocks.append(table)
+    frame = pd.concat(blocks, ignore_index=True)
+    key, p_key = ("lam_0", "p_0") if args.limit else ("lam_cr", "p_cr")
+    axis_names = list(frame.columns[1 : frame.columns.get_loc(key)])
+    if not axis_names:  # --limit alone: the damping ratio beta, which lam_0 depends on
+        axis_names = ["beta"]
+        frame.insert(1, "beta", float(_all_parameters()["beta"][0].default))  # type: ignore[attr-defined]
+    rows = {name: frame[name].tolist() for name in frame.columns}
     if args.json:
         print(json.dumps({k: [_json_value(v) for v in vs] for k, vs in rows.items()}))
     else:
-        key = "lam_0" if args.limit else "lam_cr"
-        p_key = "p_0" if args.limit else "p_cr"
         header = [f"{'N':>4}", *(f"{name:>10}" for name in axis_names), f"{key:>14}", f"{p_key:>14}", f"{'kind':>11}"]
         if not args.limit:
             header += [f"{'lam_stable':>14}", f"{'below':>11}"]
@@ -694,12 +653,25 @@ def scheduler_unreachable(command: str, address: str, error: OSError) -> str:
     )
 
 
-def compile_kernels(config, force: bool = False) -> bool:
-    """``study.kernels.compile_kernels`` saying COMPILING on stderr (before the sweep's
-    progress bar and ETA start)."""
+def compile_kernels(config, force: bool = False, *, point: bool = False) -> bool:
+    """``study.kernels.compile_kernels`` saying COMPILING on stderr before the work
+    starts (before a sweep's progress bar and ETA); True if anything compiled.
+    ``force``: the sweep recomputes its cached chunks. ``point``: simulate's one-point
+    ``config``, which has no chunk cache (whatever numba's disk cache lacks) and runs
+    both kernels even with solver.certify off: the shooting's flow also records the
+    trajectory (``single.record_run``)."""
+    import dataclasses
+
     from pipeline.study.kernels import compile_kernels as compile_first
 
-    return compile_first(config, force=force, say=lambda text: print(text, file=sys.stderr, flush=True))
+    if point:
+        config = dataclasses.replace(config, solver=dataclasses.replace(config.solver, certify=True))
+    return compile_first(config, force=force, cache=not point, say=_say)
+
+
+def _say(text: str) -> None:
+    """A note on stderr, flushed at once (before a long compile or a progress bar)."""
+    print(text, file=sys.stderr, flush=True)
 
 
 # --------------------------------------------------------------------------- export, info, cache
@@ -1074,9 +1046,10 @@ def cmd_hopf(args: argparse.Namespace) -> int:
     data = point.to_dict()
     if args.json:
         _print_json(data)
-    else:
+    else:  # each value with its unit (hopf.RESULT_UNITS: omega rad/s, l1 1/rad²)
+        units = point.units(model)
         for key, value in data.items():
-            print(f"{key:20} {value}")
+            print(f"{key:20} {value} {units[key]}".rstrip())
     return EXIT_OK
 
 
@@ -1129,6 +1102,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "boundary",
         help="critical load lam_cr (p_cr = N^2 lam_cr) from the eigenvalues, or the vanishing-damping limit lam_0",
+        description="The critical load lam_cr (p_cr = N^2 lam_cr) from the eigenvalues of q = 0, with the stable "
+        "interval lam_stable <= lam < lam_cr it ends, at each combination of the parameter values (lists "
+        "broadcast together; the others take their defaults, mu 0: the undamped column), or with --limit the "
+        "vanishing-damping limit lam_0. With --limit the damping values give the direction in which damping "
+        "vanishes (default mu = 1, the other dampers 0).",
     )
     p.add_argument("--model", choices=_model_choices(), default=None, metavar="NAME",
                    help="ziegler (default) | chain; --model cubic | exact: the legacy --variant")  # fmt: skip
@@ -1139,10 +1117,9 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "lam":
             continue
         only = "" if len(owners) > 1 else f"; {', '.join(owners)} only"
-        default = "0" if name == "mu" else f"{spec.default:g}"
+        default = "0; with --limit 1" if name == "mu" else f"{spec.default:g}"
         p.add_argument(f"--{name.replace('_', '-')}", dest=f"param_{name}", nargs="+", type=float, default=None,
-                       metavar=name.upper(), help=f"{spec.description} (default {default}{only}; "
-                       "with --limit the damping values give the direction)")  # fmt: skip
+                       metavar=name.upper(), help=f"{spec.description} (default {default}{only})")  # fmt: skip
     p.add_argument(
         "--limit", action="store_true",
         help="vanishing-damping limit lam_0 = lim lam_cr as the damping (default direction mu) -> 0",

@@ -157,6 +157,48 @@ def test_boundary_is_the_closed_form():
         pipeline.boundary(eta=0.1)  # a chain parameter, not ziegler's
 
 
+def test_boundary_defaults_to_the_undamped_column_as_the_command_line():
+    """Without mu (and without limit) boundary takes mu = 0, the undamped column
+    (BOUNDARY_DEFAULTS, the CLI's documented default), not the model's mu = 0.1:
+    Ziegler's 7/2 - sqrt 2; the mu column says so."""
+    table = pipeline.boundary()
+    assert table["lam_cr"].item() == pytest.approx(UNDAMPED, rel=1e-9) and table["mu"].tolist() == [0.0]
+    damped = pipeline.boundary(mu=0.1)  # given: the damped load 41/28 + mu^2 / 2
+    assert damped["lam_cr"].item() == pytest.approx(VANISHING + 0.005, rel=1e-9)
+
+
+def test_boundary_columns_follow_the_model_and_the_limit_has_a_kind():
+    """Parameter columns in the model's order (mu before gamma, whatever the keyword
+    order); self-weight gamma 0.3 buckles the unloaded column: lam_stable = 5 - 3 gamma
+    - 1/gamma (README). The limit's table says the kind of its load too."""
+    table = pipeline.boundary(gamma=0.3, mu=0.5)
+    assert list(table.columns[:2]) == ["mu", "gamma"]
+    assert table["lam_stable"].item() == pytest.approx(5 - 0.9 - 1 / 0.3, rel=1e-9)
+    assert table["below"].item() == "divergence" and table["kind"].item() == "flutter"
+    limit = pipeline.boundary(beta=[0.1, 1.0], limit=True)
+    assert list(limit.columns) == ["beta", "lam_0", "p_0", "error", "kind"]
+    assert limit["kind"].tolist() == ["flutter", "flutter"]
+
+
+@pytest.mark.parametrize(
+    ("values", "key", "text"),
+    [({"mu": -1.0}, "mu", "-1 is outside its range"), ({"mu": [1.0, 2.0], "beta": [1.0, 2.0, 3.0]}, "mu, beta",
+     "equal lengths"), ({"mu": 0.0, "limit": True}, "limit", "direction (mu) is zero")],
+)  # fmt: skip
+def test_boundary_refuses_bad_values_naming_the_key(values, key, text):
+    with pytest.raises(ConfigError) as info:
+        pipeline.boundary(**values)
+    assert info.value.key == key and text in str(info.value) and "allowed: " in str(info.value)
+
+
+def test_an_unknown_boundary_parameter_is_a_type_error_with_its_name():
+    from pipeline.api import UnknownParameterError
+
+    with pytest.raises(UnknownParameterError) as info:
+        pipeline.boundary(eta=0.1)
+    assert isinstance(info.value, TypeError) and info.value.name == "eta" and "mu" in info.value.allowed
+
+
 @pytest.mark.slow
 def test_a_study_draws_its_charts(memory):
     from matplotlib.figure import Figure

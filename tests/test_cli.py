@@ -54,6 +54,44 @@ def test_boundary_limit_over_beta(capsys):
     assert out["lam_0"][1] == pytest.approx(41 / 28, rel=1e-9)
 
 
+@pytest.mark.parametrize(
+    ("argv", "links", "values"),
+    [([], [2], {}), (["--limit"], [2], {"beta": 1.0, "limit": True}),
+     (["--model", "chain", "--n-links", "2", "3", "--tip-mass", "0", "0.2", "--gamma", "0.1"], [2, 3],
+      {"model": "chain", "tip_mass": [0.0, 0.2], "gamma": 0.1})],
+)  # fmt: skip
+def test_boundary_prints_the_librarys_table(argv, links, values, capsys):
+    """The command prints pipeline.boundary's table (one block per N, n_links first),
+    with the same defaults: no mu is mu = 0, the undamped column, in both."""
+    import pipeline
+
+    assert main(["boundary", *argv, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    tables = [pipeline.boundary(n_links=n, **values).assign(n_links=n) for n in links]
+    expected = pd.concat(tables, ignore_index=True)
+    assert list(out) == ["n_links", *(c for c in expected.columns if c != "n_links")]
+    for column in expected.columns:
+        assert out[column] == expected[column].tolist(), column
+
+
+def test_boundary_help_says_the_limits_direction_once(capsys):
+    with pytest.raises(SystemExit):
+        main(["boundary", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert text.count("damping values give the direction") == 1
+
+
+def test_hopf_prints_units(capsys):
+    """omega in rad/s, l1 in 1/rad² (analysis/hopf.py's docstring derives it), the
+    slope 1/s, the amplitude coefficients rad, the parameters their own."""
+    assert main(["hopf", "--mu", "0.5"]) == 0
+    lines = {line.split()[0]: line.split()[1:] for line in capsys.readouterr().out.splitlines()}
+    assert lines["omega"][1] == "rad/s" and lines["l1"][1] == "1/rad²" and lines["growth_rate_slope"][1] == "1/s"
+    assert lines["amplitude_q1_coeff"][1] == "rad" and lines["mu"][1] == "1/s" and lines["kappa"][1:] == []
+    # omega^2 = 2/7 on the damped boundary (c = 1)
+    assert float(lines["omega"][0]) == pytest.approx(np.sqrt(2 / 7), rel=1e-8)
+
+
 @pytest.mark.slow
 def test_sweep_runs_a_config_and_reports(tmp_path, capsys, smoke_dict):
     path = tmp_path / "tiny.yaml"
@@ -282,7 +320,9 @@ def test_plot_flags_reach_the_charts(tmp_path, smoke_dict):
     "argv",
     [["hopf", "--c", "0"], ["hopf", "--c", "nan"],
      ["hopf", "--model", "chain", "--n-links", "3", "--tip-inertia", "-0.01"],
-     ["boundary", "--limit", "--mu", "0"]],
+     ["boundary", "--limit", "--mu", "0"], ["boundary", "--mu", "1", "2", "--beta", "1", "2", "3"],
+     ["boundary", "--eta", "0.1"], ["boundary", "--mu", "-1"], ["boundary", "--model", "chain", "--tip-mass", "nan"],
+     ["boundary", "--model", "chain", "--n-links", "99"]],
 )  # fmt: skip
 def test_hopf_and_boundary_refuse_bad_values_in_one_line(argv, capsys):
     assert main(argv) == 2
@@ -390,6 +430,11 @@ def test_the_first_numba_run_says_it_compiles(tmp_path, capsys, smoke_dict, monk
     assert "(integrator)" in capsys.readouterr().err
     compiled.clear()
     assert compile_kernels(config_from_dict(smoke_dict)) is False  # the numpy engine
+    compiled.clear()  # simulate's point: both kernels even without certify (the flow records), no chunk cache
+    with monkeypatch.context() as patch:
+        patch.setattr(kernels, "has_pending_chunks", lambda config, force=False: False)
+        assert compile_kernels(no_cycles, point=True) is True and sorted(compiled) == ["flow", "kernel"]
+    capsys.readouterr()
     smoke_dict = {**smoke_dict, "grid": {"lam": {"values": [1.0]}, "mu": {"values": [0.5]}},
                   "solver": {"t_end": 50, "t_max": 50, "engine": "numpy"}}  # fmt: skip
     numpy_config = config_from_dict(smoke_dict)

@@ -259,6 +259,21 @@ def test_time_scale_invariance():
         np.testing.assert_allclose(scaled.amplitude_coeffs, base.amplitude_coeffs, rtol=1e-7)
 
 
+def test_every_value_has_its_unit():
+    """units() names one unit per to_dict value: omega rad/s, l1 1/rad² (the module
+    docstring derives it from the amplitude coeff = 2 |q_k| sqrt(-slope / (omega l1)):
+    rad with slope / omega a pure number), the slope 1/s, the amplitude coefficients
+    rad, the parameters their ParameterSpec's, the load, the model and the type none."""
+    model = get_model("chain", "cubic", 3)
+    point = hopf_point(model, mu=0.5)
+    units = point.units(model)
+    assert list(units) == list(point.to_dict())
+    assert (units["omega"], units["l1"], units["growth_rate_slope"]) == ("rad/s", "1/rad²", "1/s")
+    assert {units[f"amplitude_q{k}_coeff"] for k in (1, 2, 3)} == {"rad"}
+    assert (units["mu"], units["eta"], units["c"], units["tip_mass"]) == ("1/s", "1/s", "1/s²", "")
+    assert units["lam_cr"] == units["model"] == units["type"] == ""
+
+
 # ------------------------------------------------------------------ the chain
 
 

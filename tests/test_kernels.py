@@ -111,3 +111,44 @@ print(sum(flow.cache_hits.values()), sum(flow.cache_misses.values()))
         [sys.executable, "-c", script], capture_output=True, text=True, env=os.environ | env, cwd=tmp_path, check=True
     )
     assert tuple(map(int, done.stdout.split())) == (1, 0)
+
+
+def test_a_fully_cached_sweep_asks_nothing_of_the_engines(smoke_dict, monkeypatch):
+    """Every chunk cached: compile_kernels returns before it resolves the engine or
+    asks numba's cache (either would import numba and the generated-code modules)."""
+
+    def refuse(config):
+        raise AssertionError("the engines were asked")
+
+    monkeypatch.setattr(kernels, "has_pending_chunks", lambda config, force=False: False)
+    monkeypatch.setattr(kernels, "needed_kernels", refuse)
+    monkeypatch.setattr(kernels, "missing_kernels", refuse)
+    assert kernels.compile_kernels(_config(smoke_dict)) is False
+
+
+#: What a fully cached rerun must not import: the symbolic and compiler stacks.
+HEAVY_MODULES = ("sympy", "numba", "pipeline.models.codegen", "pipeline.engines.numba_engine")
+
+
+@needs_numba
+@pytest.mark.slow
+@pytest.mark.xfail(reason="engines/registry.resolve_engine('auto') imports numba_engine (and so sympy) to see "
+                   "whether numba is installed; sweep.cache_key calls it on the cached path", strict=False)  # fmt: skip
+def test_a_cached_rerun_imports_neither_sympy_nor_numba(smoke_dict, tmp_path):
+    """A rerun of a sweep whose every chunk is cached (engine auto) loads no kernel:
+    nothing it runs needs sympy or numba (they cost ~0.7 s of a ~1.5 s rerun)."""
+    import yaml
+
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump({**smoke_dict, "solver": {"t_end": 200, "engine": "auto"}}))
+    env = os.environ | {"PYTHONPATH": str(kernels.Path(kernels.pipeline.__file__).resolve().parents[1])}
+    probe = (
+        "import sys, runpy; sys.argv = ['pipeline', 'sweep', sys.argv[1], '--quiet']\n"
+        "try:\n    runpy.run_module('pipeline', run_name='__main__')\nexcept SystemExit:\n    pass\n"
+        f"print(sorted(m for m in {HEAVY_MODULES!r} if m in sys.modules))"
+    )
+    command = [sys.executable, "-c", probe, str(path)]
+    first = subprocess.run(command, capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    again = subprocess.run(command, capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert "nothing computed" in again.stdout and again.stdout.strip().splitlines()[-1] == "[]", again.stdout

@@ -93,3 +93,20 @@ def test_numba_runs_and_records_as_numpy_does(variant, values):
     np.testing.assert_allclose(numba_y, numpy_y, rtol=0, atol=1e-9 * np.abs(numpy_y).max())
     if variant == "exact":
         assert numpy_summary["escape_time"] is not None and np.all(numba_y[-1] == numba_y[-2])
+
+
+def test_the_trajectory_file_carries_units_as_a_results_file_does():
+    """Each column's unit and description in its Parquet field metadata (t s, q rad,
+    v rad/s), as store.to_table writes them; the summary stays in the metadata."""
+    import io
+
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    frame = pd.DataFrame({"t": [0.0, 0.1], "q1": [0.01, 0.02], "q2": [0.0, 0.0], "v1": [0.1, 0.1], "v2": [0.0, 0.0]})
+    schema = pq.read_schema(io.BytesIO(single._trajectory_parquet(frame, {"label": "stable"})))
+    units = {field.name: field.metadata[b"unit"].decode() for field in schema}
+    assert units == {"t": "s", "q1": "rad", "q2": "rad", "v1": "rad/s", "v2": "rad/s"}
+    assert all(field.metadata[b"description"] for field in schema) and b"pipeline" in schema.metadata
+    with pytest.raises(ValueError, match="allowed"):
+        single.trajectory_fields(["t", "x"])

@@ -45,6 +45,13 @@ sign and the predicted amplitudes do not. The cycle of the normal form has
 y ~ 2 Re(z q), so the amplitude of q_k is 2 |q_k| |z|:
 
     amplitude_qk ~ 2 |q_k| sqrt(-growth_rate_slope / (omega l1)) sqrt(lam - lam_cr).
+
+So l1 is in 1/rad² (``RESULT_UNITS``): the amplitude (rad) is 2 |q_k| (a component of
+the unit vector q) times sqrt(growth_rate_slope / omega) (1/s over rad/s, the radian
+of a frequency counted as 1: a pure number) times 1/sqrt(l1); equivalently c1 is in
+1/(s rad²) (z is a state amplitude, in rad on the angles) and l1 = Re c1 / omega.
+The rates' rad/s enter the norm as numbers of rad per second, which is why the
+magnitude follows the time scale c.
 """
 
 from __future__ import annotations
@@ -65,6 +72,13 @@ from pipeline.analysis.linear import (
 )
 from pipeline.models import Model
 
+#: Units of HopfPoint's results by ``to_dict`` key ('': dimensionless; the parameters
+#: have their ParameterSpec's units, the amplitude coefficients AMPLITUDE_UNIT): l1 in
+#: 1/rad² as derived in the module docstring (Kuznetsov's normalisation on the state
+#: in rad and rad/s; its magnitude depends on c, its sign does not).
+RESULT_UNITS: dict[str, str] = {"lam_cr": "", "omega": "rad/s", "l1": "1/rad²", "growth_rate_slope": "1/s"}
+#: Unit of the predicted amplitude per sqrt(lam - lam_cr), amplitude_qk_coeff.
+AMPLITUDE_UNIT = "rad"
 #: Base step of the finite-difference derivative forms: rad along q, FD_STEP sqrt(c)
 #: rad/s along v (the rates scale with the time scale); halved FD_LEVELS - 1 times and
 #: Richardson-extrapolated.
@@ -141,6 +155,15 @@ class HopfPoint:
         for k, value in enumerate(self.amplitude_coeffs, start=1):
             out[f"amplitude_q{k}_coeff"] = value
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
+
+    def units(self, model: Model) -> dict[str, str]:
+        """The unit of each ``to_dict`` value ('' for dimensionless values, the model's
+        key and the type): the parameters' from ``model`` (the one it was computed
+        for), the results' RESULT_UNITS, the amplitude coefficients AMPLITUDE_UNIT."""
+        units = {name: model.spec(name).unit for name in self.parameters}
+        units.update(RESULT_UNITS)
+        units.update({f"amplitude_q{k}_coeff": AMPLITUDE_UNIT for k in range(1, len(self.amplitude_coeffs) + 1)})
+        return {key: units.get(key, "") for key in self.to_dict()}
 
     def predicted_amplitude(self, lam: float | np.ndarray) -> np.ndarray:
         """Predicted limit-cycle amplitudes of q1..qN (N, *lam.shape) in rad at the

@@ -202,9 +202,9 @@ def compile_kernels(
     lacks (``missing_kernels``) now, calling ``say(COMPILING)`` first and
     ``say(COMPILED)`` after, when the sweep has chunks to compute (``cache=False``:
     an in-memory sweep, always). True if anything compiled."""
-    if not needed_kernels(config):
+    if cache and not has_pending_chunks(config, force):  # first: a cached rerun imports no engine
         return False
-    if cache and not has_pending_chunks(config, force):
+    if not needed_kernels(config):
         return False
     missing = missing_kernels(config)
     if not missing:

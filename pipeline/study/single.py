@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from io import BytesIO
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -240,13 +240,36 @@ def trajectory_frame(model: Model, t: np.ndarray, y: np.ndarray) -> pd.DataFrame
     return pd.DataFrame({"t": t, **{name: y[:, row] for row, name in enumerate(model.state_names)}})
 
 
+def trajectory_fields(columns: Sequence[str]) -> dict[str, tuple[str, str]]:
+    """(unit, description) of each trajectory column (t, q1..qN, v1..vN), as the
+    results file's columns carry them (``store.columns_for``: angles rad, rates rad/s)."""
+    fields: dict[str, tuple[str, str]] = {}
+    for name in columns:
+        if name == "t":
+            fields[name] = ("s", "time since the start of the run")
+        elif name.startswith("q"):
+            fields[name] = ("rad", f"{name} (link {name[1:]} angle from the vertical)")
+        elif name.startswith("v"):
+            fields[name] = ("rad/s", f"{name} = d q{name[1:]} / dt (link {name[1:]} angular rate)")
+        else:
+            raise ValueError(f"trajectory column {name!r}; allowed: t, q1..qN, v1..vN")
+    return fields
+
+
 def _trajectory_parquet(frame, summary: Mapping[str, object]) -> bytes:
     """The trajectory as Parquet bytes, the point's summary (JSON) in the metadata
-    under the key 'pipeline'."""
+    under the key 'pipeline', each column's unit and description in its field
+    metadata (keys b'unit', b'description', as a results file's: ``trajectory_fields``)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     table = pa.Table.from_pandas(frame, preserve_index=False)
+    fields = trajectory_fields(table.column_names)
+    table = table.cast(pa.schema(
+        [field.with_metadata({b"unit": fields[field.name][0].encode(), b"description": fields[field.name][1].encode()})
+         for field in table.schema],
+        metadata=table.schema.metadata,
+    ))  # fmt: skip
     meta = dict(table.schema.metadata or {})
     meta[b"pipeline"] = json.dumps({"summary": dict(summary)}).encode()
     sink = BytesIO()
