@@ -132,8 +132,6 @@ HEAVY_MODULES = ("sympy", "numba", "pipeline.models.codegen", "pipeline.engines.
 
 @needs_numba
 @pytest.mark.slow
-@pytest.mark.xfail(reason="engines/registry.resolve_engine('auto') imports numba_engine (and so sympy) to see "
-                   "whether numba is installed; sweep.cache_key calls it on the cached path", strict=False)  # fmt: skip
 def test_a_cached_rerun_imports_neither_sympy_nor_numba(smoke_dict, tmp_path):
     """A rerun of a sweep whose every chunk is cached (engine auto) loads no kernel:
     nothing it runs needs sympy or numba (they cost ~0.7 s of a ~1.5 s rerun)."""

@@ -62,33 +62,42 @@ def numpy_engine(
     return observed
 
 
-def _numba_engine() -> Engine | None:
-    try:
-        from pipeline.engines.numba_engine import numba_engine
-    except ImportError:  # numba not installed
-        return None
-    return numba_engine
+def numba_installed() -> bool:
+    """Whether the numba package is installed, found without importing it (or this
+    package's compiled engine, which imports sympy and numba: a fully cached sweep
+    only needs the name for its cache key)."""
+    import importlib.util
+
+    return importlib.util.find_spec("numba") is not None
 
 
 ENGINE_NAMES: tuple[str, ...] = ("auto", "numpy", "numba")
 
 
 def get_engine(name: str) -> Engine:
-    """The engine called ``name`` ('auto', 'numpy' or 'numba')."""
+    """The engine called ``name`` ('auto', 'numpy' or 'numba'): 'auto' is numba where
+    it is installed (``resolve_engine``), numpy otherwise. A numba that is installed
+    but does not import is an error (RuntimeError), not a silent numpy run under the
+    name numba."""
     if name == "numpy":
         return numpy_engine
-    if name in ("numba", "auto"):
-        engine = _numba_engine()
-        if engine is not None:
-            return engine
+    if name not in ("numba", "auto"):
+        raise ValueError(f"unknown engine {name!r}; allowed: {ENGINE_NAMES}")
+    if not numba_installed():
         if name == "numba":
             raise RuntimeError("engine 'numba' needs the numba package: pip install numba")
         return numpy_engine
-    raise ValueError(f"unknown engine {name!r}; allowed: {ENGINE_NAMES}")
+    try:
+        from pipeline.engines.numba_engine import numba_engine
+    except ImportError as err:
+        raise RuntimeError(
+            f"engine {name!r}: numba is installed but does not import ({err}); repair it, or set solver.engine: numpy"
+        ) from None
+    return numba_engine
 
 
 def resolve_engine(name: str) -> str:
-    """The concrete engine name that ``name`` stands for on this machine."""
+    """The concrete engine name that ``name`` stands for on this machine (no import)."""
     if name == "auto":
-        return "numba" if _numba_engine() is not None else "numpy"
+        return "numba" if numba_installed() else "numpy"
     return name
