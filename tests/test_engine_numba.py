@@ -364,6 +364,44 @@ def test_tail_maxima_apart_equal_those_in_the_update_loop(monkeypatch):
     assert_same(numba_engine(model, params, y0, schedule, request), apart, rtol=0.0)
 
 
+@pytest.mark.slow
+def test_rare_lanes_marked_as_bits_equal_those_marked_in_a_row(monkeypatch):
+    """The rare lanes marked as the bits of one integer per step and visited by their
+    trailing-zero counts (RARE_BITS) give the observations of the kernel marking them
+    in its RARE row and scanning every lane, bit for bit: full blocks of 64 lanes (so
+    lane 63, the sign bit, is marked too), a partial block, escapes, decays, per-run
+    steps and compaction."""
+    model = ziegler("cubic")
+    rng = np.random.default_rng(17)
+    n = 2 * 64 + 22
+    params, y0 = batch(model, n, rng, lam_scale=6.0, amplitude=0.3)
+    schedule = Schedule(dt=rng.uniform(0.02, 0.05, n), n_steps=rng.integers(100, 2000, n))
+    request = ObservationRequest(32, 0.2, 0.3, 2.5, decay_ratio=0.5, decay_windows=3)
+    assert numba_codegen.rare_bits(2) and "_trailing_zeros(marks)" in numba_codegen.kernel_source(model)
+    bits = numba_engine(model, params, y0, schedule, request)
+    assert np.isfinite(bits["escape_time"]).any() and np.isfinite(bits["decay_time"]).any()
+    last_lanes = np.argsort(schedule.n_steps, kind="stable")[[63, 127]]  # lane 63 of each full block
+    assert (bits["turns"][last_lanes] + bits["crossings"][last_lanes] > 0).all()
+    default = kernel_module(model)
+    monkeypatch.setattr(numba_codegen, "RARE_BITS", False)
+    assert kernel_module(model) is not default and "_trailing_zeros" not in numba_codegen.kernel_source(model)
+    assert_same(numba_engine(model, params, y0, schedule, request), bits, rtol=0.0)
+
+
+def test_rare_lanes_are_bits_only_in_blocks_that_fit_an_integer(monkeypatch):
+    """RARE_BITS prints the bit marks for blocks of up to 64 lanes and the RARE row
+    otherwise (a block of 128 lanes would not fit one int64)."""
+    model = ziegler("cubic")
+    source = numba_codegen.kernel_source(model)
+    assert "rare |= (1 << lane)" in source and "_trailing_zeros" in source
+    assert "= 1.0 if special else 0.0" not in source
+    monkeypatch.setattr(numba_codegen, "block_size", lambda n_dof: 128)
+    assert not numba_codegen.rare_bits(2)
+    wide = numba_codegen.kernel_source(model)
+    assert "_trailing_zeros" not in wide and "= 1.0 if special else 0.0" in wide and "rare += 1" in wide
+    compile(wide, "<128-lane kernel>", "exec")
+
+
 # ------------------------------------------------------------ generated source
 
 

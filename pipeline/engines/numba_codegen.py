@@ -31,13 +31,13 @@ the compile time about fourfold (rate is inlined once instead of once per stage)
 What the update loop does per lane and step (the common case, ``DEFER_RARE``): the
 new state, one compare for "still running" (an escaped lane's STOP is lowered to
 its escape step), the escape test on the new state only, the turn and upward
-crossing tests, a RARE flag, the masked state stores and the window's running
-maximum of the new state only; the tail maxima of each coordinate in a loop of their
-own, only in the steps where some lane of the block may be in its tail
-(``TAIL_APART``). Everything else happens
-off that loop, when it is due: window and tail starts (``_enter_windows``, called
-at the next such step of any lane: a window starts holding the state it starts
-from, the tail maxima are set to it), the count of lanes still stepping
+crossing tests, a mark for ``_rare_update`` (a bit, ``RARE_BITS``), the masked state
+stores and the window's running maximum of the new state only; the tail maxima of
+each coordinate in a loop of their own, only in the steps where some lane of the
+block may be in its tail (``TAIL_APART``). Everything else happens off that loop,
+when it is due: window and tail starts (``_enter_windows``, called at the next
+such step of any lane: a window starts holding the state it starts from, the tail
+maxima are set to it), the count of lanes still stepping
 (``_census``, only when some lane reaches its STOP, escapes or decays), and the
 rare lane-steps (``_rare_update``).
 """
@@ -100,6 +100,14 @@ DEFER_RARE = True
 #: tail's first step anyway, so the common update loop carries no tail maxima
 #: (two loads, maxima and stores per lane-step for N = 2). Off: every step takes them.
 TAIL_APART = True
+#: With ``DEFER_RARE``, the update loop marks the lanes it leaves to ``_rare_update``
+#: as the bits of one integer per step (blocks of at most 64 lanes), and the rare
+#: loop visits only the marked lanes, lowest first, by their trailing-zero counts;
+#: off (or larger blocks): a RARE row written for every lane every step and a scan
+#: of every lane's row in the steps with a mark (about one block-step in four on the
+#: bench's workload). Measured (README, Performance): 1.03x, the same observations
+#: bit for bit.
+RARE_BITS = True
 #: Lanes once fewer than this fraction of the active ones would still step, the
 #: finished ones are moved behind the rest (compaction), unless only a few are left.
 REPACK_FRACTION = 0.5
@@ -117,6 +125,34 @@ REPACK_MIN_LANES = 16
 #: ``numba_engine`` at import (part of the generator's digest: changing it renames
 #: the cached kernels).
 ARRAY_ALIGNMENT = 64
+
+
+#: What the kernel imports for ``RARE_BITS``: LLVM's count of trailing zeros (numba
+#: has no public name for it).
+_TRAILING_ZEROS = "numba.cpython.unsafe.numbers", "trailing_zeros"
+
+
+@functools.cache
+def _trailing_zeros_available() -> bool:
+    """Whether this numba has the trailing-zero intrinsic ``RARE_BITS`` uses."""
+    import importlib
+
+    try:
+        return hasattr(importlib.import_module(_TRAILING_ZEROS[0]), _TRAILING_ZEROS[1])
+    except ImportError:
+        return False
+
+
+def _trailing_zeros_import() -> str:
+    """The kernel module's import line of the trailing-zero count, as ``_trailing_zeros``."""
+    return f"from {_TRAILING_ZEROS[0]} import {_TRAILING_ZEROS[1]} as _trailing_zeros\n"
+
+
+def rare_bits(n_dof: int) -> bool:
+    """Whether the kernel of N degrees of freedom marks its rare lanes as bits
+    (``RARE_BITS``: deferred rare updates, blocks of at most 64 lanes, the intrinsic
+    available)."""
+    return DEFER_RARE and RARE_BITS and block_size(n_dof) <= 64 and _trailing_zeros_available()
 
 
 def block_size(n_dof: int) -> int:
@@ -146,7 +182,7 @@ def generator_digest(tableau: ButcherTableau = RK4) -> str:
     window arithmetic it calls, the tableau and numba's version."""
     settings = (
         sorted(FASTMATH), LDL_UNROLL_MAX, SINGLE_SITE_MIN, FUSED_STAGES_MAX, REPACK_FRACTION, REPACK_MIN_LANES,
-        DEFER_RARE, TAIL_APART,
+        DEFER_RARE, TAIL_APART, RARE_BITS,
     )  # fmt: skip
     blocks = [block_size(n) for n in range(1, 65)]
     parts = [_sources_digest(), repr(tableau), numba.__version__, repr((settings, blocks))]
@@ -368,12 +404,22 @@ def _update_lines(layout: Layout, tableau: ButcherTableau) -> list[str]:
             *_full_update_body(layout, tableau, " " * 16),
         ]
     rows = layout.rows
-    return [
+    out = [
         "            escaped = 0  # lanes that escaped in this step",
-        "            rare = 0  # lanes whose update is deferred to _rare_update",
+        "            rare = 0  # lanes whose update is deferred to _rare_update (RARE_BITS: a bit each)",
         "            for lane in range(active):",
         *_common_update_body(layout, tableau, " " * 16),
         *(_tail_lines(layout) if TAIL_APART else []),
+    ]
+    if rare_bits(layout.n):
+        return out + [
+            "            marks = rare",
+            "            while marks:  # the marked lanes, lowest first",
+            "                lane = _trailing_zeros(marks)",
+            "                marks &= marks - 1",
+            "                escaped += _rare_update(w, lane, t_step, radius)",
+        ]
+    return out + [
         "            if rare:",
         "                for lane in range(active):",
         f"                    if w[{rows['RARE']}, lane] != 0.0:",
@@ -393,9 +439,10 @@ def _common_update_body(layout: Layout, tableau: ButcherTableau, indent: str) ->
     loaded), and its values are already in the window's maximum (a window
     starts with the state it starts from, ``_enter_windows``) and in the tail maxima
     (set to the state at the tail's first step). A running lane where anything else
-    happens (rare: a turn, a crossing, an escape) is marked RARE and left as it was,
-    for ``_rare_update``; a lane that does not run (escaped, finished or decayed) is
-    left as it is, and its maxima too (they already hold its frozen state)."""
+    happens (rare: a turn, a crossing, an escape) is marked (its bit of ``rare``, or
+    its RARE row: ``RARE_BITS``) and left as it was, for ``_rare_update``; a lane that
+    does not run (escaped, finished or decayed) is left as it is, and its maxima too
+    (they already hold its frozen state)."""
     n, dim, r_ = layout.n, layout.dim, layout.rows
     out = weighted_update_lines(layout, tableau, indent)
     for r in range(dim):
@@ -417,8 +464,11 @@ def _common_update_body(layout: Layout, tableau: ButcherTableau, indent: str) ->
         f"peak = {peak}",
         f"inside = (peak <= radius) & (abs({' + '.join(f'n{r}' for r in range(dim))}) < np.inf)",
         f"special = running & ((not inside) | ({turned} < 0.0) | ((o0 < 0.0) & (n0 >= 0.0)))",
-        "rare += 1 if special else 0",
-        f"w[{r_['RARE']}, lane] = 1.0 if special else 0.0",
+        *(
+            ["rare |= (1 << lane) if special else 0"]
+            if rare_bits(n)
+            else ["rare += 1 if special else 0", f"w[{r_['RARE']}, lane] = 1.0 if special else 0.0"]
+        ),
         "advance = running & (not special)",
     ]
     for r in range(dim):
@@ -444,12 +494,14 @@ def _tail_lines(layout: Layout) -> list[str]:
     """The tail maxima of the lanes the common update advanced (``TAIL_APART``), in
     the steps from ``tail_from`` on: a lane advanced if it runs (its STOP, which the
     common update does not change) and was not marked RARE; its state rows hold the
-    new state then. The values are those the common update would have taken."""
+    new state then (marked: its bit of ``rare`` or its RARE row, ``RARE_BITS``). The
+    values are those the common update would have taken."""
     n, r_ = layout.n, layout.rows
+    unmarked = "((rare >> lane) & 1) == 0" if rare_bits(n) else f"w[{r_['RARE']}, lane] == 0.0"
     out = [
         "            if t_step >= tail_from:  # some lane may be in its tail",
         "                for lane in range(active):",
-        f"                    advance = (t_step <= w[{r_['STOP']}, lane]) & (w[{r_['RARE']}, lane] == 0.0)",
+        f"                    advance = (t_step <= w[{r_['STOP']}, lane]) & ({unmarked})",
     ]
     for r in range(n):
         amp = r_["AMP"] + r
@@ -620,7 +672,7 @@ import numpy as np
 
 from pipeline.engines import dense as _dense
 from pipeline.engines import windows as _windows
-
+{imports}
 {header}
 REPACK_FRACTION = {repack_fraction!r}
 REPACK_MIN_LANES = {repack_min}
@@ -876,4 +928,5 @@ def kernel_source(model, tableau: ButcherTableau = RK4) -> str:
         stages_code=header.stages,
         update_code="\n".join(_update_lines(layout, tableau)),
         rare_update=rare_update_source(layout, tableau) if DEFER_RARE else "",
+        imports=_trailing_zeros_import() if rare_bits(layout.n) else "",
     )
