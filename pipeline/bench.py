@@ -251,6 +251,7 @@ def _bare_runs(model: Model, params: Parameters, y0: np.ndarray, dt: float, step
 #: pipeline.engines.numba_codegen), each against the engine's kernel as it is.
 KERNEL_CHOICES = {
     "all_observers_in_simd_loop": {"DEFER_RARE": False},
+    "rare_marks_in_a_row": {"RARE_BITS": False},
     "no_fastmath": {"FASTMATH": frozenset()},
     "contract_only": {"FASTMATH": frozenset({"contract"})},
     "block_128": {"block_size": lambda n_dof: 128},
@@ -490,6 +491,16 @@ def _sweep_seconds(
     """Seconds and points of the default study at SCALING_GRID resolution (``half``
     0 or 1: only its even or odd mu rows, two halves of nearly equal work: the lower
     and upper halves by mu are not, their damping decides how soon runs stop)."""
+    seconds, outcome, _ = _sweep_run(config_path, n_jobs, out_dir, quick, backend, half)
+    return seconds, outcome.points
+
+
+def _sweep_run(
+    config_path: Path, n_jobs: int, out_dir: Path, quick: bool, backend: str, half: int | None = None
+) -> tuple[float, object, float]:
+    """``_sweep_seconds``'s run: its seconds, its SweepOutcome (with the chunks'
+    timings) and the CPU seconds of this process meanwhile (the parent's, beside
+    worker processes; the workers' too with threads or in-process)."""
     from pipeline.study.config import load_config
     from pipeline.study.kernels import load_kernels, needed_kernels
     from pipeline.study.sweep import run_sweep
@@ -513,9 +524,33 @@ def _sweep_seconds(
     # A worker process loads the kernels (the integrator, and the shooting flow when
     # the study certifies) before it is timed.
     load_kernels(config, needed_kernels(config))
+    cpu = _own_cpu_seconds()
     start = time.perf_counter()
     outcome = run_sweep(config, progress=False, force=True)
-    return time.perf_counter() - start, outcome.points
+    return time.perf_counter() - start, outcome, _own_cpu_seconds() - cpu
+
+
+def _own_cpu_seconds() -> float:
+    """User + system CPU seconds of this process (its threads; not its children)."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def overhead_figures(name: str, outcome, parent_cpu: float, seconds: float) -> dict[str, float]:
+    """Where the workers' time of one sweep went (``pipeline.study.timing``): the
+    mean worker's share of the wall time before its first chunk, between chunks,
+    after its last while another computes (and ``tail_s``, seconds), after the last
+    chunk of all (the parent's serial end: the last rows written, the file committed
+    and read back), computing, and of that descheduled (runnable, not running); and
+    this process's CPU over the wall time (``parent_cpu_share``: the parent of worker
+    processes competes with them for the cores)."""
+    from pipeline.study.timing import PARTS, idle_breakdown
+
+    breakdown = idle_breakdown(outcome.chunk_timings, *outcome.clock_span)
+    figures = {f"{name}_{part}_share": breakdown.get(part, float("nan")) for part in (*PARTS, "descheduled")}
+    figures[f"{name}_tail_s"] = breakdown.get("tail_s", float("nan"))
+    figures[f"{name}_parent_cpu_share"] = parent_cpu / seconds
+    return figures
 
 
 def _kernel_task() -> float:
@@ -570,7 +605,9 @@ def scaling(quick: bool = False) -> dict[str, float]:
     with two: loky worker processes started afresh (cold: what one command pays) and
     already running (warm: the scaling itself), and two threads (no start-up; the
     numba kernel releases the GIL), beside what two independent processes get out of
-    this machine (``parallel_ceiling``, ``study_ceiling``)."""
+    this machine (``parallel_ceiling``, ``study_ceiling``); beside the speed-up, where
+    the time of the best warm two-worker run and of the best one-worker run went
+    (``overhead_figures``: ``study_n_jobs_2_*`` and ``study_n_jobs_1_*``)."""
     from joblib.externals.loky import get_reusable_executor
 
     get_reusable_executor().shutdown(wait=True)  # the cold run starts its workers
@@ -580,11 +617,18 @@ def scaling(quick: bool = False) -> dict[str, float]:
         # Interleaved rounds, each way keeping its best (as the kernel benchmark).
         two = threads = one = np.inf
         for _ in range(rounds):
-            two = min(two, _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick, "loky")[0])
+            seconds, outcome, cpu = _sweep_run(DEFAULT_STUDY, 2, Path(tmp), quick, "loky")
+            if seconds < two:
+                two, overheads_two = seconds, overhead_figures("study_n_jobs_2", outcome, cpu, seconds)
             threads = min(threads, _sweep_seconds(DEFAULT_STUDY, 2, Path(tmp), quick, "threads")[0])
-            one = min(one, _sweep_seconds(DEFAULT_STUDY, 1, Path(tmp), quick, "sequential")[0])
+            seconds, outcome, cpu = _sweep_run(DEFAULT_STUDY, 1, Path(tmp), quick, "sequential")
+            if seconds < one:
+                one, overheads_one = seconds, overhead_figures("study_n_jobs_1", outcome, cpu, seconds)
+            del outcome  # its frame
     ceiling = max(study_ceiling(quick) for _ in range(rounds))
     return {
+        **overheads_two,
+        **overheads_one,
         "study_points": points,
         "study_points_per_second_n_jobs_1": points / one,
         "study_points_per_second_n_jobs_2": points / two,
@@ -717,6 +761,11 @@ def chain_throughput(quick: bool = False) -> dict[str, float]:
 
 #: The sections of ``run_benchmarks`` after the kernel table (which always runs).
 SECTIONS = ("choices", "isa", "startup", "chain", "scaling", "memory", "refinement")
+#: The function of each section (quick -> figures).
+SECTION_RUNS: dict[str, Callable[[bool], dict[str, float]]] = {
+    "choices": kernel_choices, "isa": isa_choices, "startup": startup, "chain": chain_throughput,
+    "scaling": scaling, "memory": peak_memory, "refinement": refinement,
+}  # fmt: skip
 
 
 def run_benchmarks(quick: bool = False, sections: tuple[str, ...] = SECTIONS) -> dict:
@@ -767,15 +816,13 @@ def run_benchmarks(quick: bool = False, sections: tuple[str, ...] = SECTIONS) ->
             "*_peak_fraction": "fraction of the measured FMA peak of one core",
             "*_spread": "1 - best / worst round time of the noisiest run (machine noise)",
             "startup_*_s": "seconds",
+            "study_n_jobs_*_share": "fraction of the sweep's wall time (mean over its workers; parent_cpu: ours)",
+            "study_n_jobs_*_tail_s": "seconds from the first worker's last chunk to the last worker's",
         },
     }
-    runs = {
-        "choices": kernel_choices, "isa": isa_choices, "startup": startup, "chain": chain_throughput,
-        "scaling": scaling, "memory": peak_memory, "refinement": refinement,
-    }  # fmt: skip
     for section in SECTIONS:
         if section in sections:
-            report["figures"].update(runs[section](quick))
+            report["figures"].update(SECTION_RUNS[section](quick))
     report["peak_rss_self_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return report
 
@@ -791,3 +838,29 @@ def format_report(report: dict) -> str:
     for name, value in report["ratios"].items():
         lines.append(f"  {name:45} {value:14.2f} x")
     return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m pipeline.bench SECTION... [--quick] [--out FILE]``: only the named
+    sections of SECTIONS (no kernel table), e.g. ``scaling`` rerun on a quiet machine;
+    prints their figures, and writes them as JSON to FILE when given."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m pipeline.bench", description=main.__doc__)
+    parser.add_argument("sections", nargs="+", choices=SECTIONS)
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    report = {"date": date.today().isoformat(), "cpu_count": os.cpu_count(), "platform": platform.platform()}
+    report |= {"quick": args.quick, "sections": args.sections, "figures": {}}
+    for section in args.sections:
+        report["figures"].update(SECTION_RUNS[section](args.quick))
+    for name, value in report["figures"].items():
+        print(f"  {name:45} {value:14.6g}", flush=True)
+    if args.out:
+        Path(args.out).write_text(json.dumps(report, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

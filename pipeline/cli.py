@@ -591,14 +591,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             check_output(args.metrics, "metrics", force=args.force, inputs=(args.config, config.output))
         check_output(config.output, "results", force=args.force, inputs=(args.config,), study=config)
         compile_kernels(config, force=args.force)
-        outcome = run_sweep(config, force=args.force, progress=False if args.quiet else None, inputs=(args.config,))
+        outcome = run_sweep(
+            config, force=args.force, progress=False if args.quiet else None, inputs=(args.config,), frame=False
+        )
     except OutputPathError as err:
         raise UsageError(f"pipeline sweep: error: {err}") from None
     except SchedulerUnreachable as err:  # only a failed connect: a scheduler dying mid-sweep is not a wrong address
         raise UsageError(scheduler_unreachable("sweep", err.address, err.cause)) from None
     counts = ", ".join(f"{label} {count}" for label, count in outcome.label_counts().items() if count)
     print(outcome.summary())
-    print(f"labels: {counts}{too_costly(outcome.path)}")
+    print(f"labels: {counts}{too_costly(outcome.cycle_statuses)}")
     if args.metrics:
         from pipeline.study.store import write_atomic_bytes
 
@@ -608,19 +610,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def too_costly(path: Path) -> str:
-    """What the sweep's label line adds about the runs of the results file ``path``
-    left uncertified because shooting them was too costly (``cycle_status`` too_long:
-    their Newton would exceed solver.max_steps per lane); "" when there are none."""
-    import pyarrow.parquet as pq
-
+def too_costly(statuses: Mapping[str, int]) -> str:
+    """What the sweep's label line adds about its runs left uncertified because
+    shooting them was too costly (``cycle_status`` too_long, counted as the rows were
+    written: ``SweepOutcome.cycle_statuses``); "" when there are none."""
     from pipeline.study.simulate import TOO_LONG
 
-    try:
-        column = pq.read_table(path, columns=["cycle_status"]).column(0).to_pandas()
-    except (OSError, KeyError, ValueError):
-        return ""
-    count = int((column.astype(str) == TOO_LONG).sum())
+    count = int(statuses.get(TOO_LONG, 0))
     if not count:
         return ""
     return (

@@ -19,11 +19,13 @@ reciprocal Floquet multipliers.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from pipeline.analysis import periodic
 from pipeline.analysis.hopf import hopf_point
 from pipeline.analysis.linear import flutter_load
 from pipeline.analysis.periodic import (
@@ -318,21 +320,65 @@ def test_a_run_beyond_the_step_budget_is_not_shot(ziegler, paper_cycle):
         CycleSettings(step_budget=0)
 
 
-@pytest.mark.slow  # 1.6 s: three shootings with refinement
-def test_the_step_budget_does_not_cut_a_converged_orbits_refinement(ziegler):
-    """A coarse map (64 steps per period, refined to 1e-9): the orbit converges within a
-    budget of 1.5 x its Newton's steps per lane and is then refined as without a budget
-    (doubling the steps would have exceeded the budget and left the coarse orbit)."""
+@pytest.mark.slow  # 2-3 s: four shootings with refinement
+def test_the_refinement_is_bounded_by_its_own_budget(ziegler):
+    """A coarse map (64 steps per period, refined to 1e-9). With a step budget of 1.5 x
+    its Newton's steps per lane the orbit converges; its refinement's first doubling
+    would integrate about 2 x those steps per lane, beyond refine_budget (by default
+    step_budget's): it is not taken, the orbit is the unrefined one bit for bit, still
+    converged, and refine_cut marks it. refine_budget inf refines it as without any
+    budget; a budget of exactly the first doubling's Newton takes that doubling."""
     params = ziegler.batch(1, **PAPER_CYCLE)
     y0 = ziegler.initial_state(1, q1_0=0.01, q2_0=0.01)
     coarse = {"refine_tolerance": 1e-9, "steps_per_period": 64, "max_step_rate": 10.0}
-    free = find_cycles(ziegler, params, y0, np.array([np.nan]), settings=CycleSettings(**coarse))
-    unrefined = find_cycles(ziegler, params, y0, np.array([np.nan]), settings=CycleSettings(**coarse, refinements=0))
+
+    def shoot(**settings):
+        return find_cycles(ziegler, params, y0, np.array([np.nan]), settings=CycleSettings(**coarse, **settings))
+
+    free, unrefined = shoot(), shoot(refinements=0)
+    assert unrefined["cycle_period"][0] != free["cycle_period"][0]  # the refinement moves it
+    assert not free["refine_cut"][0] and not unrefined["refine_cut"][0]
     fastest = np.abs(np.linalg.eigvals(ziegler.jacobian(params))).max(axis=1)
-    budget = 1.5 * shooting_steps(free["cycle_period"], fastest, CycleSettings(**coarse))[0]
-    bounded = find_cycles(ziegler, params, y0, np.array([np.nan]), settings=CycleSettings(**coarse, step_budget=budget))
-    assert bounded["cycle_converged"][0] and bounded["cycle_period"][0] == free["cycle_period"][0]
-    assert unrefined["cycle_period"][0] != free["cycle_period"][0]  # the refinement moved it
+    need = shooting_steps(free["cycle_period"], fastest, CycleSettings(**coarse))[0]
+    assert need == _newton_steps(free["cycle_period"][0], fastest[0], CycleSettings(**coarse))
+    cut = shoot(step_budget=1.5 * need)
+    assert cut["cycle_converged"][0] and cut["refine_cut"][0]
+    for name in ("cycle_period", "cycle_start_q1", "floquet_max", "cycle_stable"):
+        assert cut[name][0] == unrefined[name][0], name
+    unbounded = shoot(step_budget=1.5 * need, refine_budget=math.inf)
+    assert not unbounded["refine_cut"][0] and unbounded["cycle_period"][0] == free["cycle_period"][0]
+    finer = CycleSettings(**{**coarse, "steps_per_period": 128})
+    first = _newton_steps(unrefined["cycle_period"][0], fastest[0], finer)
+    once = shoot(step_budget=1.5 * need, refine_budget=first)
+    assert once["cycle_converged"][0] and once["cycle_period"][0] != unrefined["cycle_period"][0]
+    with pytest.raises(ValueError, match="refine_budget"):
+        CycleSettings(refine_budget=0)
+
+
+def test_a_subset_s_eigenvalues_are_the_batch_s_rows_bit_for_bit(ziegler):
+    """find_cycles computes its runs' eigenvalues once and takes the rows of a subset
+    (the settled runs, the refined orbits) instead of recomputing them: equal bit for
+    bit because LAPACK solves matrix by matrix; and one find_cycles call with a step
+    budget and unknown periods computes them once (three times before)."""
+    rng = np.random.default_rng(16)
+    params = ziegler.batch(64, lam=rng.uniform(0.5, 5.0, 64), mu=rng.uniform(0.0, 2.5, 64), c=1.0)
+    whole = periodic._spectrum(ziegler, params)
+    subset = np.sort(rng.choice(64, 17, replace=False))
+    assert np.array_equal(periodic._spectrum(ziegler, params.take(subset)), whole[subset])
+    calls = []
+    original = periodic._spectrum
+
+    def counted(model, batch):
+        calls.append(len(batch))
+        return original(model, batch)
+
+    runs = ziegler.batch(1, **PAPER_CYCLE)
+    y0 = ziegler.initial_state(1, q1_0=0.01, q2_0=0.01)
+    settings = CycleSettings(step_budget=1e9, max_iterations=1, settle_rounds=1)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(periodic, "_spectrum", counted)
+        find_cycles(ziegler, runs, y0, np.array([np.nan]), settings=settings)
+    assert calls == [1]
 
 
 def test_escaping_run_fails_quietly(ziegler):

@@ -318,3 +318,46 @@ def test_the_cache_index_names_the_sweep_file_so_its_cache_is_owned(smoke_dict, 
     mine.write_text(yaml.safe_dump({**smoke_dict, "grid": one_point, "output": output, "solver": {"t_end": 150}}))
     (entry,) = cachedir.list_caches(tmp_path / "results", [])
     assert entry.stale
+
+
+def _stable_grid(tmp_path, name: str, chunk_size: int) -> dict:
+    """Four stable points (short runs: their labels do not matter here), numpy, sequential."""
+    return {
+        "study": "stream",
+        "grid": {"lam": {"values": [0.5, 1.0]}, "mu": {"values": [1.0, 2.0]}},
+        "solver": {"t_end": 200, "engine": "numpy"},
+        "run": {"chunk_size": chunk_size, "n_jobs": 1, "backend": "sequential"},
+        "output": str(tmp_path / f"{name}.parquet"),
+    }
+
+
+def test_rows_are_written_while_later_chunks_compute(tmp_path, monkeypatch):
+    """A chunk's rows go to the results file as soon as it and every chunk before it
+    are stored (not after the last chunk): when chunk k is stored, the k before it
+    are written, in grid order; each computed chunk's timing lies within the sweep's
+    span, and a resumed sweep times only the chunks it computes (same table, read
+    back only when asked for with frame=False).
+    Chunk sizes and workers: ``test_same_numbers_whatever_n_jobs_and_chunk_size``."""
+    from pipeline.study import sweep
+
+    written: list[int] = []
+    original = sweep.ResultsWriter.write
+
+    def counting(self, table):
+        written.append(table.num_rows)
+        return original(self, table)
+
+    monkeypatch.setattr(sweep.ResultsWriter, "write", counting)
+    at_chunk: list[int] = []
+    config = config_from_dict(_stable_grid(tmp_path, "stream", 1))
+    outcome = run_sweep(config, progress=False, on_chunk=lambda chunk: at_chunk.append(len(written)))
+    assert at_chunk == [0, 1, 2, 3] and written == [1, 1, 1, 1]
+    began, ended = outcome.clock_span
+    assert len(outcome.chunk_timings) == 4
+    assert all(began <= t.start <= t.stop <= ended for t in outcome.chunk_timings)
+    sorted(cache_directory(config).glob("*.chunk"))[2].unlink()
+    resumed = run_sweep(config, progress=False, frame=False)  # (before another cache could lend its rows)
+    assert [t.name for t in resumed.chunk_timings] == ["chunk-0000000002-0000000003"]
+    assert not resumed._frame  # frame=False: read when asked for (below)
+    assert list(outcome.frame["point"]) == [0, 1, 2, 3]
+    pd.testing.assert_frame_equal(resumed.frame, outcome.frame)

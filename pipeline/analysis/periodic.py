@@ -63,7 +63,10 @@ A run whose Newton would integrate each of its lanes (the run and its perturbed
 copies) for more RK4 steps than ``CycleSettings.step_budget`` (an orbit of a very slow
 mode beside a fast one: many steps per period) is not shot (``shooting_steps``; a
 sweep's budget is the run's own solver.max_steps: a lane is integrated no longer
-than a run may be).
+than a run may be). A converged orbit's refinement is bounded likewise, doubling by
+doubling (``CycleSettings.refine_budget``, the same budget unless set): a doubling
+beyond it is not taken, the orbit stays converged at its coarser accuracy and
+``refine_cut`` says so.
 
 ``cycle_status`` says what happened to each run (``STATUSES``); every other column is
 NaN where the run did not converge.
@@ -194,9 +197,25 @@ class CycleSettings:
     #: doubles, up to 4x that; settling and the first return add a few per cent). An orbit
     #: of a very slow mode beside a fast one (a 5-link chain under a tip mass 1e6: T =
     #: 39,000 s, |s| = 5.6 1/s, 512,000 steps per period, 8.2e6 per lane) would otherwise
-    #: take minutes per run. A converged orbit's refinement (``_refine``) is not bounded
-    #: again: its doublings are few (``refinements``) and its Newton starts on the orbit.
+    #: take minutes per run. A converged orbit's refinement (``_refine``) has its own
+    #: bound, ``refine_budget``.
     step_budget: float | None = None
+    #: Most RK4 steps per lane a converged orbit's refinement may integrate at one
+    #: doubling (its check flow, one period at the doubled steps_per_period, and its
+    #: Newton there, ``shooting_steps``); None: step_budget's (no bound when that is
+    #: None too; math.inf: never bounded). Without it the refinement of an orbit whose
+    #: Newton just fitted step_budget could cost up to 2 + 4 + 8 = 14 times that Newton
+    #: (``refinements`` 3). A doubling beyond it is not taken: the orbit stays converged
+    #: and certified at the accuracy of the step count it was last solved at, marked
+    #: by ``refine_cut``. The shipped studies' largest Newton is 32,000 steps per lane,
+    #: 8 x that (the third doubling) is below their budget (solver.max_steps 2e6): no
+    #: shipped refinement is cut.
+    refine_budget: float | None = None
+
+    def refine_limit(self) -> float:
+        """The refinement's bound in RK4 steps per lane (``refine_budget``; inf: none)."""
+        bound = self.step_budget if self.refine_budget is None else self.refine_budget
+        return math.inf if bound is None else float(bound)
 
     def __post_init__(self):
         positive = (
@@ -218,8 +237,9 @@ class CycleSettings:
         for name in ("settle_periods", "stability_margin", "amplitude_floor"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"CycleSettings.{name} must be >= 0, got {getattr(self, name)!r}")
-        if self.step_budget is not None and not self.step_budget > 0:
-            raise ValueError(f"CycleSettings.step_budget must be > 0 or None, got {self.step_budget!r}")
+        for name in ("step_budget", "refine_budget"):
+            if getattr(self, name) is not None and not getattr(self, name) > 0:
+                raise ValueError(f"CycleSettings.{name} must be > 0 or None, got {getattr(self, name)!r}")
         if not self.measure_periods >= 2:
             raise ValueError(f"CycleSettings.measure_periods must be >= 2, got {self.measure_periods!r}")
         if not self.extrapolation_factor > 1:
@@ -353,12 +373,12 @@ def _hermite_peaks(q: np.ndarray, v: np.ndarray, h: np.ndarray) -> tuple[np.ndar
     return high, low
 
 
-def _least_stable_period(model: Model, params: Parameters) -> np.ndarray:
+def _least_stable_period(s: np.ndarray) -> np.ndarray:
     """A first period guess (n,) s: 2 pi / |Im s| of the oscillatory eigenvalue of the
     Jacobian at y = 0 with the largest real part; where no eigenvalue oscillates (the
     equilibrium diverges, the motion may still saturate into a cycle), 2 pi / |s| of the
-    slowest nonzero eigenvalue (NaN if there is none)."""
-    s = np.linalg.eigvals(model.jacobian(params))
+    slowest nonzero eigenvalue (NaN if there is none). ``s`` (n, 2N) 1/s: the runs'
+    eigenvalues (``_spectrum``)."""
     rows = np.arange(len(s))
     oscillating = np.abs(s.imag) > 1e-9 * np.abs(s)
     omega = np.abs(s.imag[rows, np.argmax(np.where(oscillating, s.real, -np.inf), axis=1)])
@@ -367,6 +387,13 @@ def _least_stable_period(model: Model, params: Parameters) -> np.ndarray:
         return np.where(
             oscillating.any(axis=1), 2.0 * np.pi / omega, 2.0 * np.pi / np.where(slowest < np.inf, slowest, np.nan)
         )
+
+
+def _spectrum(model: Model, params: Parameters) -> np.ndarray:
+    """The eigenvalues (n, 2N) of the Jacobian at y = 0, 1/s (LAPACK, matrix by
+    matrix: a run's row does not depend on the batch it is in, so the rows of a
+    subset are those of the whole, bit for bit, and are taken, not recomputed)."""
+    return np.linalg.eigvals(model.jacobian(params))
 
 
 def _ordered_mean(x: np.ndarray) -> np.ndarray:
@@ -682,8 +709,10 @@ def find_cycles(
     y0 on the phase plane: q rad, v rad/s), floquet_max, floquet_trivial_error
     (|trivial multiplier - 1|, a check of the solution), cycle_stable (bool),
     cycle_residual (relative, see ``CycleSettings.tolerance``), iterations (Newton
-    steps taken). Floats are NaN where the run did not converge (cycle_residual and
-    iterations are kept where Newton ran, cycle_residual NaN where it did not).
+    steps taken), refine_cut (bool: a converged orbit whose refinement stopped at
+    ``CycleSettings.refine_budget``, kept at its coarser accuracy). Floats are NaN
+    where the run did not converge (cycle_residual and iterations are kept where
+    Newton ran, cycle_residual NaN where it did not).
     """
     y_start = np.asarray(y_start, dtype=float)
     dim = 2 * model.n_dof
@@ -702,8 +731,10 @@ def _find_cycles(
     period_guess: np.ndarray,
     settings: CycleSettings,
     flow: ModuleType | None = None,
+    spectrum: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
-    """``find_cycles`` on checked input (``flow``: the compiled flow module, or None for numpy)."""
+    """``find_cycles`` on checked input (``flow``: the compiled flow module, or None for
+    numpy; ``spectrum``: the runs' ``_spectrum`` when the caller has it)."""
     n, dof = len(params), model.n_dof
     dim = 2 * dof
     guess = np.array(np.broadcast_to(np.asarray(period_guess, dtype=float), (n,)))
@@ -720,7 +751,7 @@ def _find_cycles(
     def field_of(index: np.ndarray, lanes: int = 1) -> Field:
         return _field(model, params.take(np.tile(index, lanes)), flow)
 
-    spectrum = np.linalg.eigvals(model.jacobian(params))
+    spectrum = _spectrum(model, params) if spectrum is None else spectrum  # once: every guess and bound below
     fastest = np.abs(spectrum).max(axis=1)  # 1/s
     linear_rate = spectrum.real.max(axis=1)  # 1/s
 
@@ -732,12 +763,12 @@ def _find_cycles(
     unknown = np.isnan(guess) & finite
     first_guess = guess
     if settings.step_budget is not None and unknown.any():
-        first_guess = np.where(unknown, _least_stable_period(model, params), guess)
+        first_guess = np.where(unknown, _least_stable_period(spectrum), guess)
     within = _within_budget(first_guess, fastest, settings)
     status[finite & ~within] = "too_long"
     settle = np.flatnonzero(finite & within & (unknown | (settings.settle_periods > 0)))
     if settle.size:
-        start_period = np.where(unknown[settle], _least_stable_period(model, params.take(settle)), guess[settle])
+        start_period = np.where(unknown[settle], _least_stable_period(spectrum[settle]), guess[settle])
         ok = np.isfinite(start_period)
         settle = settle[ok]
         state, measured, oscillation, ranges, decaying = _settle(
@@ -900,8 +931,9 @@ def _find_cycles(
     result["floquet_trivial_error"] = trivial
     result["cycle_residual"] = residual_out
     result["iterations"] = iterations
+    result["refine_cut"] = np.zeros(n, dtype=bool)
     if settings.refinements:
-        _refine(model, params, result, settings, flow)
+        _refine(model, params, result, settings, flow, spectrum)
     # The multipliers carry the RK4 map's error, of which the trivial one's distance
     # from 1 is the measure: a cycle is stable only beyond it.
     with np.errstate(invalid="ignore"):
@@ -924,36 +956,58 @@ def _refine(
     result: dict[str, np.ndarray],
     settings: CycleSettings,
     flow: ModuleType | None = None,
+    spectrum: np.ndarray | None = None,
 ) -> None:
     """Check every converged orbit against the RK4 map of twice the steps per period:
     where its point does not come back to within ``refine_tolerance`` of the orbit size
     (max_i cycle_amplitude_q_i) under the finer map, solve it again there, from its
     point and period; up to ``refinements`` doublings. A refined orbit replaces the
     coarse one in ``result``; one whose refinement fails stays (coarse, and flagged in
-    no column: the check is about accuracy, not existence)."""
+    no column: the check is about accuracy, not existence).
+
+    A doubling whose check flow or Newton would integrate a lane for more RK4 steps
+    than ``settings.refine_limit()`` is not taken: the orbit stays converged (and so
+    certifiable) at the accuracy of the last step count it was solved at, and
+    ``refine_cut`` is True for it. ``spectrum``: the runs' ``_spectrum``."""
+    spectrum = _spectrum(model, params) if spectrum is None else spectrum
+    fastest_all = np.abs(spectrum).max(axis=1)  # 1/s
+    limit = settings.refine_limit()
     todo = np.flatnonzero(result["cycle_converged"])
     finer = settings
     names = amplitude_columns(model)
     for _ in range(settings.refinements):
         if not todo.size:
             return
-        finer = dataclasses.replace(  # the orbit converged within the budget: its refinement is not cut
+        finer = dataclasses.replace(  # bounded by refine_limit (below), not by step_budget again
             finer, steps_per_period=2 * finer.steps_per_period, settle_periods=0.0, refinements=0, step_budget=None
         )
+        period, fastest = result["cycle_period"][todo], fastest_all[todo]
+        counts = _steps(period, fastest, finer.steps_per_period, finer.max_step_rate).astype(float)
+        cut = counts > limit  # not even checked at the finer map
+        result["refine_cut"][todo[cut]] = True
+        todo = todo[~cut]
+        if not todo.size:
+            return
         start = np.array([result[f"cycle_start_{name}"][todo] for name in model.state_names])
         period = result["cycle_period"][todo]
         size = np.max([result[name][todo] for name in names], axis=0)
         sub = params.take(todo)
-        fastest = np.abs(np.linalg.eigvals(model.jacobian(sub))).max(axis=1)
-        end = _flow(lambda where, sub=sub: _field(model, sub.take(where), flow), start, period, fastest, finer)
+
+        def field(where: np.ndarray, sub: Parameters = sub) -> Field:
+            return _field(model, sub.take(where), flow)
+
+        end = _flow(field, start, period, fastest_all[todo], finer)
         error = np.abs(end - start).max(axis=0) / size
-        todo = todo[~(error <= settings.refine_tolerance)]
+        keep = ~(error <= settings.refine_tolerance)
+        todo, start, period = todo[keep], start[:, keep], period[keep]
+        costly = shooting_steps(period, fastest_all[todo], finer) > limit  # its Newton at the finer map
+        result["refine_cut"][todo[costly]] = True
+        todo, start, period = todo[~costly], start[:, ~costly], period[~costly]
         if not todo.size:
             return
-        keep = ~(error <= settings.refine_tolerance)
-        again = _find_cycles(model, params.take(todo), start[:, keep], period[keep], finer, flow)
+        again = _find_cycles(model, params.take(todo), start, period, finer, flow, spectrum[todo])
         ok = again["cycle_converged"]
         for name, values in result.items():
-            if name in again:
+            if name in again and name != "refine_cut":
                 values[todo[ok]] = again[name][ok]
         todo = todo[ok]

@@ -51,7 +51,7 @@ from pipeline.study.config import ConfigError, SweepConfig
 from pipeline.study.grid import Chunk, axis_columns, batch_inputs, grid_chunks, grid_values
 from pipeline.study.kernels import load_kernels, missing_kernels, needed_kernels
 from pipeline.study.reuse import PointReuse, assemble, write_index
-from pipeline.study.simulate import run_batch
+from pipeline.study.simulate import CYCLE_STATUSES, run_batch
 from pipeline.study.store import (
     LINEAR_LABELS,
     OutputPathError,
@@ -62,6 +62,7 @@ from pipeline.study.store import (
     read_frame,
     to_table,
 )
+from pipeline.study.timing import ChunkClock, ChunkTiming
 
 if TYPE_CHECKING:  # not imported at run time: worker processes import this module
     import pandas as pd
@@ -107,7 +108,13 @@ class SweepOutcome:
     computed_points: int = 0  # grid points integrated by this run
     reused_points: int = 0  # grid points whose rows came from other caches (pipeline.study.reuse)
     cached_points: int = 0  # grid points whose rows this study's own cache held
+    #: Each computed chunk's worker, start and stop (``pipeline.study.timing``), and the
+    #: sweep's own start and end on the same clock (``time.monotonic``, s).
+    chunk_timings: tuple[ChunkTiming, ...] = field(default=(), repr=False, compare=False)
+    clock_span: tuple[float, float] = field(default=(0.0, 0.0), repr=False, compare=False)
     _frame: list = field(default_factory=list, repr=False, compare=False)  # [] until read
+    #: Rows per ``cycle_status`` (the shooting's outcome; 'too_long': not shot, too costly).
+    cycle_statuses: dict[str, int] = field(default_factory=dict)
 
     @property
     def frame(self) -> pd.DataFrame:
@@ -168,11 +175,13 @@ class SweepOutcome:
 
 class Tally:
     """Checks, while the rows stream past, that they are the grid's points each
-    exactly once, and counts labels and agreement with the linear label."""
+    exactly once, and counts labels, agreement with the linear label and the
+    shooting's outcomes (``cycle_status``)."""
 
     def __init__(self, n_points: int) -> None:
         self.seen = np.zeros(n_points, dtype=bool)
         self.labels = np.zeros(len(LABELS), dtype=np.int64)
+        self.statuses = np.zeros(len(CYCLE_STATUSES), dtype=np.int64)
         self.agreeing = 0
 
     def add(self, table: pa.Table) -> None:
@@ -184,6 +193,7 @@ class Tally:
         self.seen[points] = True
         label, linear = (_codes(table, name) for name in ("label", "linear_label"))
         self.labels += np.bincount(label, minlength=len(LABELS))[: len(LABELS)]
+        self.statuses += np.bincount(_codes(table, "cycle_status"), minlength=len(CYCLE_STATUSES))[: len(CYCLE_STATUSES)]
         stable = LABELS.index("stable")
         self.agreeing += int(np.count_nonzero((label == stable) == (linear == LINEAR_LABELS.index("stable"))))
 
@@ -194,6 +204,9 @@ class Tally:
 
     def counts(self) -> dict[str, int]:
         return {label: int(count) for label, count in zip(LABELS, self.labels, strict=True)}
+
+    def status_counts(self) -> dict[str, int]:
+        return {status: int(count) for status, count in zip(CYCLE_STATUSES, self.statuses, strict=True)}
 
 
 def _codes(table: pa.Table, name: str) -> np.ndarray:
@@ -326,7 +339,7 @@ def _compute(
     sweep_pid: int | None,
     reused: pa.Table | None = None,
     rows_key: str = "",
-) -> tuple[Chunk, pa.Table | None]:
+) -> tuple[Chunk, pa.Table | None, ChunkTiming]:
     """Run a chunk. With ``path`` (workers on this machine) the worker stores the chunk
     itself (as chunk ``key``'s, of point key ``rows_key``), so writing is parallel
     too; without (a Dask cluster, whose workers may not share this disk) the table
@@ -334,8 +347,10 @@ def _compute(
     the config and indices travel. ``sweep_pid``: the sweep's process, which a
     worker outlives by at most WATCH_SECONDS (None: a cluster's worker, not
     watched). ``reused``: rows of some of the chunk's points from other caches; only
-    the other points are run (as one batch) and the chunk is stored whole."""
+    the other points are run (as one batch) and the chunk is stored whole. The
+    ChunkTiming says when and where it ran (the storing included)."""
     watch_parent(sweep_pid)
+    clock = ChunkClock(chunk.name)
     model = config.model.resolve()
     points = chunk.points
     if reused is not None:
@@ -347,9 +362,9 @@ def _compute(
         if reused is not None:
             table = assemble(chunk.points, reused, table)
     if path is None:
-        return chunk, table
+        return chunk, table, clock.done()
     write_chunk(path, table, ChunkClaim(chunk.name, key, chunk.points, rows_key))
-    return chunk, None
+    return chunk, None, clock.done()
 
 
 #: Seconds to wait for the dask scheduler of ``run.scheduler`` to answer (distributed's
@@ -448,6 +463,7 @@ class ChunkRunner:
         self.computed = self.cached = self.reused = 0  # chunks
         self.computed_points = self.reused_points = self.cached_points = 0
         self._reused_rows: dict[str, int] = {}  # chunk name -> its rows from other caches
+        self.timings: list[ChunkTiming] = []  # of every chunk computed (pipeline.study.timing)
 
     def path(self, chunk: Chunk) -> Path:
         return self.directory / f"{chunk.name}{CHUNK_SUFFIX}"
@@ -460,16 +476,43 @@ class ChunkRunner:
         return pa.concat_tables(tables).to_pandas()
 
     def tables(self, chunks: list[Chunk]) -> Iterator[pa.Table]:
-        """The checked rows of each of ``chunks`` in turn, after computing the chunks
-        that have no intact file; only one chunk's rows are held at a time."""
-        self.prepare(chunks)
-        for chunk in chunks:
+        """The checked rows of each of ``chunks`` in turn (their order), computing the
+        chunks that have no intact file meanwhile: a chunk's rows are given as soon as
+        it and every chunk before it are stored, so that the caller checks and writes
+        them while the workers compute (that work, about 1 % of the workers' on the
+        default study, used to follow the last chunk with the workers idle: 4.5 % of a
+        two-worker sweep's wall time). Only one chunk's rows are held at a time. A file found
+        damaged while the others are computed is left for after them (``_load``
+        says so, removes and recomputes it)."""
+        pending, partly = self._pending(chunks)
+        waiting = {chunk.name for chunk in pending}
+        given = 0
+        streaming = True
+        for done in self._computing(pending, partly):
+            waiting.discard(done.name)
+            while streaming and given < len(chunks) and chunks[given].name not in waiting:
+                try:
+                    table = self._check(chunks[given])
+                except ChunkError:
+                    streaming = False  # the rest after the computation (_load)
+                    break
+                given += 1
+                yield table
+        for chunk in chunks[given:]:
             yield self._load(chunk)
 
     def prepare(self, chunks: list[Chunk]) -> None:
         """Compute every chunk of ``chunks`` that has no intact cached file: a chunk
         whose every point another cache holds is stored from those rows, one with
         some is computed for the others only (``reuse``)."""
+        pending, partly = self._pending(chunks)
+        for _ in self._computing(pending, partly):
+            pass
+
+    def _pending(self, chunks: list[Chunk]) -> tuple[list[Chunk], set[str]]:
+        """The chunks of ``chunks`` to compute (no intact cached file, not stored whole
+        from other caches' rows, which this does) and the names of those some of whose
+        points other caches hold."""
         pending = [chunk for chunk in chunks if not self._intact(chunk)]
         self.cached += len(chunks) - len(pending)
         self.cached_points += sum(chunk.points.size for chunk in chunks) - sum(chunk.points.size for chunk in pending)
@@ -477,8 +520,7 @@ class ChunkRunner:
         partly: set[str] = set()
         if self.reuse is not None:
             pending = [chunk for chunk in pending if not self._reused_whole(chunk, partly)]
-        if pending:
-            self._compute(pending, partly)
+        return pending, partly
 
     def _reused_whole(self, chunk: Chunk, partly: set[str]) -> bool:
         """Store ``chunk`` from other caches' rows if they hold all its points (True);
@@ -537,15 +579,19 @@ class ChunkRunner:
             return self._check(chunk)
         except ChunkError as err:
             self._damaged(chunk, err)
-        self._compute([chunk])  # damaged since it was stored: computed whole (and counted again)
+        for _ in self._computing([chunk]):  # damaged since it was stored: computed whole (and counted again)
+            pass
         try:
             return self._check(chunk)
         except ChunkError as err:
             raise SweepIntegrityError(f"chunk {chunk.name} fails its check right after computing: {err}") from None
 
-    def _compute(self, pending: list[Chunk], partly: set[str] | None = None) -> None:
-        """Compute ``pending`` (through the backend); ``partly``: the names of those
-        some of whose points other caches hold (only the rest are run)."""
+    def _computing(self, pending: list[Chunk], partly: set[str] | None = None) -> Iterator[Chunk]:
+        """Compute ``pending`` (through the backend), giving each chunk once it is
+        stored (in the order they finish); ``partly``: the names of those some of whose
+        points other caches hold (only the rest are run)."""
+        if not pending:
+            return
         jobs = self._jobs(pending, partly or set())
         config = self.config
         n_jobs = workers(config, len(pending))
@@ -560,24 +606,28 @@ class ChunkRunner:
         pid = None if config.run.backend == "dask" and config.run.scheduler else os.getpid()
         keys = (self.key, pid)
         if config.run.backend == "sequential" or (n_jobs == 1 and local):
-            self._store(_compute(config, c, self.path(c), *keys, rows, self.rows_key) for c, rows in jobs)
+            yield from self._store(_compute(config, c, self.path(c), *keys, rows, self.rows_key) for c, rows in jobs)
             return
         with _backend(config, n_jobs) as settings:
             parallel = joblib.Parallel(return_as="generator_unordered", **settings)
-            self._store(
+            yield from self._store(
                 parallel(
                     joblib.delayed(_compute)(config, c, self.path(c) if local else None, *keys, rows, self.rows_key)
                     for c, rows in jobs
                 )
             )
 
-    def _store(self, results) -> None:
-        for chunk, table in results:
+    def _store(self, results) -> Iterator[Chunk]:
+        """Store each result of ``results`` (a table that came back: a cluster's), count
+        it and give its chunk."""
+        for chunk, table, timing in results:
+            self.timings.append(timing)
             if table is not None:
                 write_chunk(self.path(chunk), table, ChunkClaim(chunk.name, self.key, chunk.points, self.rows_key))
             self.computed += 1
             self.computed_points += chunk.points.size - self._reused_rows.get(chunk.name, 0)
             self._stored(chunk, chunk.points.size)
+            yield chunk
 
     def _stored(self, chunk: Chunk, points: int) -> None:
         self.bar.update(points)
@@ -644,6 +694,7 @@ def run_sweep(
     on_chunk: Callable[[Chunk], None] | None = None,
     inputs: tuple = (),
     lock_timeout: float | None = None,
+    frame: bool | None = None,
 ) -> SweepOutcome:
     """Run (or resume) the sweep of ``config`` and write its Parquet file atomically.
 
@@ -655,7 +706,11 @@ def run_sweep(
     OutputPathError, nothing computed), and run.n_jobs against the machine
     (ConfigError). ``lock_timeout``: seconds to wait for another run holding the
     same chunk cache (None: wait; then CacheBusyError). With ``refine.levels`` > 0
-    the grid is refined adaptively (``pipeline.study.refine``).
+    the grid is refined adaptively (``pipeline.study.refine``). ``frame``: read the
+    written file back for ``SweepOutcome.frame`` now (True), only when first asked for
+    (False: a caller that never asks, such as the command line, saves the read: 1.0 s
+    profiled for the 147,456 rows of the default study at 384 x 384, serial after the
+    last chunk), or now up to EAGER_FRAME_POINTS points (None).
 
     The results are streamed chunk by chunk into the Parquet file (row groups), so
     memory does not grow with the grid; every row is checked to be its grid point's
@@ -665,8 +720,8 @@ def run_sweep(
 
     from pipeline.study.refine import refined_frame
 
-    began = time.perf_counter()
-    check_output(config.output, "results", force=force, inputs=inputs, study=config.study)  # before any work
+    began, clock_began = time.perf_counter(), time.monotonic()
+    check_output(config.output, "results", force=force, inputs=inputs, study=config)  # before any work
     check_step_budget(config)  # ConfigError before any work: no run is unbounded
     workers(config, 1)  # refuses an n_jobs the machine cannot run, before any work
     directory = cache_directory(config)
@@ -687,22 +742,23 @@ def run_sweep(
         with tqdm(total=config.n_points, unit="run", disable=not show, file=sys.stderr, smoothing=0.1) as bar:
             runner = ChunkRunner(config, directory, bar, on_chunk, reuse)
             if config.refine.levels > 0:
-                frame = refined_frame(config, runner)[list(columns_for(model))]
-                tables: Iterator[pa.Table] = iter([to_table({n: frame[n].to_numpy() for n in frame}, model)])
+                refined = refined_frame(config, runner)[list(columns_for(model))]
+                tables: Iterator[pa.Table] = iter([to_table({n: refined[n].to_numpy() for n in refined}, model)])
             else:
                 tables = runner.tables(grid_chunks(config.n_points, config.run.chunk_size))
             tally = Tally(config.n_points)
             schema = axis_columns(config, chunk_schema(model).empty_table()).schema  # + initial.along's amplitude
-            with ResultsWriter(config.output, schema, config.to_dict()) as writer:
+            with ResultsWriter(config.output, schema, config.to_dict(), source=_config_file(config)) as writer:
                 for table in tables:
                     tally.add(table)
                     writer.write(axis_columns(config, table))
                 tally.check()
                 path = writer.commit()
-    outcome = SweepOutcome(
+    # read now (the file may be replaced later), when it is small enough to hold
+    eager = config.n_points <= EAGER_FRAME_POINTS if frame is None else frame
+    rows = [read_frame(path)] if eager else []
+    return SweepOutcome(
         path, time.perf_counter() - began, runner.computed, runner.cached, config.n_points, tally.counts(),
         tally.agreeing, runner.reused, runner.computed_points, runner.reused_points, runner.cached_points,
+        tuple(runner.timings), (clock_began, time.monotonic()), rows, tally.status_counts(),
     )  # fmt: skip
-    if config.n_points <= EAGER_FRAME_POINTS:
-        outcome.frame  # noqa: B018 (read now: the file may be replaced later)
-    return outcome
