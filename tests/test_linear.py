@@ -266,7 +266,7 @@ def test_boundary_api_and_cli_report_the_window(capsys):
     from pipeline.cli import main
 
     table = pipeline.boundary(gamma=[0.3, 0.0], mu=[0.5, 0.5])
-    assert list(table.columns) == ["gamma", "mu", "lam_cr", "p_cr", "kind", "lam_stable", "p_stable", "below"]
+    assert list(table.columns) == ["mu", "gamma", "lam_cr", "p_cr", "kind", "lam_stable", "p_stable", "below"]
     assert table["lam_cr"].tolist() == pytest.approx([damped_gravity_boundary(0.5, 0.3), closed_form(0.5, 1.0)])
     assert table["lam_stable"].tolist() == pytest.approx([restabilising(0.3), 0.0])
     assert table["below"].tolist() == ["divergence", "none"] and table["kind"].tolist() == ["flutter", "flutter"]

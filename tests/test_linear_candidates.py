@@ -22,6 +22,7 @@ from pipeline.analysis.linear import (
     bialternate_product,
     bialternate_sum,
     default_lam_max,
+    eigenvalues,
     first_order,
     stability_window,
     stable_intervals,
@@ -90,11 +91,11 @@ def test_pencil_roots_are_the_real_roots_in_the_unit_interval():
     np.testing.assert_allclose(np.sort(roots[~np.isnan(roots)]), [0.25, 0.4], rtol=1e-14)
 
 
-def test_degenerate_pencil_gives_no_candidates():
+def test_degenerate_pencil_keeps_the_det_s_root():
     """A partially damped system: a damped oscillator and a decoupled undamped one
-    (C = diag(1, 0), S = diag(1 + t, 2)); +-i sqrt 2 for every load, so 2 A (.) I is
-    singular identically. No Hopf candidates are made up from that pencil; the
-    det S root (t = 1/2 of S = diag(1 - 2 t, 2)) is still there."""
+    (C = diag(1, 0), S = diag(1 - 2 t, 2)); +-i sqrt 2 for every load, so 2 A (.) I is
+    singular identically: whatever QZ makes of it are only breakpoints (each is
+    checked); the det S root t = 1/2 is the one static candidate."""
     mass = np.eye(2)[None]
     damping = np.diag([1.0, 0.0])[None]
     s0, s1 = np.diag([1.0, 2.0])[None], np.diag([-2.0, 0.0])[None]
@@ -102,11 +103,10 @@ def test_degenerate_pencil_gives_no_candidates():
     a0 = first_order(mass, damping, s0)
     a1 = np.zeros_like(a0)
     a1[:, dof:, :dof] = -s1
-    assert np.all(np.isnan(_pencil_roots(bialternate_sum(a0), -bialternate_sum(a1))))
+    _pencil_roots(bialternate_sum(a0), -bialternate_sum(a1))  # no error, whatever it gives
     t, static = _candidate_loads_of(mass, damping, s0, s1)
-    found = ~np.isnan(t[0])
+    found = ~np.isnan(t[0]) & static[0]
     np.testing.assert_allclose(t[0][found], [0.5], rtol=1e-14)
-    assert static[0][found].all()
 
 
 class _NotAffine:
@@ -266,7 +266,7 @@ def test_narrow_windows_of_random_chains_are_found():
 
 def test_candidate_settings_are_data():
     assert CANDIDATES["max_dof"] >= 5  # the shipped 5-link chain study is covered
-    assert 0 < CANDIDATES["window"] < 1e-9 and 0 < CANDIDATES["singular"] < 1e-10
+    assert 0 < CANDIDATES["window"] < 1e-9 and 0 < CANDIDATES["probe"] < 1
 
 
 @pytest.mark.slow
@@ -275,3 +275,40 @@ def test_candidate_settings_are_data():
 def test_chain_intervals_agree_with_a_dense_scan_many(mu, kappa, beta, gamma, c, eta, links):
     _agrees_with_dense_scan(get_model("chain", "cubic", links), mu=mu, kappa=kappa, beta=beta, gamma=gamma, c=c,
                             eta=eta)  # fmt: skip
+
+
+# ------------------------------------------------- review findings (helper 50)
+
+
+def test_an_undamped_restabilisation_is_below_a_divergence():
+    """Two-bar, mu = 0, gamma = 0.5: q = 0 restabilises at 5 - 3 gamma - 1/gamma = 1.5
+    (model.md); below it a squared frequency is negative (a real positive eigenvalue
+    just below: checked here), so 'divergence', not the 'flutter' that the eigenvalues
+    rounded onto the imaginary axis at the last ulp suggested."""
+    window = stability_window(ZIEGLER, mu=0.0, gamma=0.5)
+    assert window.lam_stable[0] == pytest.approx(1.5, rel=1e-12) and window.below[0] == "divergence"
+    chain = stability_window(CHAIN3, mu=0.0, gamma=0.29)
+    s = eigenvalues(CHAIN3, CHAIN3.batch(lam=chain.lam_stable[0] * (1 - 1e-3), mu=0.0, gamma=0.29))[0]
+    top = s[np.argmax(s.real)]
+    assert top.real > 0 and abs(top.imag) < 1e-12 and chain.below[0] == "divergence"
+
+
+def test_the_stiffness_scale_does_not_hide_a_narrow_window():
+    """c is a time scale: the 3-link window at gamma = 0.3 c, mu = 0 is the same at
+    c = 1e6 as at c = 1 (the Krein pencil lost its roots from c ~ 1e5 when unscaled)."""
+    (reference,) = stable_intervals(CHAIN3, mu=0.0, gamma=0.3)
+    for c in (1e3, 1e6):
+        (scaled,) = stable_intervals(CHAIN3, mu=0.0, c=c, gamma=0.3 * c)
+        assert len(scaled) == len(reference) == 1
+        assert scaled[0] == pytest.approx(reference[0], rel=1e-9)
+
+
+def test_a_large_lam_max_keeps_the_hopf_candidates():
+    """6-link cubic chain, mu = gamma = 0.02: the first stable window (0.110047,
+    0.201621) (dense scan of the review) is found with lam_max = 1e5 as with the
+    default (the degeneracy probe at lam ~ 0.4 lam_max discarded the Hopf pencil)."""
+    chain6 = get_model("chain", "cubic", 6)
+    (default,) = stable_intervals(chain6, mu=0.02, gamma=0.02)
+    (wide,) = stable_intervals(chain6, 1e5, mu=0.02, gamma=0.02)
+    assert default[0] == pytest.approx((0.110047, 0.201621), abs=2e-6)
+    assert wide[0] == pytest.approx(default[0], rel=1e-9)

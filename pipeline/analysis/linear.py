@@ -69,8 +69,7 @@ CANDIDATES = {
     "max_dof": 6,
     "imaginary": 1e-6,  # |Im t| at or below which a root of a real pencil counts as real (a double root: ~ sqrt(eps))
     "affine": 1e-9,  # |S(lam) - S0 - lam S1| / |S| (and the change of M0, C) below which S counts as affine in lam
-    "singular": 1e-13,  # sigma_min / sigma_max at both probe loads at or below which a pencil is degenerate
-    "probes": (0.381966011250105, 0.723606797749979),  # loads t of the degeneracy probe (no special values)
+    "probe": 0.381966011250105,  # the load t at which S is checked to be affine (no special value)
     "merge": 1e-13,  # breakpoints closer than this are one
     "window": 1e-11,  # relative half-width of the bracket that confirms a change at a candidate
 }
@@ -198,6 +197,19 @@ def spectral_abscissa(model: Model, params: Parameters, s: np.ndarray | None = N
     return (eigenvalues(model, params) if s is None else s).real.max(axis=1)
 
 
+def _kind_at(model: Model, params: Parameters) -> np.ndarray:
+    """The kind of instability at each of ``params`` (unstable points): ``_kind_of``
+    its eigenvalues, except where the spectrum resolves no instability but det S /
+    det M0 <= 0 (an eigenvalue at or through 0 that the eigensolver rounds onto the
+    imaginary axis, as at a divergence load narrowed to the last ulp): 'divergence'."""
+    mass, damping, stiffness, _ = model.linear_matrices(params)
+    s, undamped = _spectrum_of(mass, damping, stiffness)
+    abscissa = s.real.max(axis=1)
+    resolved = np.where(undamped, abscissa > 0.0, abscissa >= 0.0)
+    static = np.linalg.slogdet(stiffness)[0] * np.linalg.slogdet(mass)[0] <= 0
+    return np.where(static & ~resolved, "divergence", _kind_of(s))
+
+
 def _kind_of(s: np.ndarray) -> np.ndarray:
     """'divergence' where the most unstable eigenvalue of each row is real, else 'flutter'."""
     if s.shape[0] == 0:
@@ -316,9 +328,12 @@ def _pencil_roots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The real roots t in (0, 1) of det(a - t b) = 0, per pencil (n, K, K) -> (n, K),
     NaN-padded: QZ (``scipy.linalg.eigvals``, homogeneous, so that the infinite
     eigenvalues of a singular b are no division); |Im t| <= CANDIDATES['imaginary'].
-    A degenerate pencil (det(a - t b) == 0 for every t: sigma_min / sigma_max <=
-    CANDIDATES['singular'] at both probe loads), or one QZ does not converge on, gives
-    no roots (the scan alone decides that point)."""
+    A pencil QZ does not converge on gives no roots (the scan alone decides that
+    point). A degenerate pencil (det(a - t b) == 0 for every t, e.g. 2 A (.) I of a
+    partially damped system) gives whatever QZ makes of it: its roots are only
+    breakpoints, each checked, so spurious ones cost time and nothing else (a test
+    that discarded such pencils, by sigma_min / sigma_max at two probe loads, also
+    discarded well-posed but ill-scaled ones: Hopf pencils at lam_max 1e5)."""
     n, size = a.shape[0], a.shape[-1]
     roots = np.full((n, size), np.nan)
     if n == 0 or size == 0:
@@ -326,10 +341,7 @@ def _pencil_roots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     import scipy.linalg
 
     with np.errstate(all="ignore"):
-        singular = np.ones(n, dtype=bool)
-        for probe in CANDIDATES["probes"]:
-            sigma = np.linalg.svd(a - probe * b, compute_uv=False)
-            singular &= ~(sigma[:, -1] > CANDIDATES["singular"] * sigma[:, 0])
+        failed = np.zeros(n, dtype=bool)
         try:
             alpha, beta = np.moveaxis(scipy.linalg.eigvals(a, b, homogeneous_eigvals=True), -2, 0)
         except (np.linalg.LinAlgError, ValueError):
@@ -338,10 +350,10 @@ def _pencil_roots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                 try:
                     alpha[i], beta[i] = scipy.linalg.eigvals(a[i], b[i], homogeneous_eigvals=True)
                 except (np.linalg.LinAlgError, ValueError):
-                    singular[i] = True
+                    failed[i] = True
         t = np.where(beta != 0, alpha / np.where(beta != 0, beta, 1.0), np.inf)
         real = np.isfinite(t) & (np.abs(t.imag) <= CANDIDATES["imaginary"]) & (t.real > 0) & (t.real < 1)
-    real &= ~singular[:, None]
+    real &= ~failed[:, None]
     roots[real] = t.real[real]
     return roots
 
@@ -366,17 +378,27 @@ def _candidate_loads_of(
        quadratic eigenvalue problem of size N (N - 1) / 2, linearised as
        [[0, I], [-P0, -P1]] - t [[I, 0], [0, P2]].
     (2) and (3) only up to CANDIDATES['max_dof']; spurious roots (a real pair s, -s;
-    a double x that does not split) cost only time, as every candidate is checked."""
+    a double x that does not split) cost only time, as every candidate is checked.
+    Both are built in the time unit 1 / omega_s, omega_s^2 the size of W over the
+    loads (W / omega_s^2 and M0^-1 C / omega_s: A's similar, scaled copy, whose pairs
+    summing to zero are A's), so that their entries are of order one whatever the
+    stiffness scale c or lam_max (unscaled, P ~ W^2 beside an identity lost its roots
+    from c ~ 1e5 on)."""
     n, dof = mass.shape[0], mass.shape[1]
     parts = [_pencil_roots(s0, -s1)]
     static = [np.ones(parts[0].shape, dtype=bool)]
     if dof >= 2 and dof <= int(CANDIDATES["max_dof"]):
         undamped = ~np.any(damping != 0.0, axis=(1, 2))
         w0, w1 = np.linalg.solve(mass, s0), np.linalg.solve(mass, s1)
+        scale = np.maximum(np.abs(w0).max(axis=(1, 2)), np.abs(w0 + w1).max(axis=(1, 2)))
+        scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)[:, None, None]  # omega_s^2
+        w0, w1 = w0 / scale, w1 / scale
         damped = np.flatnonzero(~undamped)
         hopf = np.full((n, dof * (2 * dof - 1)), np.nan)
         if damped.size:
-            a0 = first_order(mass[damped], damping[damped], s0[damped])
+            eye = np.broadcast_to(np.eye(dof), (damped.size, dof, dof))
+            rate = np.linalg.solve(mass[damped], damping[damped]) / np.sqrt(scale[damped])
+            a0 = first_order(eye, rate, w0[damped])
             a1 = np.zeros_like(a0)
             a1[:, dof:, :dof] = -w1[damped]
             hopf[damped] = _pencil_roots(bialternate_sum(a0), -bialternate_sum(a1))
@@ -404,7 +426,7 @@ def _candidate_loads(model: Model, base: Parameters, lam_max: float) -> tuple[np
     - S(0)) is checked at a third load (CANDIDATES['affine']; M0 and C must not
     change); a point where the model is not affine in lam gets no candidates."""
     n = len(base)
-    probe = CANDIDATES["probes"][0]
+    probe = CANDIDATES["probe"]
     values = {k: np.tile(v, 3) for k, v in base.as_dict().items() if k != "lam"}
     loads = np.repeat(np.array([0.0, lam_max, probe * lam_max]), n)
     matrices = model.linear_matrices(model.batch(**values, lam=loads))
@@ -534,7 +556,7 @@ def _transitions(
         same = (_is_stable(model, points.with_values(lam=halfway))[0] == was_stable) | fixed
         lower = np.where(same & ~fixed, halfway, lower)
         upper = np.where(same, upper, halfway)
-    kind = _kind_of(_is_stable(model, points.with_values(lam=np.where(was_stable, upper, lower)))[1])
+    kind = _kind_at(model, points.with_values(lam=np.where(was_stable, upper, lower)))
     lam = np.where(fixed, where, 0.5 * (lower + upper))
     for row, load, stable_below, how in zip(rows, lam, was_stable, kind, strict=True):
         changes[row].append((float(load), not bool(stable_below), str(how)))
@@ -566,8 +588,7 @@ def stability_window(model: Model, lam_max: float | None = None, **fixed: float 
     below = np.full(n, "none", dtype="<U10")
     unstable_at_0 = np.flatnonzero(~stable_at_0)
     if unstable_at_0.size:
-        _, s0 = _is_stable(model, base.take(unstable_at_0))
-        below[unstable_at_0] = _kind_of(s0)
+        below[unstable_at_0] = _kind_at(model, base.take(unstable_at_0))
     for i, row in enumerate(changes):
         if not stable_at_0[i]:
             if not row:
