@@ -388,17 +388,42 @@ def test_rare_lanes_marked_as_bits_equal_those_marked_in_a_row(monkeypatch):
     assert_same(numba_engine(model, params, y0, schedule, request), bits, rtol=0.0)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("model", [ziegler("cubic"), chain(1)], ids=["two-bar", "chain-1"])
+def test_the_calm_chain_marks_the_lanes_the_special_test_marks(monkeypatch, model):
+    """The common update's tests as one compare per |q_i| and the velocities' sum,
+    negated into ``calm`` (CALM_CHAIN), give the observations of the kernel testing
+    ``peak <= radius`` and the whole state's sum into ``special``, bit for bit:
+    escapes (the radius and non-finite states), decays, turns, crossings, per-run
+    steps, full and partial blocks."""
+    rng = np.random.default_rng(23)
+    n = 2 * 64 + 22
+    params, y0 = batch(model, n, rng, lam_scale=6.0, amplitude=0.3)
+    y0[model.n_dof, 5] = np.inf  # a non-finite velocity at the start: escapes at step 1
+    schedule = Schedule(dt=rng.uniform(0.02, 0.05, n), n_steps=rng.integers(100, 2000, n))
+    request = ObservationRequest(32, 0.2, 0.3, 2.5, decay_ratio=0.5, decay_windows=3)
+    source = numba_codegen.kernel_source(model)
+    assert numba_codegen.CALM_CHAIN and "calm = inside & " in source and "special" not in source
+    calm = numba_engine(model, params, y0, schedule, request)
+    assert np.isfinite(calm["escape_time"]).any() and np.isfinite(calm["decay_time"]).any()
+    assert calm["turns"].sum() > 0 and calm["crossings"].sum() > 0
+    default = kernel_module(model)
+    monkeypatch.setattr(numba_codegen, "CALM_CHAIN", False)
+    assert kernel_module(model) is not default and "special = running & " in numba_codegen.kernel_source(model)
+    assert_same(numba_engine(model, params, y0, schedule, request), calm, rtol=0.0)
+
+
 def test_rare_lanes_are_bits_only_in_blocks_that_fit_an_integer(monkeypatch):
     """RARE_BITS prints the bit marks for blocks of up to 64 lanes and the RARE row
     otherwise (a block of 128 lanes would not fit one int64)."""
     model = ziegler("cubic")
     source = numba_codegen.kernel_source(model)
     assert "rare |= (1 << lane)" in source and "_trailing_zeros" in source
-    assert "= 1.0 if special else 0.0" not in source
+    assert "= 1.0 if marked else 0.0" not in source
     monkeypatch.setattr(numba_codegen, "block_size", lambda n_dof: 128)
     assert not numba_codegen.rare_bits(2)
     wide = numba_codegen.kernel_source(model)
-    assert "_trailing_zeros" not in wide and "= 1.0 if special else 0.0" in wide and "rare += 1" in wide
+    assert "_trailing_zeros" not in wide and "= 1.0 if marked else 0.0" in wide and "rare += 1" in wide
     compile(wide, "<128-lane kernel>", "exec")
 
 

@@ -108,6 +108,14 @@ TAIL_APART = True
 #: bench's workload). Measured (README, Performance): 1.03x, the same observations
 #: bit for bit.
 RARE_BITS = True
+#: With ``DEFER_RARE``, the common update tests "inside" as one compare per |q_i|
+#: against the radius and the finiteness on the sum of the velocities only (the q_i
+#: are bounded by then), and writes the turn and crossing tests as the negated
+#: ``calm`` chain, from which both the advance and the mark follow: the update loop
+#: 67 -> 61 instructions per 8 lanes (N = 2), 1.02x (README, Performance); the same
+#: lanes are marked, so the same observations bit for bit. Off: the previous tests
+#: (``peak <= radius`` and the sum of the whole state, the ``special`` select).
+CALM_CHAIN = True
 #: Lanes once fewer than this fraction of the active ones would still step, the
 #: finished ones are moved behind the rest (compaction), unless only a few are left.
 REPACK_FRACTION = 0.5
@@ -182,7 +190,7 @@ def generator_digest(tableau: ButcherTableau = RK4) -> str:
     window arithmetic it calls, the tableau and numba's version."""
     settings = (
         sorted(FASTMATH), LDL_UNROLL_MAX, SINGLE_SITE_MIN, FUSED_STAGES_MAX, REPACK_FRACTION, REPACK_MIN_LANES,
-        DEFER_RARE, TAIL_APART, RARE_BITS,
+        DEFER_RARE, TAIL_APART, RARE_BITS, CALM_CHAIN,
     )  # fmt: skip
     blocks = [block_size(n) for n in range(1, 65)]
     parts = [_sources_digest(), repr(tableau), numba.__version__, repr((settings, blocks))]
@@ -449,8 +457,7 @@ def _common_update_body(layout: Layout, tableau: ButcherTableau, indent: str) ->
         out.append(f"o{r} = w[{r}, lane]")
     for r in range(n):
         out.append(f"an{r} = abs(n{r})")
-    # The sum of the new state is non-finite if any value is (or, harmlessly, if it
-    # overflows: the lane takes the full update); for finite values max(|q_i|) is exact.
+    # The window maximum's peak: for finite values max(|q_i|) is exact.
     peak = "an0"
     for r in range(1, n):
         peak = f"max({peak}, an{r})"
@@ -459,17 +466,42 @@ def _common_update_body(layout: Layout, tableau: ButcherTableau, indent: str) ->
     turned = products[0]
     for product in products[1:]:
         turned = f"min({turned}, {product})"
+    # Inside: every |q_i| at most the radius (False for NaN, so the q_i are finite) and
+    # the sum of the velocities finite (non-finite if any is, or, harmlessly, if it
+    # overflows: the lane takes the full update). ``calm`` (inside, no turn, no upward
+    # crossing) is tested as one chain of compares, and ``advance`` and the mark are
+    # ``running`` and ``calm`` and not ``calm``: one STOP compare, no select of the
+    # marks (CALM_CHAIN).
+    if CALM_CHAIN:
+        bounds = " & ".join(f"(an{r} <= radius)" for r in range(n))
+        velocities = " + ".join(f"n{r}" for r in range(n, dim))
+        inside = f"{bounds} & (abs({velocities}) < np.inf)"
+        tests = [
+            f"inside = {inside}",
+            f"calm = inside & (not ({turned} < 0.0)) & (not ((o0 < 0.0) & (n0 >= 0.0)))",
+            "advance = running & calm",
+        ]
+        special = "running & (not calm)"
+    else:
+        tests = [
+            f"inside = (peak <= radius) & (abs({' + '.join(f'n{r}' for r in range(dim))}) < np.inf)",
+            f"special = running & ((not inside) | ({turned} < 0.0) | ((o0 < 0.0) & (n0 >= 0.0)))",
+        ]
+        special = "special"
     out += [
         f"running = t_step <= w[{r_['STOP']}, lane]",
         f"peak = {peak}",
-        f"inside = (peak <= radius) & (abs({' + '.join(f'n{r}' for r in range(dim))}) < np.inf)",
-        f"special = running & ((not inside) | ({turned} < 0.0) | ((o0 < 0.0) & (n0 >= 0.0)))",
+        *tests,
         *(
-            ["rare |= (1 << lane) if special else 0"]
+            [f"rare |= (1 << lane) if {special} else 0"]
             if rare_bits(n)
-            else ["rare += 1 if special else 0", f"w[{r_['RARE']}, lane] = 1.0 if special else 0.0"]
+            else [
+                f"marked = {special}",
+                "rare += 1 if marked else 0",
+                f"w[{r_['RARE']}, lane] = 1.0 if marked else 0.0",
+            ]
         ),
-        "advance = running & (not special)",
+        *([] if CALM_CHAIN else ["advance = running & (not special)"]),
     ]
     for r in range(dim):
         out.append(f"w[{r}, lane] = n{r} if advance else o{r}")
