@@ -817,6 +817,11 @@ def test_a_results_file_is_replaced_only_by_the_sweep_it_came_from(tmp_path):
         "not replaced (choose another output, or --force replaces it)"
     )
     assert check_output(out, "results", study=replace(config, source=other), force=True) == out
+    chain_here = config_from_dict(
+        {"study": "x", "model": {"name": "chain", "n_links": 3}, "grid": {"lam": {"values": [1.0]}}}
+    )
+    with pytest.raises(OutputPathError, match="of model ziegler-cubic, not of this study's model chain3-cubic"):
+        check_output(out, "results", study=replace(chain_here, source=mine))  # the same file, --model chain
     assert check_output(out, "results", study=config) == out  # pipeline.sweep(dict): same name and model
     chain = config_from_dict(
         {"study": "x", "model": {"name": "chain", "n_links": 3}, "grid": {"lam": {"values": [1.0]}}}

@@ -76,6 +76,11 @@ CYCLE_COLUMNS: tuple[str, ...] = ("certified", "cycle_status", "cycle_period", "
 NOT_SHOT = "not_shot"
 #: Every value of ``cycle_status``, in category order.
 CYCLE_STATUSES: tuple[str, ...] = (NOT_SHOT, *STATUSES)
+#: What each ``cycle_status`` means (the results column's description says it).
+CYCLE_STATUS_MEANINGS: dict[str, str] = {
+    NOT_SHOT: "not a certification candidate (undamped, escaped, stopped as decayed, or certify off)",
+    **STATUSES,
+}
 #: The status of a candidate not shot because its Newton is too costly.
 TOO_LONG = "too_long"
 

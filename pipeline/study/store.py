@@ -52,7 +52,7 @@ from pipeline.classification.classify import LABELS
 from pipeline.models import DEFAULT_MODEL, VARIANTS, Model
 from pipeline.study.integrity import DIGEST_KEY, DigestMismatch, TableDigest, check_digest
 from pipeline.study.ranges import RangeViolation, check_ranges
-from pipeline.study.simulate import CYCLE_STATUSES
+from pipeline.study.simulate import CYCLE_STATUS_MEANINGS, CYCLE_STATUSES
 
 if TYPE_CHECKING:  # pandas is imported by pyarrow when a frame is made, not here:
     import pandas as pd  # sweep workers only write Arrow chunks and never pay for it
@@ -150,9 +150,9 @@ def _columns_for(model: Model | None) -> dict[str, Column]:
             "cycle_status": (
                 "category",
                 "",
-                f"outcome of the shooting for a periodic orbit: {' / '.join(CYCLE_STATUSES)} (not_shot: no "
-                "candidate; too_long: not shot, its Newton would integrate each lane for more RK4 steps than "
-                "solver.max_steps, so the label stands uncertified)",
+                "outcome of the shooting for a periodic orbit (only a converged, stable orbit certifies a "
+                "limit_cycle; the others leave the label as the run decided it) - "
+                + "; ".join(f"{status}: {meaning}" for status, meaning in CYCLE_STATUS_MEANINGS.items()),
             ),
             "cycle_period": ("float64", "s", "period of the periodic orbit found by shooting (NaN if none)"),
             "cycle_amplitude": ("float64", "rad", "max_i |q_i| along that orbit"),
@@ -978,7 +978,9 @@ def other_study(path: Path, study: SweepConfig | str) -> str | None:
     (``stored_sources``) resolves to this sweep's config file (its bytes may have
     changed: an edited config replaces its results; a project moved as a whole keeps
     the relative record); otherwise (a sweep not from a file, or results whose source
-    is not recorded) the study name and the model match."""
+    is not recorded) the study name matches. Either way the model must match too: the
+    same file run with ``--model chain --n-links 3`` is another study, whose rows
+    would silently replace the two-bar table (and leave its charts stale)."""
     try:
         info = read_metadata(path)
     except ResultsError:
@@ -993,13 +995,18 @@ def other_study(path: Path, study: SweepConfig | str) -> str | None:
     if source is not None:
         sources = stored_sources(path, info)
         if sources:
-            if source in sources:
-                return None
-            shown = ", ".join(str(other) for other in sorted(sources))
-            return f"holds the results of study {name!r} from {shown}, not of this sweep file {source}"
+            if source not in sources:
+                shown = ", ".join(str(other) for other in sorted(sources))
+                return f"holds the results of study {name!r} from {shown}, not of this sweep file {source}"
+            return _other_model(stored, study, name)
     new_name = getattr(study, "study", None)
     if name is not None and name != new_name:
         return f"holds the results of study {name!r}, not of this study {new_name!r}"
+    return _other_model(stored, study, name)
+
+
+def _other_model(stored: Mapping, study: SweepConfig, name: str | None) -> str | None:
+    """Why the stored config's model is not ``study``'s (None when it is)."""
     try:
         old_model = results_model(stored).key
     except (TypeError, ValueError, AttributeError, KeyError):
