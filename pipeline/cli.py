@@ -358,6 +358,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             f"{summary['model_name']} model ({summary['model']}, {summary['n_links']} links), "
             f"lam = {summary['lam']:g}, mu = {summary['mu']:g}, c = {summary['c']:g}: {summary['label']}"
         )
+        from pipeline.study.store import columns_for
+
+        units = {name: unit for name, (_, unit, _) in columns_for(None).items()}
         amplitudes = [key for key in summary if key.startswith("amplitude_")]
         for key in (
             *amplitudes,
@@ -365,11 +368,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             "period",
             "escape_time",
             "decay_time",
+            "certified",
+            "cycle_status",
+            "cycle_period",
+            "cycle_amplitude",
+            "floquet_max",
             "linear_abscissa",
             "t_end_used",
             "dt",
+            "engine",
         ):
-            print(f"  {key:16} {summary[key]}")
+            value = summary[key]
+            shown = f"{value:.10g}" if isinstance(value, float) else str(value)
+            unit = "rad" if key.startswith("amplitude_") else units.get(key, "")
+            print(f"  {key:16} {shown}{' ' + unit if unit and isinstance(value, float) else ''}")
         for path in written:
             print(f"  wrote {path}")
     return EXIT_OK

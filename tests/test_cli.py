@@ -39,6 +39,18 @@ def test_simulate_json_summary_and_files(tmp_path, capsys):
     assert trajectory["q1"].iloc[0] == 0.01
 
 
+def test_simulate_text_says_how_the_label_was_certified_with_units(tmp_path, capsys):
+    """The paper's limit cycle (lam 4, mu 2): the text summary shows the certification
+    (status, orbit period and amplitude, Floquet multiplier) and each value's unit."""
+    code = main(["simulate", "--lam", "4", "--mu", "2", "--t-end", "200", "--out", str(tmp_path), "--engine", "numpy"])
+    assert code == 0
+    lines = {line.split()[0]: line.split()[1:] for line in capsys.readouterr().out.splitlines()[1:] if line.strip()}
+    assert lines["certified"] == ["True"] and lines["cycle_status"] == ["converged"]
+    assert lines["cycle_period"][1] == "s" and lines["cycle_amplitude"][1] == "rad" and len(lines["floquet_max"]) == 1
+    assert lines["growth_rate"][1] == "1/s" and lines["amplitude_q2"][1] == "rad" and lines["engine"] == ["numpy"]
+    assert float(lines["floquet_max"][0]) < 1
+
+
 def test_boundary_json_is_the_flutter_load(capsys):
     assert main(["boundary", "--mu", "0", "0.1", "1", "2", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
