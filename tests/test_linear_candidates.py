@@ -312,3 +312,30 @@ def test_a_large_lam_max_keeps_the_hopf_candidates():
     (wide,) = stable_intervals(chain6, 1e5, mu=0.02, gamma=0.02)
     assert default[0] == pytest.approx((0.110047, 0.201621), abs=2e-6)
     assert wide[0] == pytest.approx(default[0], rel=1e-9)
+
+
+def test_heavy_damping_is_not_a_spurious_instability():
+    """5-link cubic chain, mu = 11765.8 (review): eig of the first-order matrix
+    (|A| ~ 7e4) put the slow eigenvalues (~ -1e-6) above 0 at 141 of 721 loads and a
+    'divergence' at lam 6.86; by 40-digit mpmath every eigenvalue has Re s < 0 there,
+    and QZ on the pencil, used for such points (HEAVY_DAMPING), keeps that sign."""
+    import mpmath
+
+    from pipeline.analysis.linear import critical_load
+
+    chain5 = get_model("chain", "cubic", 5)
+    fixed = dict(mu=11765.8, kappa=0.122305, tip_mass=1.0, beta=2.0, c=0.230718)
+    lam = np.array([6.86, 7.0, 9.6])
+    mass, damping, stiffness, _ = chain5.linear_matrices(
+        chain5.batch(lam=lam, **{k: np.full(lam.size, v) for k, v in fixed.items()})
+    )
+    ours = eigenvalues(chain5, chain5.batch(lam=lam, **{k: np.full(lam.size, v) for k, v in fixed.items()}))
+    mpmath.mp.dps = 40
+    for k in range(lam.size):
+        a = mpmath.matrix(first_order(mass[k : k + 1], damping[k : k + 1], stiffness[k : k + 1])[0].tolist())
+        exact = np.array([complex(v) for v in mpmath.eig(a, left=False, right=False)])
+        slowest = exact[np.argmax(exact.real)]
+        assert slowest.real < 0
+        assert ours[k].real.max() < 0  # QZ's own error here is ~3e-7 of the 1e-6: the sign is what stability needs
+    lam_cr, kind = critical_load(chain5, **fixed)
+    assert np.isnan(lam_cr[0]) and kind[0] == "none"

@@ -75,6 +75,13 @@ CANDIDATES = {
 }
 #: |spectral abscissa| / sqrt(c) below which an undamped system counts as neutral.
 NEUTRAL_ABSCISSA = 1e-9
+#: (max |M0^-1 C|)^2 / max |M0^-1 S| (1, a squared damping ratio) beyond which a
+#: damped point's eigenvalues come from QZ on the pencil ([[0, I], [-S, -C]],
+#: blockdiag(I, M0)) instead of eig of the first-order matrix: under heavy damping
+#: M0^-1 C (|A| ~ 7e4) leaves the slow eigenvalues (~ -1e-6) to the rounding of eig,
+#: which then reports spurious instabilities (5-link chain, mu 1.2e4: 141 of 721 loads
+#: with max Re s > 0 where mpmath gives -1e-6; QZ: none). QZ costs ~0.1 ms a point.
+HEAVY_DAMPING = 1e4
 #: |Im x| / |x| at or below which a squared frequency x (or an eigenvalue s) counts as
 #: real. Rounding leaves ~1e-16; just past a Krein collision |Im x| grows like the
 #: square root of the load step, so the load error this tolerance allows is ~ its square.
@@ -179,10 +186,33 @@ def _spectrum_of(mass: np.ndarray, damping: np.ndarray, stiffness: np.ndarray) -
     damped = ~undamped
     if damped.any():
         s[damped] = np.linalg.eigvals(first_order(mass[damped], damping[damped], stiffness[damped]))
+        heavy = np.flatnonzero(damped & _heavily_damped(mass, damping, stiffness))
+        if heavy.size:
+            s[heavy] = _pencil_spectrum(mass[heavy], damping[heavy], stiffness[heavy])
     if undamped.any():
         root = np.sqrt(-_squared_frequencies(mass[undamped], stiffness[undamped]))
         s[undamped] = np.concatenate([root, -root], axis=1)
     return s, undamped
+
+
+def _heavily_damped(mass: np.ndarray, damping: np.ndarray, stiffness: np.ndarray) -> np.ndarray:
+    """(n,) bool: (max |M0^-1 C|)^2 > HEAVY_DAMPING max |M0^-1 S| (a zero stiffness counts as heavy)."""
+    with np.errstate(all="ignore"):
+        rate = np.abs(np.linalg.solve(mass, damping)).max(axis=(1, 2))
+        stiff = np.abs(np.linalg.solve(mass, stiffness)).max(axis=(1, 2))
+        return np.isfinite(rate) & (rate**2 > HEAVY_DAMPING * stiff)
+
+
+def _pencil_spectrum(mass: np.ndarray, damping: np.ndarray, stiffness: np.ndarray) -> np.ndarray:
+    """The 2N eigenvalues (n, 2N) of s^2 M0 + s C + S by QZ on ([[0, I], [-S, -C]],
+    blockdiag(I, M0)), which never forms M0^-1 C (``HEAVY_DAMPING``)."""
+    import scipy.linalg
+
+    zero = np.zeros_like(mass)
+    eye = np.broadcast_to(np.eye(mass.shape[1]), mass.shape)
+    left = np.block([[zero, eye], [-stiffness, -damping]])
+    right = np.block([[eye, zero], [zero, mass]])
+    return np.asarray(scipy.linalg.eigvals(left, right), dtype=np.complex128).reshape(mass.shape[0], -1)
 
 
 def eigenvalues(model: Model, params: Parameters) -> np.ndarray:
