@@ -79,3 +79,41 @@ def test_the_command_line_refuses_n_jobs_beyond_the_machine(smoke_dict, tmp_path
         assert main(["sweep", str(path), "--quiet", "--n-jobs", n_jobs]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and "run.n_jobs" in err and "Traceback" not in err
+
+
+@pytest.mark.slow
+def test_an_error_while_writing_rows_stops_the_workers(smoke_dict, tmp_path, monkeypatch):
+    """The rows are written while the workers compute: when writing fails (a full
+    disk), the pool is closed with the rows' generator, so no worker goes on writing
+    chunks into the cache after run_sweep has raised and released its lock."""
+    from pipeline.study import store, sweep
+    from pipeline.study.config import config_from_dict
+
+    written = {"tables": 0}
+    write = store.ResultsWriter.write
+
+    def full_disk(self, table):
+        written["tables"] += 1
+        if written["tables"] == 2:
+            raise OSError(28, "No space left on device (simulated)")
+        return write(self, table)
+
+    monkeypatch.setattr(sweep.ResultsWriter, "write", full_disk)
+    study = {
+        **smoke_dict,
+        "grid": {"lam": {"start": 0.5, "stop": 6.25, "num": 24}, "mu": {"values": [0.1]}},
+        "solver": {"t_end": 40000, "engine": "auto"},  # fast chunks: an unstopped pool runs ahead
+        "run": {"chunk_size": 1, "n_jobs": 2, "backend": "loky"},
+        "output": str(tmp_path / "r.parquet"),
+    }
+    config = config_from_dict(study)
+    try:
+        sweep.run_sweep(config, progress=False)
+    except OSError as error:
+        raised = error  # kept with its traceback (and run_sweep's frame), as a notebook keeps it
+    assert "No space left" in str(raised)
+    folder = sweep.cache_directory(config)
+    at_error = len(list(folder.glob("*.chunk")))
+    time.sleep(4.0)  # unstopped, the pool writes most of the other chunks by now (3 -> 25 measured)
+    assert len(list(folder.glob("*.chunk"))) == at_error < 24
+    assert not (tmp_path / "r.parquet").exists() and raised.__traceback__ is not None

@@ -30,6 +30,7 @@ import os
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
@@ -462,6 +463,7 @@ class ChunkRunner:
         self.reuse = reuse
         self.computed = self.cached = self.reused = 0  # chunks
         self.computed_points = self.reused_points = self.cached_points = 0
+        self._found_cached: set[str] = set()  # chunks counted as found intact in this study's cache
         self._reused_rows: dict[str, int] = {}  # chunk name -> its rows from other caches
         self.timings: list[ChunkTiming] = []  # of every chunk computed (pipeline.study.timing)
 
@@ -501,19 +503,12 @@ class ChunkRunner:
         for chunk in chunks[given:]:
             yield self._load(chunk)
 
-    def prepare(self, chunks: list[Chunk]) -> None:
-        """Compute every chunk of ``chunks`` that has no intact cached file: a chunk
-        whose every point another cache holds is stored from those rows, one with
-        some is computed for the others only (``reuse``)."""
-        pending, partly = self._pending(chunks)
-        for _ in self._computing(pending, partly):
-            pass
-
     def _pending(self, chunks: list[Chunk]) -> tuple[list[Chunk], set[str]]:
         """The chunks of ``chunks`` to compute (no intact cached file, not stored whole
         from other caches' rows, which this does) and the names of those some of whose
         points other caches hold."""
         pending = [chunk for chunk in chunks if not self._intact(chunk)]
+        self._found_cached |= {chunk.name for chunk in chunks} - {chunk.name for chunk in pending}
         self.cached += len(chunks) - len(pending)
         self.cached_points += sum(chunk.points.size for chunk in chunks) - sum(chunk.points.size for chunk in pending)
         self.bar.update(sum(chunk.points.size for chunk in chunks) - sum(chunk.points.size for chunk in pending))
@@ -573,12 +568,16 @@ class ChunkRunner:
         remove(self.path(chunk))
 
     def _load(self, chunk: Chunk) -> pa.Table:
-        """The checked rows of a chunk computed or found intact by ``prepare``; if its
+        """The checked rows of a chunk computed or found intact by ``tables``; if its
         file was damaged since, it is recomputed here (and said)."""
         try:
             return self._check(chunk)
         except ChunkError as err:
             self._damaged(chunk, err)
+        if chunk.name in self._found_cached:  # counted as cached: it is computed now instead
+            self._found_cached.discard(chunk.name)
+            self.cached -= 1
+            self.cached_points -= chunk.points.size
         for _ in self._computing([chunk]):  # damaged since it was stored: computed whole (and counted again)
             pass
         try:
@@ -634,6 +633,19 @@ class ChunkRunner:
         self.bar.set_postfix_str(f"chunks {self.computed + self.cached + self.reused}")
         if self.on_chunk is not None:
             self.on_chunk(chunk)
+
+
+def _stop(tables: Iterator[pa.Table]) -> None:
+    """Close the generator of a sweep's rows (``ChunkRunner.tables``), and with it the
+    pool still computing chunks for it, when the loop over it ends early (an error
+    while writing the rows, Ctrl-C): its workers would otherwise go on writing into
+    a cache whose lock is released. joblib's warning about results not used is
+    silenced (the caller reports the error in its own words)."""
+    close = getattr(tables, "close", None)
+    if close is not None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            close()
 
 
 def _config_file(config: SweepConfig) -> Path | None:
@@ -748,12 +760,15 @@ def run_sweep(
                 tables = runner.tables(grid_chunks(config.n_points, config.run.chunk_size))
             tally = Tally(config.n_points)
             schema = axis_columns(config, chunk_schema(model).empty_table()).schema  # + initial.along's amplitude
-            with ResultsWriter(config.output, schema, config.to_dict(), source=_config_file(config)) as writer:
-                for table in tables:
-                    tally.add(table)
-                    writer.write(axis_columns(config, table))
-                tally.check()
-                path = writer.commit()
+            try:
+                with ResultsWriter(config.output, schema, config.to_dict(), source=_config_file(config)) as writer:
+                    for table in tables:
+                        tally.add(table)
+                        writer.write(axis_columns(config, table))
+                    tally.check()
+                    path = writer.commit()
+            finally:
+                _stop(tables)
     # read now (the file may be replaced later), when it is small enough to hold
     eager = config.n_points <= EAGER_FRAME_POINTS if frame is None else frame
     rows = [read_frame(path)] if eager else []
