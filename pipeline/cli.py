@@ -14,6 +14,7 @@ import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from pipeline.engines.registry import EngineUnavailable
 from pipeline.study.config import SOLVER_DEFAULTS, ConfigError
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -1335,7 +1336,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             _stdout_gone()
             raise SystemExit(EXIT_BROKEN_PIPE) from None
         raise
-    except (UsageError, ConfigError) as err:
+    except (UsageError, ConfigError, EngineUnavailable) as err:
         message = str(err)
         print(message if message.startswith("pipeline") else f"pipeline: error: {message}", file=sys.stderr)
         return EXIT_USAGE

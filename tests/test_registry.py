@@ -5,7 +5,6 @@ silent numpy run recorded under the name numba."""
 from __future__ import annotations
 
 import builtins
-import importlib.util
 
 import pytest
 
@@ -33,17 +32,42 @@ def test_installed_but_broken_numba_is_an_error(monkeypatch):
     monkeypatch.setattr(registry, "numba_installed", lambda: True)
     real_import = builtins.__import__
 
-    def broken(name, *args, **kwargs):
-        if name == "pipeline.engines.numba_engine":
+    def broken(name, globals=None, locals=None, fromlist=(), level=0):
+        if "numba_engine" in name or "numba_engine" in (fromlist or ()):
             raise ImportError("numba needs numpy < 2.5 (simulated)")
-        return real_import(name, *args, **kwargs)
+        return real_import(name, globals, locals, fromlist, level)
 
     monkeypatch.setattr(builtins, "__import__", broken)
     assert registry.resolve_engine("auto") == "numba"
     for name in ("auto", "numba"):
-        with pytest.raises(RuntimeError, match=r"numba is installed but does not import .*solver.engine: numpy"):
+        with pytest.raises(registry.EngineUnavailable, match=r"numba is installed but does not import .*engine: numpy"):
             registry.get_engine(name)
 
 
-def test_numba_installed_matches_find_spec():
-    assert registry.numba_installed() is (importlib.util.find_spec("numba") is not None)
+def test_a_broken_numba_is_one_line_and_numpy_still_runs(tmp_path, smoke_dict):
+    """A numba package that raises on import (earlier on the path): engine numpy runs
+    (nothing asks for numba), engine auto and numba say so in one line, exit 2."""
+    import os
+    import subprocess
+    import sys
+
+    import yaml
+
+    fake = tmp_path / "fake" / "numba"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("raise ImportError('simulated broken numba')\n")
+    package = os.path.dirname(os.path.dirname(registry.__file__))
+    env = os.environ | {"PYTHONPATH": os.pathsep.join([str(tmp_path / "fake"), os.path.dirname(package)])}
+    results = {}
+    for engine in ("numpy", "auto"):
+        config = tmp_path / f"{engine}.yaml"
+        config.write_text(yaml.safe_dump({**smoke_dict, "output": str(tmp_path / f"{engine}.parquet"),
+                                          "solver": {"t_end": 50, "engine": engine}}))  # fmt: skip
+        results[engine] = subprocess.run(
+            [sys.executable, "-m", "pipeline", "sweep", str(config), "--quiet"],
+            capture_output=True, text=True, env=env, cwd=tmp_path,
+        )  # fmt: skip
+    assert results["numpy"].returncode == 0, results["numpy"].stderr
+    broken = results["auto"]
+    assert broken.returncode == 2 and "Traceback" not in broken.stderr
+    assert broken.stderr.strip().count("\n") == 0 and "numba is installed but does not import" in broken.stderr

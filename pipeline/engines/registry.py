@@ -74,26 +74,37 @@ def numba_installed() -> bool:
 ENGINE_NAMES: tuple[str, ...] = ("auto", "numpy", "numba")
 
 
+class EngineUnavailable(RuntimeError):
+    """The numba engine cannot run here (numba missing, or installed but not
+    importable); the message is one line saying what to do."""
+
+
+def numba_modules():
+    """(numba_engine, numba_flow), the compiled engine's modules; EngineUnavailable
+    (one line) where numba is missing or does not import."""
+    if not numba_installed():
+        raise EngineUnavailable("engine 'numba' needs the numba package: pip install numba")
+    try:
+        from pipeline.engines import numba_engine, numba_flow
+    except ImportError as err:
+        raise EngineUnavailable(
+            f"engine 'numba': numba is installed but does not import ({err}); repair it, or set solver.engine: numpy"
+        ) from None
+    return numba_engine, numba_flow
+
+
 def get_engine(name: str) -> Engine:
     """The engine called ``name`` ('auto', 'numpy' or 'numba'): 'auto' is numba where
-    it is installed (``resolve_engine``), numpy otherwise. A numba that is installed
-    but does not import is an error (RuntimeError), not a silent numpy run under the
-    name numba."""
+    it is installed (``resolve_engine``), numpy otherwise. A numba that is missing
+    (for 'numba') or installed but does not import is EngineUnavailable, not a silent
+    numpy run under the name numba."""
     if name == "numpy":
         return numpy_engine
     if name not in ("numba", "auto"):
         raise ValueError(f"unknown engine {name!r}; allowed: {ENGINE_NAMES}")
-    if not numba_installed():
-        if name == "numba":
-            raise RuntimeError("engine 'numba' needs the numba package: pip install numba")
+    if name == "auto" and not numba_installed():
         return numpy_engine
-    try:
-        from pipeline.engines.numba_engine import numba_engine
-    except ImportError as err:
-        raise RuntimeError(
-            f"engine {name!r}: numba is installed but does not import ({err}); repair it, or set solver.engine: numpy"
-        ) from None
-    return numba_engine
+    return numba_modules()[0].numba_engine
 
 
 def resolve_engine(name: str) -> str:

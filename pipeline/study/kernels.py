@@ -72,12 +72,17 @@ def needed_kernels(config: SweepConfig) -> tuple[str, ...]:
 
 
 def missing_kernels(config: SweepConfig) -> tuple[str, ...]:
-    """Those of ``needed_kernels`` that numba's disk cache does not hold yet."""
-    from pipeline.engines import numba_engine, numba_flow
+    """Those of ``needed_kernels`` that numba's disk cache does not hold yet (none
+    asked of the engines when none is needed: the numpy engine runs without numba)."""
+    from pipeline.engines.registry import numba_modules
 
+    needed = needed_kernels(config)
+    if not needed:
+        return ()
+    numba_engine, numba_flow = numba_modules()
     models = (config.model.resolve(),)
     cached = {"kernel": numba_engine.kernels_cached, "flow": numba_flow.kernels_cached}
-    return tuple(kind for kind in needed_kernels(config) if not cached[kind](models))
+    return tuple(kind for kind in needed if not cached[kind](models))
 
 
 #: Compile all but the first missing kernel in child processes, side by side with
@@ -105,7 +110,11 @@ def load_kernels(config: SweepConfig, kinds: tuple[str, ...]) -> None:
 
 def load_kernels_of(model, kinds: tuple[str, ...]) -> None:
     """Compile (or load from the cache) the kernels ``kinds`` of ``model`` (a Model)."""
-    from pipeline.engines import numba_engine, numba_flow
+    from pipeline.engines.registry import numba_modules
+
+    if not kinds:
+        return
+    numba_engine, numba_flow = numba_modules()
 
     warm = {"kernel": numba_engine.warm_up, "flow": numba_flow.warm_up}
     for kind in kinds:
