@@ -863,3 +863,57 @@ def test_a_link_loop_or_a_dangling_link_says_what_it_is(tmp_path):
         read_results(tmp_path / "d.parquet")
     with pytest.raises(ResultsError, match="no such results file"):
         read_results(tmp_path / "none.parquet")
+
+
+def test_the_owner_is_read_from_checksummed_metadata_only(tmp_path):
+    """A results file whose `source` was edited under its old checksum record is not
+    trusted to say who owns it: another sweep file is refused (hostile 53: it was
+    replaced without --force)."""
+    import json as _json
+    from dataclasses import replace
+
+    import pyarrow.parquet as pq
+
+    from pipeline.study.integrity import DIGEST_KEY
+    from pipeline.study.store import METADATA_KEY, OutputPathError, check_output, chunk_schema, footer_metadata
+
+    a, b = tmp_path / "a.yaml", tmp_path / "b.yaml"
+    a.write_text("study: x\n")
+    b.write_text("study: x\n")
+    out = tmp_path / "r.parquet"
+    config = config_from_dict({"study": "x", "grid": {"lam": {"values": [1.0]}}})
+    with ResultsWriter(out, chunk_schema(), config.to_dict(), source=a) as writer:
+        writer.write(to_table(_columns(2)))
+        writer.commit()
+    table = pq.read_table(out)
+    meta = dict(table.schema.metadata)
+    meta[DIGEST_KEY] = footer_metadata(out)[DIGEST_KEY]  # the old record, kept
+    info = _json.loads(meta[METADATA_KEY])
+    info["source"] = "b.yaml"  # forged: the record still holds the old metadata's digest
+    meta[METADATA_KEY] = _json.dumps(info).encode()
+    pq.write_table(table.replace_schema_metadata(meta), out)
+    with pytest.raises(OutputPathError, match="does not match its checksum"):
+        check_output(out, "results", study=replace(config, source=b))
+    assert check_output(out, "results", study=replace(config, source=b), force=True) == out
+
+
+def test_a_results_file_behind_a_linked_folder_keeps_its_owner(tmp_path):
+    """results/ a link to archive/v3 (another depth): the sweep file is recorded
+    relative to the folder as the results path names it, so the next rerun of the
+    same sweep file replaces the file (review 52: it was refused)."""
+    from dataclasses import replace
+
+    from pipeline.study.store import check_output, chunk_schema, stored_sources
+
+    (tmp_path / "configs").mkdir()
+    (tmp_path / "archive" / "v3").mkdir(parents=True)
+    (tmp_path / "results").symlink_to(tmp_path / "archive" / "v3")
+    sweep_file = tmp_path / "configs" / "s.yaml"
+    sweep_file.write_text("study: x\n")
+    out = tmp_path / "results" / "s.parquet"
+    config = replace(config_from_dict({"study": "x", "grid": {"lam": {"values": [1.0]}}}), source=sweep_file)
+    with ResultsWriter(out, chunk_schema(), config.to_dict(), source=sweep_file) as writer:
+        writer.write(to_table(_columns(2)))
+        writer.commit()
+    assert stored_sources(out) == {sweep_file.resolve()}
+    assert check_output(out, "results", study=config) == out.resolve()

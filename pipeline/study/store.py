@@ -50,7 +50,7 @@ import yaml
 from pipeline import __version__
 from pipeline.classification.classify import LABELS
 from pipeline.models import DEFAULT_MODEL, VARIANTS, Model
-from pipeline.study.integrity import DIGEST_KEY, DigestMismatch, TableDigest, check_digest
+from pipeline.study.integrity import ALGORITHMS, DIGEST_KEY, DigestMismatch, TableDigest, check_digest, parse_record
 from pipeline.study.ranges import RangeViolation, check_ranges
 from pipeline.study.simulate import CYCLE_STATUS_MEANINGS, CYCLE_STATUSES
 
@@ -484,7 +484,7 @@ class ResultsWriter:
     ) -> None:
         self.path = Path(path)
         if source is not None:  # relative to the results' folder: a moved project keeps its record
-            source = os.path.relpath(Path(source).resolve(), self.path.resolve().parent)
+            source = os.path.relpath(Path(source).resolve(), _folder_of(self.path))
         self.schema = results_schema(schema, config, source)
         self.rows = 0
         self._pending: list[pa.Table] = []
@@ -950,7 +950,7 @@ def check_output(
             f"{path}: exists and is not an earlier {kind} file of this pipeline; not replaced (--force replaces it)"
         )
     if study is not None and kind == "results" and target.exists() and not force:
-        problem = other_study(target, study)
+        problem = other_study(Path(os.path.abspath(Path(path).expanduser())), study)
         if problem is not None:
             raise OutputPathError(f"{path}: {problem}; not replaced (choose another output, or --force replaces it)")
     return target
@@ -982,9 +982,13 @@ def other_study(path: Path, study: SweepConfig | str) -> str | None:
     same file run with ``--model chain --n-links 3`` is another study, whose rows
     would silently replace the two-bar table (and leave its charts stale)."""
     try:
-        info = read_metadata(path)
+        meta = footer_metadata(path)
+        info = _parse_metadata(path, meta)
     except ResultsError:
         return None
+    forged = _metadata_mismatch(meta)
+    if forged is not None:
+        return forged
     stored = info["config"]
     name = stored.get("study") if isinstance(stored.get("study"), str) else None
     if isinstance(study, str):
@@ -1003,6 +1007,23 @@ def other_study(path: Path, study: SweepConfig | str) -> str | None:
     if name is not None and name != new_name:
         return f"holds the results of study {name!r}, not of this study {new_name!r}"
     return _other_model(stored, study, name)
+
+
+def _metadata_mismatch(meta: Mapping[bytes, bytes]) -> str | None:
+    """Why a file's pipeline metadata (which names its study and sweep file) is not
+    the one its checksum record states, or None when it is, or when the file has no
+    record (older schemas: then their own checks decide). The values are not read:
+    this is what a file's owner is decided on, not whether its rows are sound."""
+    record = meta.get(DIGEST_KEY)
+    if record is None:
+        return None
+    try:
+        algorithm, _, _, digest = parse_record(record)
+    except DigestMismatch as err:
+        return str(err)
+    if ALGORITHMS[algorithm](meta.get(METADATA_KEY, b"")).hexdigest() != digest:
+        return "its metadata (study, sweep file, config) does not match its checksum (changed or damaged)"
+    return None
 
 
 def _other_model(stored: Mapping, study: SweepConfig, name: str | None) -> str | None:
@@ -1032,4 +1053,12 @@ def stored_sources(path: Path, info: Mapping | None = None) -> set[Path]:
     recorded = info.get(SOURCE_KEY)
     if not isinstance(recorded, str) or not recorded:
         return set()
-    return {(Path(path).resolve().parent / recorded).resolve()}
+    return {Path(os.path.normpath(_folder_of(path) / recorded)).resolve()}
+
+
+def _folder_of(path: str | os.PathLike) -> Path:
+    """The folder a file at ``path`` is in, as its path names it (absolute, symbolic
+    links kept): the sweep file is recorded relative to it, and a '..' in that record
+    is taken lexically (``os.path.normpath``), so a results file reached through a
+    linked folder, or itself a link, keeps its record."""
+    return Path(os.path.abspath(Path(path).expanduser())).parent
