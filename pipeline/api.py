@@ -478,7 +478,8 @@ ARGUMENTS = "<arguments>"
 
 
 def boundary_values(model: Model, values: Mapping[str, Any], limit: bool = False) -> dict[str, np.ndarray]:
-    """``boundary``'s parameter values for ``model``, checked and broadcast together:
+    """``boundary``'s parameter values for ``model``, checked and broadcast together
+    (numpy broadcasting: a (2, 1) mu and a (3,) c give 6 points), then flattened:
     1-d arrays by name, in the model's parameter order, mu = 0 added unless given or
     ``limit`` (``BOUNDARY_DEFAULTS``). Raises TypeError for lam,
     ``UnknownParameterError`` for a name the model lacks and ``ConfigError`` (key: the
@@ -495,15 +496,19 @@ def boundary_values(model: Model, values: Mapping[str, Any], limit: bool = False
     for name in (n for n in model.parameter_names if n in given):
         spec = model.spec(name)
         try:
-            array = np.atleast_1d(np.asarray(given[name], dtype=float)).ravel()
+            raw = np.asarray(given[name])
+            if raw.dtype.kind not in "iuf":  # bool, complex, text: not a real number
+                raise TypeError(raw.dtype)
+            array = np.atleast_1d(raw.astype(float))
         except (TypeError, ValueError):
-            raise ConfigError(ARGUMENTS, name, "is not a number", spec.allowed()) from None
-        bad = [v for v in array if not spec.admits(float(v))]
+            raise ConfigError(ARGUMENTS, name, "is not a real number", spec.allowed()) from None
+        bad = [v for v in array.ravel() if not spec.admits(float(v))]
         if bad:
             raise ConfigError(ARGUMENTS, name, f"{bad[0]:g} is outside its range", spec.allowed())
         arrays[name] = array
     try:
-        arrays = dict(zip(arrays, np.broadcast_arrays(*arrays.values()), strict=True)) if arrays else {}
+        broadcast = np.broadcast_arrays(*arrays.values()) if arrays else []
+        arrays = {name: array.ravel() for name, array in zip(arrays, broadcast, strict=True)}
     except ValueError:
         raise ConfigError(
             ARGUMENTS, ", ".join(arrays), "list arguments must have equal lengths or length 1",

@@ -227,3 +227,20 @@ def test_simulate_runs_a_sweeps_engine_by_default():
     from pipeline.study.config import SOLVER_DEFAULTS
 
     assert inspect.signature(pipeline.simulate).parameters["engine"].default == SOLVER_DEFAULTS["engine"]
+
+
+def test_boundary_broadcasts_like_numpy_and_refuses_non_real_values():
+    """A (2, 1) mu against a (3,) c gives the 6 points of numpy broadcasting (review 52:
+    flattening first refused it); each row's lam_cr is 41/28 + mu^2 / (2 c) (model.md).
+    Booleans and complex numbers are not parameter values."""
+    import numpy as np
+
+    from pipeline.study.config import ConfigError
+
+    table = pipeline.boundary(mu=np.array([[0.1], [1.0]]), c=np.array([1.0, 2.0, 4.0]))
+    assert len(table) == 6
+    expected = 41 / 28 + table["mu"] ** 2 / (2 * table["c"])
+    np.testing.assert_allclose(table["lam_cr"], expected, rtol=1e-9)
+    for bad in (True, 1j, "1"):
+        with pytest.raises(ConfigError, match="mu: is not a real number"):
+            pipeline.boundary(mu=bad)
