@@ -521,7 +521,19 @@ def override_origins(args: argparse.Namespace) -> dict[str, str]:
     for text in args.set:
         key = text.partition("=")[0].strip()
         origins[key if "." in key else set_key(key)] = f"--set {text}"
-    return origins
+    return {key: shown_words(words) for key, words in origins.items()}
+
+
+#: The most characters of the command-line words an error message repeats.
+SHOWN_WORDS = 80
+
+
+def shown_words(text: str, limit: int = SHOWN_WORDS) -> str:
+    """Command-line words as an error message repeats them: control characters
+    escaped (an ESC would colour the terminal, a newline break the one line) and at
+    most ``limit`` characters (a 5,000-digit value is not echoed whole)."""
+    safe = "".join(ch if ch.isprintable() else ch.encode("unicode_escape").decode("ascii") for ch in text)
+    return safe if len(safe) <= limit else safe[: limit - 3] + "..."
 
 
 def blame_override(err: ConfigError, args: argparse.Namespace) -> ConfigError:

@@ -651,3 +651,17 @@ def test_a_bare_set_name_that_is_also_a_parameter_of_the_model_is_refused(tmp_pa
     finally:
         unregister_model("pendulum")
     assert not (tmp_path / "out").exists()
+
+
+def test_an_override_is_echoed_short_and_without_control_characters(tmp_path, capsys):
+    """A 3,000-digit --set value or an ESC in it: the one-line error repeats at most
+    SHOWN_WORDS characters of the words, control characters escaped (hostile 53: a
+    6,234-byte line, a raw ESC colouring the terminal)."""
+    from pipeline.cli import SHOWN_WORDS
+
+    config = tmp_path / "s.yaml"
+    config.write_text("study: s\ngrid:\n  lam: {values: [1.0]}\n")
+    for value in ("c=1" + "0" * 3000, "study=a\x1b[31mred"):
+        assert main(["sweep", str(config), "--set", value, "--out", str(tmp_path / "o.parquet")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "\x1b" not in err and len(err) < 3 * SHOWN_WORDS + 200
