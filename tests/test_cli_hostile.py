@@ -665,3 +665,25 @@ def test_an_override_is_echoed_short_and_without_control_characters(tmp_path, ca
         assert main(["sweep", str(config), "--set", value, "--out", str(tmp_path / "o.parquet")]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "\x1b" not in err and len(err) < 3 * SHOWN_WORDS + 200
+
+
+@pytest.mark.parametrize("name", ["period", "growth_rate", "dt"])
+def test_a_model_parameter_named_like_a_results_column_is_refused(tmp_path, capsys, monkeypatch, name):
+    """A model of one's own with a parameter named like a results column (period,
+    growth_rate, dt): the column would hold the parameter on every row (hostile 53:
+    the file read back fine); the sweep is refused in one line before any work."""
+    from pipeline.models import unregister_model
+
+    source = (Path(__file__).parent / "models_example" / "pendulum.py").read_text()
+    (tmp_path / f"pendulum_{name}.py").write_text(source.replace('"alpha"', f'"{name}"'))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    data = tiny(tmp_path, model={"name": "pendulum", "variant": "exact", "module": f"pendulum_{name}"},
+                grid={"lam": {"values": [0.5, 1.0]}})  # fmt: skip
+    path = write_yaml(tmp_path / "p.yaml", data)
+    try:
+        assert main(["sweep", str(path), "--quiet"]) == 2
+        err = one_line(capsys.readouterr().err)
+        assert f"names a parameter or initial value '{name}', a column of the results table" in err
+    finally:
+        unregister_model("pendulum")
+    assert not list(tmp_path.glob("*.parquet"))

@@ -696,6 +696,14 @@ def _parse(raw: Mapping[str, Any], label: str, path: Path | None) -> SweepConfig
     solver_raw = _section(raw, "solver", SOLVER_KEYS)
     choice = _model_choice(_section(raw, "model", MODEL_KEYS), solver_raw)
     model = choice.resolve()
+    from pipeline.study.store import column_clashes  # the results' schema (store imports this module lazily)
+
+    clashes = column_clashes(model)
+    if clashes:
+        raise _Problem(
+            "model", f"model {model.key} names a parameter or initial value {clashes[0]!r}, a column of the results "
+            "table it would silently replace", "parameter names other than the results table's columns (README: Reading the results in pandas)",
+        )  # fmt: skip
     names = axis_names(model)
     hint = _other_model_hint(model)
     grid_names = names if AMPLITUDE_AXIS in names else (*names, AMPLITUDE_AXIS)

@@ -86,6 +86,19 @@ def columns_for(model: Model | None = None) -> dict[str, Column]:
     return dict(_columns_for(model))
 
 
+def column_clashes(model: Model) -> list[str]:
+    """The parameter and initial-value names of ``model`` that are also names of the
+    results' own columns (a model of one's own may call a parameter ``period`` or
+    ``dt``): each would silently replace that column, so a sweep refuses the model."""
+    names = (*model.parameter_names, *model.initial_names)
+    columns = _columns_for(model)
+    return [name for name in names if not columns[name][2].startswith(MODEL_COLUMN_DESCRIPTIONS)]
+
+
+#: How the descriptions of a model's own columns begin (``_columns_for``).
+MODEL_COLUMN_DESCRIPTIONS = ("model parameter: ", "initial value of ")
+
+
 @cache
 def _columns_for(model: Model | None) -> dict[str, Column]:
     if model is None:
