@@ -94,11 +94,11 @@ def test_boundary_help_says_the_limits_direction_once(capsys):
 
 
 def test_hopf_prints_units(capsys):
-    """omega in rad/s, l1 in 1/rad² (analysis/hopf.py's docstring derives it), the
+    """omega in rad/s, l1 without a unit (its magnitude follows the time scale), the
     slope 1/s, the amplitude coefficients rad, the parameters their own."""
     assert main(["hopf", "--mu", "0.5"]) == 0
     lines = {line.split()[0]: line.split()[1:] for line in capsys.readouterr().out.splitlines()}
-    assert lines["omega"][1] == "rad/s" and lines["l1"][1] == "1/rad²" and lines["growth_rate_slope"][1] == "1/s"
+    assert lines["omega"][1] == "rad/s" and lines["l1"][1:] == [] and lines["growth_rate_slope"][1] == "1/s"
     assert lines["amplitude_q1_coeff"][1] == "rad" and lines["mu"][1] == "1/s" and lines["kappa"][1:] == []
     # omega^2 = 2/7 on the damped boundary (c = 1)
     assert float(lines["omega"][0]) == pytest.approx(np.sqrt(2 / 7), rel=1e-8)

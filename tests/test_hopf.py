@@ -260,18 +260,32 @@ def test_time_scale_invariance():
 
 
 def test_every_value_has_its_unit():
-    """units() names one unit per to_dict value: omega rad/s, l1 1/rad² (the module
-    docstring derives it from the amplitude coeff = 2 |q_k| sqrt(-slope / (omega l1)):
-    rad with slope / omega a pure number), the slope 1/s, the amplitude coefficients
-    rad, the parameters their ParameterSpec's, the load, the model and the type none."""
+    """units() names one unit per to_dict value: omega rad/s, l1 none (its magnitude
+    follows the time scale: below), the slope 1/s, the amplitude coefficients rad, the
+    parameters their ParameterSpec's, the load, the model and the type none."""
     model = get_model("chain", "cubic", 3)
     point = hopf_point(model, mu=0.5)
     units = point.units(model)
     assert list(units) == list(point.to_dict())
-    assert (units["omega"], units["l1"], units["growth_rate_slope"]) == ("rad/s", "1/rad²", "1/s")
+    assert (units["omega"], units["l1"], units["growth_rate_slope"]) == ("rad/s", "", "1/s")
     assert {units[f"amplitude_q{k}_coeff"] for k in (1, 2, 3)} == {"rad"}
     assert (units["mu"], units["eta"], units["c"], units["tip_mass"]) == ("1/s", "1/s", "1/s²", "")
     assert units["lam_cr"] == units["model"] == units["type"] == ""
+
+
+def test_l1_follows_the_time_scale_and_the_amplitudes_do_not():
+    """c is a time scale: with mu scaled by sqrt(c) the Hopf load and the amplitude
+    coefficients (rad) stay, omega and the slope scale by sqrt(c), and l1 changes by
+    (1 + omega_0^2) / (1 + omega^2), which is why it is printed without a unit."""
+    model = get_model("ziegler", "cubic")
+    base = hopf_point(model, mu=0.1)
+    for c in (4.0, 9.0):
+        scaled = hopf_point(model, mu=0.1 * math.sqrt(c), c=c)
+        assert scaled.lam_cr == pytest.approx(base.lam_cr, rel=1e-9)
+        assert scaled.omega == pytest.approx(base.omega * math.sqrt(c), rel=1e-9)
+        ratio = (1 + base.omega**2) / (1 + scaled.omega**2)
+        assert scaled.l1 == pytest.approx(base.l1 * ratio, rel=1e-3)
+        np.testing.assert_allclose(scaled.amplitude_coeffs, base.amplitude_coeffs, rtol=1e-3)
 
 
 # ------------------------------------------------------------------ the chain

@@ -46,12 +46,11 @@ y ~ 2 Re(z q), so the amplitude of q_k is 2 |q_k| |z|:
 
     amplitude_qk ~ 2 |q_k| sqrt(-growth_rate_slope / (omega l1)) sqrt(lam - lam_cr).
 
-So l1 is in 1/rad² (``RESULT_UNITS``): the amplitude (rad) is 2 |q_k| (a component of
-the unit vector q) times sqrt(growth_rate_slope / omega) (1/s over rad/s, the radian
-of a frequency counted as 1: a pure number) times 1/sqrt(l1); equivalently c1 is in
-1/(s rad²) (z is a state amplitude, in rad on the angles) and l1 = Re c1 / omega.
-The rates' rad/s enter the norm as numbers of rad per second, which is why the
-magnitude follows the time scale c.
+So l1 has no unit of its own (``RESULT_UNITS``: printed without one): it is 1/rad² in
+that normalisation only, where the rates' rad/s enter the norm as plain numbers, and
+its magnitude follows the time scale (c = 4 and c = 9, mu scaled with sqrt c, give
+0.6x and 0.36x the c = 1 value: (1 + omega_0^2) / (1 + omega^2)), while its sign, the
+type, and the predicted amplitudes (rad) do not change. Compare l1 only at one c.
 """
 
 from __future__ import annotations
@@ -72,11 +71,11 @@ from pipeline.analysis.linear import (
 )
 from pipeline.models import Model
 
-#: Units of HopfPoint's results by ``to_dict`` key ('': dimensionless; the parameters
-#: have their ParameterSpec's units, the amplitude coefficients AMPLITUDE_UNIT): l1 in
-#: 1/rad² as derived in the module docstring (Kuznetsov's normalisation on the state
-#: in rad and rad/s; its magnitude depends on c, its sign does not).
-RESULT_UNITS: dict[str, str] = {"lam_cr": "", "omega": "rad/s", "l1": "1/rad²", "growth_rate_slope": "1/s"}
+#: Units of HopfPoint's results by ``to_dict`` key ('': none; the parameters have
+#: their ParameterSpec's units, the amplitude coefficients AMPLITUDE_UNIT): l1 none
+#: (Kuznetsov's normalisation on the state in rad and rad/s; its magnitude depends on
+#: the time scale c, its sign does not: module docstring).
+RESULT_UNITS: dict[str, str] = {"lam_cr": "", "omega": "rad/s", "l1": "", "growth_rate_slope": "1/s"}
 #: Unit of the predicted amplitude per sqrt(lam - lam_cr), amplitude_qk_coeff.
 AMPLITUDE_UNIT = "rad"
 #: Base step of the finite-difference derivative forms: rad along q, FD_STEP sqrt(c)
