@@ -339,3 +339,18 @@ def test_heavy_damping_is_not_a_spurious_instability():
         assert ours[k].real.max() < 0  # QZ's own error here is ~3e-7 of the 1e-6: the sign is what stability needs
     lam_cr, kind = critical_load(chain5, **fixed)
     assert np.isnan(lam_cr[0]) and kind[0] == "none"
+
+
+def test_damping_below_float64_resolution_is_unresolved_not_noise():
+    """Two-bar: mu 1e-12 gave lam_cr 1.464333 and mu 1e-20 0.1072 with 'flutter'
+    (hostile 53; the answer is 41/28 + mu^2 / 2, model.md): below RESOLVED_DAMPING the
+    point is 'unresolved' with NaN loads, and stable_intervals refuses it; at mu 1e-9
+    the load is still 41/28 to 1e-7."""
+    from pipeline.analysis.linear import ParameterError, critical_load
+
+    lam_cr, kind = critical_load(ZIEGLER, mu=np.array([1e-300, 1e-20, 1e-12, 1e-9, 0.0]))
+    assert list(kind[:3]) == ["unresolved"] * 3 and np.isnan(lam_cr[:3]).all()
+    assert lam_cr[3] == pytest.approx(41 / 28, rel=1e-7) and kind[3] == "flutter"
+    assert lam_cr[4] == pytest.approx(3.5 - np.sqrt(2), rel=1e-12)
+    with pytest.raises(ParameterError, match="below what float64 eigenvalues resolve"):
+        stable_intervals(ZIEGLER, mu=1e-20)

@@ -382,6 +382,12 @@ def hopf_point(model: Model, method: str = "analytic", **fixed: float) -> HopfPo
     fixed = {k: v for k, v in point.items() if k != "lam"}
     lam, kind = critical_load(model, **fixed)
     lam_cr = float(lam[0])
+    if kind[0] == "unresolved":
+        shown = ", ".join(f"{n}={point[n]!r}" for n in names)
+        raise ValueError(
+            f"the damping ({shown}) is below what float64 eigenvalues resolve (linear.RESOLVED_DAMPING); allowed: "
+            "a damping ratio of at least that (boundary --limit gives the vanishing-damping load)"
+        )
     if not np.isfinite(lam_cr):
         shown = ", ".join(f"{k}={v:g}" for k, v in fixed.items())
         raise ValueError(

@@ -87,7 +87,15 @@ HEAVY_DAMPING = 1e4
 #: square root of the load step, so the load error this tolerance allows is ~ its square.
 REAL_TOLERANCE = 1e-10
 #: Kinds of loss of stability reported by ``critical_load`` ("none": no critical load).
-KINDS: tuple[str, ...] = ("flutter", "divergence", "none")
+KINDS: tuple[str, ...] = ("flutter", "divergence", "none", "unresolved")
+#: Damping ratio (max |M0^-1 C| / (2 omega_s), omega_s^2 the size of M0^-1 S over the
+#: loads) below which a damped point's stability cannot be decided in float64: the
+#: damping's real parts (~ zeta omega_s) sink into the eigensolver's rounding
+#: (~ 1e-16 omega_s; near a Hopf load they vanish linearly). Such points are
+#: 'unresolved' (NaN loads), not the noise they gave (two-bar mu 1e-12: lam_cr 1.464333
+#: for 1.4642857; mu 1e-20: 0.1072). The vanishing-damping load is
+#: ``vanishing_damping_estimate`` (boundary --limit); undamped points are exact.
+RESOLVED_DAMPING = 1e-10
 
 
 # ------------------------------------------------------------------ input validation
@@ -506,6 +514,9 @@ class StabilityWindow:
     * ``lam_cr``: where that interval ends, the load at which q = 0 loses stability
       (the critical load); NaN where it stays stable up to lam_max or is never stable.
     * ``kind``: how it is lost there: 'flutter' or 'divergence' ('none' where lam_cr is NaN).
+
+    A damped point whose damping ratio is below RESOLVED_DAMPING is 'unresolved' in
+    ``below`` and ``kind``, its loads NaN: float64 eigenvalues cannot decide it.
     """
 
     lam_stable: np.ndarray
@@ -610,6 +621,7 @@ def stability_window(model: Model, lam_max: float | None = None, **fixed: float 
     lam_max / (scan_points - 1) can be missed unless it ends at a root of det S."""
     base = _base(model, fixed)
     lam_max = _checked_lam_max(model, lam_max)
+    unresolved = _unresolved(model, base, lam_max)
     stable_at_0, changes = _transitions(model, base, lam_max, keep=2)  # the window's ends at most
     n = len(base)
     lam_stable = np.where(stable_at_0, 0.0, np.nan)
@@ -627,7 +639,20 @@ def stability_window(model: Model, lam_max: float | None = None, **fixed: float 
             row = row[1:]
         if row:
             lam_cr[i], _, kind[i] = row[0]
+    lam_stable[unresolved] = lam_cr[unresolved] = np.nan
+    below[unresolved] = kind[unresolved] = "unresolved"
     return StabilityWindow(lam_stable, below, lam_cr, kind)
+
+
+def _unresolved(model: Model, base: Parameters, lam_max: float) -> np.ndarray:
+    """(n,) bool: damped points whose damping ratio is below RESOLVED_DAMPING."""
+    values = {k: np.tile(v, 2) for k, v in base.as_dict().items() if k != "lam"}
+    loads = np.repeat(np.array([0.0, lam_max]), len(base))
+    mass, damping, stiffness, _ = model.linear_matrices(model.batch(**values, lam=loads))
+    with np.errstate(all="ignore"):
+        rate = np.abs(np.linalg.solve(mass, damping)).max(axis=(1, 2)).reshape(2, -1)[0]
+        stiff = np.abs(np.linalg.solve(mass, stiffness)).max(axis=(1, 2)).reshape(2, -1).max(axis=0)
+        return (rate > 0) & (rate < 2 * RESOLVED_DAMPING * np.sqrt(stiff))
 
 
 def stable_intervals(
@@ -635,9 +660,17 @@ def stable_intervals(
 ) -> list[list[tuple[float, float]]]:
     """Per point (broadcast over ``fixed``), every interval (start, end) of lam in
     [0, lam_max] on which q = 0 is stable, in increasing lam; end = NaN where it stays
-    stable up to lam_max. Same breakpoints and bisection as ``stability_window``."""
+    stable up to lam_max. Same breakpoints and bisection as ``stability_window``.
+    ParameterError for a point whose damping is below RESOLVED_DAMPING (its
+    intervals would be rounding noise)."""
     base = _base(model, fixed)
-    stable_at_0, changes = _transitions(model, base, _checked_lam_max(model, lam_max))
+    lam_max = _checked_lam_max(model, lam_max)
+    if _unresolved(model, base, lam_max).any():
+        raise ParameterError(
+            f"damping below what float64 eigenvalues resolve (a damping ratio under {RESOLVED_DAMPING:g}); allowed: "
+            "no damping (exact) or a damping ratio of at least that (vanishing_damping_estimate: the limit)"
+        )
+    stable_at_0, changes = _transitions(model, base, lam_max)
     out = []
     for at_0, row in zip(stable_at_0, changes, strict=True):
         starts = ([0.0] if at_0 else []) + [lam for lam, becomes, _ in row if becomes]
