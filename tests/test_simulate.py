@@ -335,4 +335,26 @@ def test_a_buckled_column_next_to_its_divergence_boundary_is_divergence(lam, gam
 def test_too_long_is_periodics_status_of_a_run_not_shot_for_its_cost():
     from pipeline.analysis.periodic import STATUSES
 
-    assert simulate.TOO_LONG in STATUSES and simulate.CYCLE_STATUSES == (simulate.NOT_SHOT, *STATUSES)
+    assert simulate.TOO_LONG in STATUSES
+    assert simulate.CYCLE_STATUSES == (simulate.NOT_SHOT, *STATUSES, simulate.COARSE)
+    assert set(simulate.CYCLE_STATUS_MEANINGS) == set(simulate.CYCLE_STATUSES)
+
+
+def test_an_orbit_whose_refinement_was_cut_says_so(monkeypatch):
+    """find_cycles marks a converged orbit whose refinement stopped at refine_budget
+    (refine_cut); the results say it (cycle_status 'converged_coarse', review 52: it read
+    'converged'), and the certification itself is the orbit's, as before."""
+    from pipeline.study import simulate
+
+    real = simulate.find_cycles
+
+    def cut(*args, **kwargs):
+        found = real(*args, **kwargs)
+        found["refine_cut"] = found["cycle_converged"].copy()
+        return found
+
+    monkeypatch.setattr(simulate, "find_cycles", cut)
+    params = CUBIC.batch(lam=4.0, mu=2.0)
+    solver = SolverConfig(**{**SOLVER.__dict__, "engine": "numpy"})
+    out = run_batch(params, initial_state(1, 0.01, 0.01), solver, Thresholds())
+    assert out["cycle_status"][0] == "converged_coarse" and out["certified"][0] and out["label"][0] == "limit_cycle"

@@ -75,11 +75,16 @@ CYCLE_COLUMNS: tuple[str, ...] = ("certified", "cycle_status", "cycle_period", "
 #: so it was not shot and keeps its label uncertified).
 NOT_SHOT = "not_shot"
 #: Every value of ``cycle_status``, in category order.
-CYCLE_STATUSES: tuple[str, ...] = (NOT_SHOT, *STATUSES)
+#: ``cycle_status`` of a converged orbit whose refinement (step doublings) stopped
+#: at CycleSettings.refine_budget: certified (or not) at its coarser step.
+COARSE = "converged_coarse"
+CYCLE_STATUSES: tuple[str, ...] = (NOT_SHOT, *STATUSES, COARSE)
 #: What each ``cycle_status`` means (the results column's description says it).
 CYCLE_STATUS_MEANINGS: dict[str, str] = {
     NOT_SHOT: "not a certification candidate (undamped, escaped, stopped as decayed, or certify off)",
     **STATUSES,
+    COARSE: "converged, but its refinement would exceed CycleSettings.refine_budget: period, amplitude and "
+    "Floquet multipliers at the coarser step",
 }
 #: The status of a candidate not shot because its Newton is too costly.
 TOO_LONG = "too_long"
@@ -411,7 +416,7 @@ def _shoot(
         cycles[name] = np.zeros(index.size, dtype=bool) if values.dtype == bool else np.full(index.size, np.nan)
         cycles[name][mask] = values
     cycles["cycle_status"] = np.full(index.size, NOT_SHOT, dtype=object)
-    cycles["cycle_status"][mask] = found["cycle_status"]
+    cycles["cycle_status"][mask] = np.where(found["refine_cut"], COARSE, found["cycle_status"])
     cycles["too_long"] = cycles["cycle_status"] == TOO_LONG
     return cycles
 
