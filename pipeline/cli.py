@@ -637,17 +637,21 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def too_costly(statuses: Mapping[str, int]) -> str:
     """What the sweep's label line adds about its runs left uncertified because
-    shooting them was too costly (``cycle_status`` too_long, counted as the rows were
-    written: ``SweepOutcome.cycle_statuses``); "" when there are none."""
-    from pipeline.study.simulate import TOO_LONG
+    shooting them was too costly (``cycle_status`` too_long) and the orbits whose
+    refinement was (converged_coarse), counted as the rows were written
+    (``SweepOutcome.cycle_statuses``); "" when there are none."""
+    from pipeline.study.simulate import COARSE, TOO_LONG
 
-    count = int(statuses.get(TOO_LONG, 0))
-    if not count:
-        return ""
-    return (
-        f"; {count} not certified, shooting too costly (cycle_status too_long: its Newton would take more "
-        "RK4 steps per lane than solver.max_steps)"
-    )
+    count, coarse = int(statuses.get(TOO_LONG, 0)), int(statuses.get(COARSE, 0))
+    said = ""
+    if count:
+        said += (
+            f"; {count} not certified, shooting too costly (cycle_status too_long: its Newton would take more "
+            "RK4 steps per lane than solver.max_steps)"
+        )
+    if coarse:
+        said += f"; {coarse} orbits at the coarser step, refining them too costly (cycle_status {COARSE})"
+    return said
 
 
 def require_distributed(command: str) -> None:

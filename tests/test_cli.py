@@ -747,3 +747,12 @@ def test_the_sweep_summary_counts_runs_too_costly_to_certify(tmp_path, capsys):
     assert lines[-1].startswith("labels: limit_cycle 1; 1 not certified, shooting too costly (cycle_status too_long")
     frame, _ = read_results(out)
     assert list(frame["cycle_status"]) == ["too_long"] and not frame["certified"].any()
+
+
+def test_the_label_line_counts_orbits_left_at_the_coarser_step():
+    """too_costly: each costly outcome is counted, in the statuses' own words."""
+    from pipeline.cli import too_costly
+
+    assert too_costly({"converged": 3, "not_shot": 2}) == ""
+    said = too_costly({"too_long": 2, "converged_coarse": 1})
+    assert "; 2 not certified, shooting too costly" in said and "; 1 orbits at the coarser step" in said
