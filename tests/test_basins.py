@@ -547,3 +547,28 @@ def test_an_interrupted_threaded_study_keeps_what_finished_and_resumes(tmp_path)
     again = basins_study(config, basins)
     assert again.cached_chunks >= 1 and again.computed_chunks + again.cached_chunks == 4
     assert again.frame["fraction_stable"].tolist() == [1.0, 0.0]
+
+
+def test_a_copied_basins_file_does_not_replace_the_originals_table(tmp_path, capsys):
+    """A basins table records its sweep file (store.SOURCE_KEY) like a results file:
+    a copy of the config that keeps its study and output is refused without --force
+    (hostile 53: replaced silently), the original's rerun replaces it."""
+    from pipeline.study.store import SOURCE_KEY, read_metadata
+
+    text = (
+        "study: b\ngrid: {lam: {values: [1.0]}}\nparameters: {mu: 0.1}\n"
+        f"output: {tmp_path / 'b.parquet'}\nbasins: {{samples: 2, seed: 1, box: {{q1_0: [-0.05, 0.05]}}}}\n"
+    )
+    original, copy = tmp_path / "b.yaml", tmp_path / "copy.yaml"
+    original.write_text(text)
+    copy.write_text(text)
+    run = _parser().parse_args(["basins", str(original)])
+    assert run.handler(run) == 0
+    assert read_metadata(tmp_path / "b.parquet")[SOURCE_KEY] == "b.yaml"
+    again = _parser().parse_args(["basins", str(copy)])
+    from pipeline.cli import UsageError
+
+    with pytest.raises(UsageError, match="not of this sweep file .*copy.yaml; not replaced"):
+        again.handler(again)
+    rerun = _parser().parse_args(["basins", str(original)])
+    assert rerun.handler(rerun) == 0

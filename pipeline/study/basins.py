@@ -690,17 +690,21 @@ def basins_metadata(config: SweepConfig, basins: BasinsConfig) -> dict[str, Any]
 
 def write_basins(frame: pd.DataFrame, path: str | os.PathLike, config: SweepConfig, basins: BasinsConfig) -> Path:
     """Write the table to Parquet at ``path`` atomically (temporary file, rename), with
-    the config (YAML), the package and basins schema versions in the metadata under
-    ``pipeline.study.store.METADATA_KEY``."""
+    the config (YAML), the package and basins schema versions and the sweep file it
+    ran from (``store.SOURCE_KEY``: only that file's runs replace it without --force)
+    in the metadata under ``pipeline.study.store.METADATA_KEY``."""
     from pipeline.study.integrity import digest_metadata
-    from pipeline.study.store import METADATA_KEY, provenance, write_atomic_bytes
+    from pipeline.study.store import METADATA_KEY, SOURCE_KEY, config_source, provenance, source_record
+    from pipeline.study.store import write_atomic_bytes
 
     table = pa.Table.from_pandas(frame, preserve_index=False)
+    source = config_source(config)
     meta = {
         "schema_version": BASINS_SCHEMA_VERSION,
         "kind": BASINS_KIND,
         "package_version": __version__,
         **provenance(basins_metadata(config, basins)),
+        **({SOURCE_KEY: source_record(source, path)} if source is not None else {}),  # its owner (check_output)
         "config": dump_yaml(basins_metadata(config, basins)),
     }
     encoded = json.dumps(meta).encode()

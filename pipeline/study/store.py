@@ -496,8 +496,8 @@ class ResultsWriter:
         self, path: str | os.PathLike, schema: pa.Schema, config: Mapping, source: str | os.PathLike | None = None
     ) -> None:
         self.path = Path(path)
-        if source is not None:  # relative to the results' folder: a moved project keeps its record
-            source = os.path.relpath(Path(source).resolve(), _folder_of(self.path))
+        if source is not None:
+            source = source_record(source, self.path)
         self.schema = results_schema(schema, config, source)
         self.rows = 0
         self._pending: list[pa.Table] = []
@@ -1067,6 +1067,13 @@ def stored_sources(path: Path, info: Mapping | None = None) -> set[Path]:
     if not isinstance(recorded, str) or not recorded:
         return set()
     return {Path(os.path.normpath(_folder_of(path) / recorded)).resolve()}
+
+
+def source_record(source: str | os.PathLike, path: str | os.PathLike) -> str:
+    """SOURCE_KEY's value for a results file at ``path`` computed from the sweep file
+    ``source``: its path relative to the results' folder (``_folder_of``), so that a
+    project moved or cloned as a whole keeps the record."""
+    return os.path.relpath(Path(source).resolve(), _folder_of(path))
 
 
 def _folder_of(path: str | os.PathLike) -> Path:
