@@ -44,6 +44,7 @@ def test_installed_but_broken_numba_is_an_error(monkeypatch):
             registry.get_engine(name)
 
 
+@pytest.mark.slow  # two sweeps in fresh processes: ~8 s
 def test_a_broken_numba_is_one_line_and_numpy_still_runs(tmp_path, smoke_dict):
     """A numba package that raises on import (earlier on the path): engine numpy runs
     (nothing asks for numba), engine auto and numba say so in one line, exit 2."""
