@@ -54,8 +54,8 @@ def synthetic(tmp_path, grid=None):
             columns[name] = np.arange(n, dtype=np.int64) * 3
         elif dtype == "bool":
             columns[name] = np.arange(n) % 2 == 0
-    columns.update(label=labels, linear_label=np.full(n, "stable", dtype=object),
-                   model=np.full(n, "cubic", dtype=object), cycle_status=np.full(n, "not_shot", dtype=object))  # fmt: skip
+    columns.update(label=labels, linear_label=np.full(n, "stable", dtype=object))
+    columns.update(model=np.full(n, "cubic", dtype=object), cycle_status=np.full(n, "not_shot", dtype=object))
     return to_frame(columns, model), config
 
 

@@ -14,8 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-
-from pipeline.study.store import CATEGORIES
 import pytest
 from matplotlib.figure import Figure
 from matplotlib.image import imread
@@ -24,6 +22,7 @@ from pipeline.models import get_model
 from pipeline.report import charts, plots
 from pipeline.report.plots import Contour, Curve
 from pipeline.report.trajectory import phase_coordinates, trajectory_figure, trajectory_frame
+from pipeline.study.store import CATEGORIES
 
 LAM_0 = 41.0 / 28.0  # vanishing-damping flutter load of ziegler, kappa = beta = 1, gamma = 0
 UNDAMPED = 3.5 - math.sqrt(2.0)  # undamped flutter load

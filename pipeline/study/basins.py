@@ -694,8 +694,14 @@ def write_basins(frame: pd.DataFrame, path: str | os.PathLike, config: SweepConf
     ran from (``store.SOURCE_KEY``: only that file's runs replace it without --force)
     in the metadata under ``pipeline.study.store.METADATA_KEY``."""
     from pipeline.study.integrity import digest_metadata
-    from pipeline.study.store import METADATA_KEY, SOURCE_KEY, config_source, provenance, source_record
-    from pipeline.study.store import write_atomic_bytes
+    from pipeline.study.store import (
+        METADATA_KEY,
+        SOURCE_KEY,
+        config_source,
+        provenance,
+        source_record,
+        write_atomic_bytes,
+    )
 
     table = pa.Table.from_pandas(frame, preserve_index=False)
     source = config_source(config)

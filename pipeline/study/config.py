@@ -702,7 +702,8 @@ def _parse(raw: Mapping[str, Any], label: str, path: Path | None) -> SweepConfig
     if clashes:
         raise _Problem(
             "model", f"model {model.key} names a parameter or initial value {clashes[0]!r}, a column of the results "
-            "table it would silently replace", "parameter names other than the results table's columns (README: Reading the results in pandas)",
+            "table it would silently replace",
+            "parameter names other than the results table's columns (README: Reading the results in pandas)",
         )  # fmt: skip
     names = axis_names(model)
     hint = _other_model_hint(model)

@@ -194,7 +194,8 @@ class Tally:
         self.seen[points] = True
         label, linear = (_codes(table, name) for name in ("label", "linear_label"))
         self.labels += np.bincount(label, minlength=len(LABELS))[: len(LABELS)]
-        self.statuses += np.bincount(_codes(table, "cycle_status"), minlength=len(CYCLE_STATUSES))[: len(CYCLE_STATUSES)]
+        statuses = len(CYCLE_STATUSES)
+        self.statuses += np.bincount(_codes(table, "cycle_status"), minlength=statuses)[:statuses]
         stable = LABELS.index("stable")
         self.agreeing += int(np.count_nonzero((label == stable) == (linear == LINEAR_LABELS.index("stable"))))
 
