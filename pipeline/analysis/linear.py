@@ -193,8 +193,10 @@ def _spectrum_of(mass: np.ndarray, damping: np.ndarray, stiffness: np.ndarray) -
     s = np.empty((n, 2 * dof), dtype=np.complex128)
     damped = ~undamped
     if damped.any():
-        s[damped] = np.linalg.eigvals(first_order(mass[damped], damping[damped], stiffness[damped]))
-        heavy = np.flatnonzero(damped & _heavily_damped(mass, damping, stiffness))
+        a = first_order(mass[damped], damping[damped], stiffness[damped])
+        s[damped] = np.linalg.eigvals(a)
+        rate, stiff = _rate_sizes(a)
+        heavy = np.flatnonzero(damped)[np.isfinite(rate) & (rate**2 > HEAVY_DAMPING * stiff)]
         if heavy.size:
             s[heavy] = _pencil_spectrum(mass[heavy], damping[heavy], stiffness[heavy])
     if undamped.any():
@@ -203,12 +205,14 @@ def _spectrum_of(mass: np.ndarray, damping: np.ndarray, stiffness: np.ndarray) -
     return s, undamped
 
 
-def _heavily_damped(mass: np.ndarray, damping: np.ndarray, stiffness: np.ndarray) -> np.ndarray:
-    """(n,) bool: (max |M0^-1 C|)^2 > HEAVY_DAMPING max |M0^-1 S| (a zero stiffness counts as heavy)."""
+def _rate_sizes(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(max |M0^-1 C|, max |M0^-1 S|) per point (n,), read off the first-order matrices
+    ``a`` (n, 2N, 2N) of ``first_order``, whose lower blocks are -M0^-1 S and -M0^-1 C:
+    the damping rate (1/s) and the squared frequency scale (1/s^2) that HEAVY_DAMPING
+    and RESOLVED_DAMPING compare."""
+    dof = a.shape[-1] // 2
     with np.errstate(all="ignore"):
-        rate = np.abs(np.linalg.solve(mass, damping)).max(axis=(1, 2))
-        stiff = np.abs(np.linalg.solve(mass, stiffness)).max(axis=(1, 2))
-        return np.isfinite(rate) & (rate**2 > HEAVY_DAMPING * stiff)
+        return np.abs(a[:, dof:, dof:]).max(axis=(1, 2)), np.abs(a[:, dof:, :dof]).max(axis=(1, 2))
 
 
 def _pencil_spectrum(mass: np.ndarray, damping: np.ndarray, stiffness: np.ndarray) -> np.ndarray:
@@ -648,10 +652,9 @@ def _unresolved(model: Model, base: Parameters, lam_max: float) -> np.ndarray:
     """(n,) bool: damped points whose damping ratio is below RESOLVED_DAMPING."""
     values = {k: np.tile(v, 2) for k, v in base.as_dict().items() if k != "lam"}
     loads = np.repeat(np.array([0.0, lam_max]), len(base))
-    mass, damping, stiffness, _ = model.linear_matrices(model.batch(**values, lam=loads))
+    rate, stiff = _rate_sizes(first_order(*model.linear_matrices(model.batch(**values, lam=loads))[:3]))
+    rate, stiff = rate.reshape(2, -1)[0], stiff.reshape(2, -1).max(axis=0)
     with np.errstate(all="ignore"):
-        rate = np.abs(np.linalg.solve(mass, damping)).max(axis=(1, 2)).reshape(2, -1)[0]
-        stiff = np.abs(np.linalg.solve(mass, stiffness)).max(axis=(1, 2)).reshape(2, -1).max(axis=0)
         return (rate > 0) & (rate < 2 * RESOLVED_DAMPING * np.sqrt(stiff))
 
 
