@@ -92,3 +92,37 @@ def test_a_zero_mass_escapes_in_the_numba_kernel():
     fast = numba_engine(model, params, y0, schedule, REQUEST)
     assert_same(fast, get_engine("numpy")(model, params, y0, schedule, REQUEST))
     assert np.isfinite(fast["escape_time"][1]) and not np.isfinite(fast["escape_time"][[0, 2]]).any()
+
+
+@pytest.mark.slow  # one numba compilation per chain (about 30-40 s the first time)
+@pytest.mark.parametrize("n_links", [7, 10])
+def test_quadratic_chain_kernel_agrees_with_the_numpy_engine(n_links):
+    """The cubic chain's O(N) solve (runtime.solve_quadratic, printed inline), light to
+    moderate tips, large enough motions that some runs pass the singular set of the
+    truncated M (an escape in both engines): to 1e-9 relative, the same escapes."""
+    model = get_model("chain", "cubic", n_links)
+    assert "ldl_solve(" not in model.numba_source()[0]
+    rng = np.random.default_rng(36 + n_links)
+    n = 24
+    params, y0, schedule = _runs(model, n, rng, rng.uniform(0, 10, n), rng.uniform(0, 1, n))
+    amplitude = np.where(np.arange(n) % 2 == 1, 0.9, 0.05)  # every other run starts near or past the singular set
+    y0[:n_links] = rng.uniform(-1, 1, (n_links, n)) * amplitude
+    fast = numba_engine(model, params, y0, schedule, REQUEST)
+    slow = get_engine("numpy")(model, params, y0, schedule, REQUEST)
+    assert_same(fast, slow)
+    escaped = np.isfinite(slow["escape_time"])
+    assert 0 < escaped.sum() < n  # both kinds of run were compared
+
+
+@pytest.mark.slow  # one numba compilation of a user model's 7-link kernel
+def test_a_zero_mass_escapes_in_the_quadratic_numba_kernel():
+    from test_quadratic_solve import _free_tip_chain, _user_model
+
+    model = _user_model("freetipchain7", _free_tip_chain)
+    assert "ldl_solve(" not in model.numba_source()[0]
+    params = model.batch(n=3, lam=0.5, m=[1.0, 0.0, 0.5])
+    y0 = model.initial_state(3)
+    schedule = Schedule(dt=np.full(3, 0.05), n_steps=np.full(3, 40))
+    fast = numba_engine(model, params, y0, schedule, REQUEST)
+    assert_same(fast, get_engine("numpy")(model, params, y0, schedule, REQUEST))
+    assert np.isfinite(fast["escape_time"][1]) and not np.isfinite(fast["escape_time"][[0, 2]]).any()

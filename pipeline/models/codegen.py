@@ -28,8 +28,13 @@ alpha = M0^-1 tridiagonal, derived in closed form from the derived M0
 inertia). Its entries are printed as per-run constants, sums of positive terms over
 the blocks' pivots (no numerical inversion: accurate to rounding for any tip); a
 run whose M0 is not positive definite (a pivot <= 0: a user model's zero mass) gets
-NaN constants, so NaN accelerations, an escape, as in the dense solve. Any other M
-(the cubic chain's, a model whose M0 is not of that form) is solved densely.
+NaN constants, so NaN accelerations, an escape, as in the dense solve. The cubic
+chain's truncated M_ij = M0_ij (1 - (q_i - q_j)^2 / 2), with M0's lower triangle
+constant along its rows (``quadratic_structure``, checked symbolically), is solved in
+O(N) from QUADRATIC_SOLVE_MIN links on by the LDL^T of its rank-3 generators
+(``runtime.solve_quadratic``, printed inline by tracing it; M0's diagonal and rows are
+per-run constants, and the dense solve's pivot floors are kept: the same states are
+refused). Any other M (a model whose M0 is not of those forms) is solved densely.
 
 With that cosine structure the forcing holds O(N^2) terms (the centrifugal sums
 -sum_j M0_ij sin(q_i - q_j) v_j^2, the exact chain's air damping); from
@@ -49,6 +54,7 @@ never get there (their M is a Gram matrix, positive definite for every state).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -307,6 +313,53 @@ def has_cosine_structure(eq: Equations, rest: list[list[sympy.Expr]] | None = No
             if sympy.expand(sympy.expand_trig(eq.mass[i, j] - rest[i][j] * sympy.cos(q[i] - q[j]))) != 0:
                 return False
     return True
+
+
+#: Where the cubic chain's O(N) solve (``runtime.solve_quadratic``, 70 N - 74
+#: operations, against the dense LDL^T's N^3 / 3 + O(N^2) and M's N (N + 1) / 2
+#: entries) pays. Measured (numba engine, lumped column, one process, interleaved
+#: pinned rounds, busy machine, 2026-12-15): 0.93x (best) / 0.85x (paired) at N = 5,
+#: 0.89x / 1.12x at N = 6, 5.4x / 4.0x at N = 7, 5.9x / 6.6x at N = 8: the dense
+#: kernel falls from 14.1 to 1.7 M trajectory-steps/s between N = 6 and 7 (LLVM stops
+#: vectorising the lane loop with the unrolled LDL^T), the O(N) one does not.
+QUADRATIC_SOLVE_CROSSOVER = 7
+#: From this many links on a mass matrix of the cubic chain's structure
+#: (``quadratic_structure``) is solved in O(N) by ``runtime.solve_quadratic``
+#: (None: never; at least 3, where the dense solve has one pivot floor per pivot).
+#: Its run-time value enters the models' cache digest (``model.PRINTER_SETTINGS``).
+QUADRATIC_SOLVE_MIN: int | None = QUADRATIC_SOLVE_CROSSOVER
+
+
+@dataclass(frozen=True)
+class QuadraticStructure:
+    """M_ij(q) = M0_ij (1 - (q_i - q_j)^2 / 2) with M0_ij = rows[i - 1] for i > j: what
+    ``runtime.solve_quadratic`` needs, as expressions in the parameters."""
+
+    diagonal: tuple[sympy.Expr, ...]  # M0_ii
+    rows: tuple[sympy.Expr, ...]  # r_i = M0_ij, j < i, for i = 1 .. N - 1
+
+
+def quadratic_structure(eq: Equations, rest: list[list[sympy.Expr]] | None = None) -> QuadraticStructure | None:
+    """The derived mass matrix's structure for the O(N) solve of the cubic chain, or
+    None: every entry M_ij(q) = M0_ij (1 - (q_i - q_j)^2 / 2) (the second-order
+    truncation of M0_ij cos(q_i - q_j), so M_ii = M0_ii), and M0's lower triangle
+    constant along each row (M0_ij = r_i for j < i: masses at the joints of a chain of
+    links, M0 = P diag(m) P^T plus a rotary inertia at its end), both checked
+    symbolically (expanded differences exactly zero); N >= 3. ``rest``: M0
+    (``rest_mass``) when the caller has it."""
+    q = eq.lagrangian.coordinates
+    n = len(q)
+    if n < 3:
+        return None
+    rest = rest_mass(eq) if rest is None else rest
+    for i in range(1, n):
+        if any(sympy.expand(rest[i][j] - rest[i][0]) != 0 for j in range(1, i)):
+            return None
+    for i in range(n):
+        for j in range(i, n):
+            if sympy.expand(eq.mass[i, j] - rest[i][j] * (1 - (q[i] - q[j]) ** 2 / 2)) != 0:
+                return None
+    return QuadraticStructure(tuple(rest[i][i] for i in range(n)), tuple(rest[i][0] for i in range(1, n)))
 
 
 @dataclass(frozen=True)
@@ -726,6 +779,12 @@ def traced_lines(function, *arguments: Sequence[str]) -> tuple[list[str], list[s
     return lines, [r.name for r in results]
 
 
+def _traced_reciprocal(pivot: _Traced, floor: _Traced) -> _Traced:
+    """``runtime.checked_reciprocal`` printed for a lane: 1 / pivot above the floor,
+    else NaN (a select: the NaN reaches every acceleration of the lane)."""
+    return pivot._emit(f"1.0 / {pivot.name} if {pivot.name} > {_Traced._text(floor)} else math.nan")
+
+
 class KernelExpressions:
     """The accelerations' ingredients after hoisting: per-run constants k_i (from the
     parameters), the mass matrix (upper triangle) and forcing in the state and k.
@@ -751,8 +810,14 @@ class KernelExpressions:
         cosine = (inverse is not None or pairs) and has_cosine_structure(eq, rest)
         self.rest_inverse = inverse if cosine else None
         self.structured = self.rest_inverse is not None
-        #: The forcing's dense pair sums and its remainder (``structured_forcing``), or None.
-        self.structured_forcing: StructuredForcing | None = structured_forcing(eq) if pairs and cosine else None
+        #: The cubic chain's O(N) solve (``quadratic_structure``), or None.
+        quadratic = QUADRATIC_SOLVE_MIN is not None and n >= max(3, QUADRATIC_SOLVE_MIN) and not cosine
+        self.quadratic: QuadraticStructure | None = quadratic_structure(eq, rest) if quadratic else None
+        #: The forcing's dense pair sums and its remainder (``structured_forcing``), or None:
+        #: with the cosine structure, or with the quadratic one where its solve is used
+        #: (then the whole rate is O(N)).
+        split_forcing = pairs and (cosine or self.quadratic is not None)
+        self.structured_forcing: StructuredForcing | None = structured_forcing(eq) if split_forcing else None
         split = self.structured_forcing
         if split is not None:  # F_i = remainder_i + sum_p r_p(q_i, v_i) (A_p m_p)_i, the sums as placeholders
             placeholders = [
@@ -762,6 +827,8 @@ class KernelExpressions:
                                                         for pair, z in zip(split.sums, placeholders, strict=True)])
                        for i in range(n)]  # fmt: skip
         upper = [mass[i, j] for i in range(n) for j in range(i, n)]
+        if self.quadratic is not None:  # M not formed: M0's diagonal and rows, per-run constants
+            upper = [*self.quadratic.diagonal, *self.quadratic.rows]
         arguments = list(eq.arguments)
         if EXPAND_UNIT_TRIG and arguments:
             rewritten = expand_unit_trig(upper + forcing, arguments)
@@ -794,6 +861,8 @@ class KernelExpressions:
                        for z, value in zip(zs, row, strict=True)}  # fmt: skip
             exprs = [e.xreplace(mapping) for e in exprs[: len(exprs) - len(band)]]
         exprs = [factor_state(e, konst) for e in exprs[len(forms) :]]
+        #: The mass matrix's upper triangle in the state and the constants; with the
+        #: quadratic solve M0's diagonal then its rows (``QuadraticStructure``) instead.
         self.mass = exprs[: len(upper)]
         self.forcing = exprs[len(upper) :]
         self.constant_names = [str(symbol) for symbol, _ in self.constants]
@@ -856,7 +925,7 @@ _HEADER = [
     "import math",
     "import numpy",
     "from pipeline.models.runtime import full, matrices, positive_reciprocals, rest_pivot_floors",
-    "from pipeline.models.runtime import solve_batch, solve_cosine",
+    "from pipeline.models.runtime import solve_batch, solve_cosine, solve_quadratic",
     "",
     f"MASS_PIVOT_FLOOR = {MASS_PIVOT_FLOOR!r}",
     "",
@@ -930,6 +999,10 @@ def numpy_kernel_module(eq: Equations) -> str:
         diagonal, upper = ke.alpha_names[:n], ke.alpha_names[n:]
         out.append(f"    trig = [full(value, size) for value in ({', '.join(trig)},)]")
         out.append(f"    return solve_cosine([{', '.join(diagonal)}], [{', '.join(upper)}], trig[:{n}], trig[{n}:], f)")
+    elif ke.quadratic is not None:
+        floors = ", ".join(ke.floors).replace("math.", "numpy.")
+        diagonal, rows = ", ".join(mass[:n]), ", ".join(mass[n:])
+        out.append(f"    return solve_quadratic([{diagonal}], [{rows}], [{floors}], [{', '.join(ke.state[:n])}], f)")
     elif n == 1:
         out.append(f"    m00 = full({mass[0]}, size)")
         out.append("    return [numpy.where(m00 > 0.0, f[0] / m00, numpy.nan)]")
@@ -1054,6 +1127,18 @@ def numba_rate(eq: Equations) -> tuple[str, str, int]:
         out.append(_indent(solve))
         for i, name in enumerate(results):
             out.append(f"    w[dst + {i}, lane] = {name}")
+    elif ke.quadratic is not None:
+        names = [f"sd{i}" for i in range(n)] + [f"sr{i}" for i in range(1, n)]
+        out += [f"    {name} = {value}" for name, value in zip(names, mass, strict=True)]
+        from pipeline.models.runtime import solve_quadratic
+
+        solve, results = traced_lines(
+            functools.partial(solve_quadratic, reciprocal=_traced_reciprocal), names[:n], names[n:],
+            list(ke.floors), ke.state[:n], [f"f{i}" for i in range(n)],
+        )  # fmt: skip
+        out.append(_indent(solve))
+        for i, name in enumerate(results):
+            out.append(f"    w[dst + {i}, lane] = {name}")
     elif n == 1:
         out.append(f"    m00 = {mass[0]}")
         out.append("    w[dst, lane] = f0 / m00 if m00 > 0.0 else math.nan")
@@ -1134,6 +1219,7 @@ def _rest_inverse_lines(inverse: RestInverse, printer, base: int) -> list[str]:
 #: code printed under other values is cached under another digest).
 PRINTER_DEFAULTS = {
     "STRUCTURED_SOLVE_MIN": STRUCTURED_SOLVE_MIN,
+    "QUADRATIC_SOLVE_MIN": QUADRATIC_SOLVE_MIN,
     "EXPAND_UNIT_TRIG": EXPAND_UNIT_TRIG,
     "STRUCTURED_FORCING_MIN": STRUCTURED_FORCING_MIN,
 }

@@ -69,7 +69,7 @@ def _codegen():
 #: The code printer's switches that a test or the bench may change at run time: their
 #: values when a model's code is looked up enter its digest, so that code printed
 #: under other switches is cached under another name, never mistaken for the default.
-PRINTER_SETTINGS = ("STRUCTURED_SOLVE_MIN", "STRUCTURED_FORCING_MIN", "EXPAND_UNIT_TRIG")
+PRINTER_SETTINGS = ("STRUCTURED_SOLVE_MIN", "QUADRATIC_SOLVE_MIN", "STRUCTURED_FORCING_MIN", "EXPAND_UNIT_TRIG")
 
 
 def _printer_settings() -> str:

@@ -18,6 +18,12 @@ T is positive definite for every state when M0 is. Written on lists of per-lane
 values, so that the same code runs on numpy arrays (a batch), on counting floats
 (``pipeline.bench_flops``) and on the tracer that prints it as numba lane code
 (``pipeline.models.codegen``).
+
+``solve_quadratic`` is its counterpart for the cubic chain, whose truncated
+M_ij = M0_ij (1 - (q_i - q_j)^2 / 2) is no cosine product but, below the diagonal, a
+sum of three products U_i . V_j (diagonal-plus-semiseparable of rank 3): its LDL^T is
+computed from the generators in O(N) (see its docstring), with the dense solve's
+pivot test.
 """
 
 from __future__ import annotations
@@ -166,4 +172,80 @@ def solve_cosine(diagonal: list, upper: list, cos_q: list, sin_q: list, forcing:
         if i > 0:
             value = value + off[i - 1] * forcing[i - 1] - weighted[i - 1] * across[i - 1]
         out.append(value)
+    return out
+
+
+def checked_reciprocal(pivot, floor):
+    """1 / pivot where pivot > floor, else NaN (NaN pivots or floors included): an
+    elimination pivot of a mass matrix that must stay safely positive definite
+    (``solve_quadratic``). Scalars or arrays; no division by zero is done."""
+    pivot = np.asarray(pivot, dtype=np.float64)
+    above = pivot > np.asarray(floor, dtype=np.float64)
+    return np.divide(1.0, pivot, out=np.full(np.broadcast(pivot, above).shape, np.nan), where=above)
+
+
+def solve_quadratic(diagonal: list, rows: list, floors: list, q: list, forcing: list, reciprocal=checked_reciprocal):
+    """a with M(q) a = F in O(N), for M_ij(q) = M0_ij (1 - (q_i - q_j)^2 / 2) (the cubic
+    chain's mass matrix, the second-order truncation of M0_ij cos(q_i - q_j)) with M0's
+    lower triangle constant along its rows: M0_ij = r_i for i > j (``rows``: r_1 ..
+    r_N-1, the lumped column's masses at and above joint i), M0_ii = ``diagonal``.
+
+    Below the diagonal M_ij = r_i (1 - h_i - h_j + q_i q_j) = U_i . V_j with h = q^2 / 2,
+    U_i = r_i (1, h_i, q_i), V_j = (1 - h_j, -1, q_j): M is diagonal-plus-semiseparable
+    of rank 3, and its LDL^T factorisation has L_ij = U_i . W_j (i > j) with
+    W_j = (V_j - P_j U_j) / d_j, the pivots d_i = M_ii - U_i . P_i U_i and
+    P_i+1 = P_i + d_i W_i W_i^T (3 x 3): 70 N - 74 operations (70 a link), M (O(N^2)) never
+    formed, no pivoting (M is symmetric positive definite wherever the model is valid;
+    the pivots are those of the dense LDL^T in exact arithmetic). Each pivot must
+    exceed its ``floors`` entry (MASS_PIVOT_FLOOR x the same pivot of M0, per run; NaN
+    where M0 is not positive definite), else ``reciprocal`` gives NaN and every
+    acceleration is NaN (an escape), as in the dense solve: its second test, a pivot
+    above MASS_PIVOT_FLOOR x its diagonal entry M_ii = M0_ii, admits nothing more,
+    since a pivot of M0 never exceeds M0's diagonal entry. Lists of per-lane values
+    (floats, arrays, or anything with + - * /; ``reciprocal(pivot, floor)`` the only
+    other operation)."""
+    n = len(forcing)
+    # P (symmetric) and s = sum_k<i W_k y_k (forward substitution) start at zero: they
+    # are first assigned after row 0, so that no product with a zero is done.
+    p00 = p01 = p02 = p11 = p12 = p22 = s0 = s1 = s2 = None
+    across, factors, inverse_pivots, y = [], [], [], []
+    for i in range(n):
+        h = 0.5 * (q[i] * q[i])
+        if i == 0:
+            pivot, g0, g1, g2, y_i = diagonal[0], 1.0 - h, -1.0, q[0], forcing[0]
+            u0 = u1 = u2 = None  # never used: nothing lies above row 0's diagonal
+        else:
+            u0, u1, u2 = rows[i - 1], rows[i - 1] * h, rows[i - 1] * q[i]  # U_i
+            w0 = p00 * u0 + p01 * u1 + p02 * u2  # P U_i
+            w1 = p01 * u0 + p11 * u1 + p12 * u2
+            w2 = p02 * u0 + p12 * u1 + p22 * u2
+            pivot = diagonal[i] - (u0 * w0 + u1 * w1 + u2 * w2)
+            g0, g1, g2 = (1.0 - h) - w0, -1.0 - w1, q[i] - w2  # V_i - P U_i
+            y_i = forcing[i] - (u0 * s0 + u1 * s1 + u2 * s2)
+        inverse = reciprocal(pivot, floors[i])
+        k0, k1, k2 = g0 * inverse, g1 * inverse, g2 * inverse  # W_i
+        if i == 0:
+            p00, p01, p02, p11, p12, p22 = g0 * k0, g0 * k1, g0 * k2, g1 * k1, g1 * k2, g2 * k2
+            s0, s1, s2 = k0 * y_i, k1 * y_i, k2 * y_i
+        elif i < n - 1:
+            p00, p01, p02 = p00 + g0 * k0, p01 + g0 * k1, p02 + g0 * k2
+            p11, p12, p22 = p11 + g1 * k1, p12 + g1 * k2, p22 + g2 * k2
+            s0, s1, s2 = s0 + k0 * y_i, s1 + k1 * y_i, s2 + k2 * y_i
+        across.append((u0, u1, u2))
+        factors.append((k0, k1, k2))
+        inverse_pivots.append(inverse)
+        y.append(y_i)
+    out = [None] * n
+    t0 = t1 = t2 = None  # sum_k>i U_k a_k (back substitution), first assigned after row N - 1
+    for i in range(n - 1, -1, -1):
+        k0, k1, k2 = factors[i]
+        value = y[i] * inverse_pivots[i]
+        if i < n - 1:
+            value = value - (k0 * t0 + k1 * t1 + k2 * t2)
+        out[i] = value
+        u0, u1, u2 = across[i]
+        if i == n - 1 and i > 0:
+            t0, t1, t2 = u0 * value, u1 * value, u2 * value
+        elif i > 0:
+            t0, t1, t2 = t0 + u0 * value, t1 + u1 * value, t2 + u2 * value
     return out
