@@ -11,7 +11,7 @@ from pipeline.analysis import linear
 from pipeline.analysis.timestep import auto_step as _auto_step
 from pipeline.classification.classify import Thresholds
 from pipeline.models import get_model
-from pipeline.study import simulate
+from pipeline.study import cycle_status, simulate
 from pipeline.study.config import SolverConfig
 from pipeline.study.simulate import step_sizes as _step_sizes
 
@@ -335,9 +335,9 @@ def test_a_buckled_column_next_to_its_divergence_boundary_is_divergence(lam, gam
 def test_too_long_is_periodics_status_of_a_run_not_shot_for_its_cost():
     from pipeline.analysis.periodic import STATUSES
 
-    assert simulate.TOO_LONG in STATUSES
-    assert simulate.CYCLE_STATUSES == (simulate.NOT_SHOT, *STATUSES, simulate.COARSE)
-    assert set(simulate.CYCLE_STATUS_MEANINGS) == set(simulate.CYCLE_STATUSES)
+    assert simulate.TOO_LONG == cycle_status.TOO_LONG and simulate.TOO_LONG in STATUSES
+    assert cycle_status.CYCLE_STATUSES == (simulate.NOT_SHOT, *STATUSES, simulate.COARSE)
+    assert set(cycle_status.CYCLE_STATUS_MEANINGS) == set(cycle_status.CYCLE_STATUSES)
 
 
 def test_an_orbit_whose_refinement_was_cut_says_so(monkeypatch):

@@ -917,3 +917,16 @@ def test_a_results_file_behind_a_linked_folder_keeps_its_owner(tmp_path):
         writer.commit()
     assert stored_sources(out) == {sweep_file.resolve()}
     assert check_output(out, "results", study=config) == out.resolve()
+
+
+def test_the_store_does_not_import_the_simulation():
+    """The store knows the table's schema, not the physics: importing it (in a fresh
+    interpreter) does not import pipeline.study.simulate (the cycle_status table is
+    the leaf pipeline.study.cycle_status)."""
+    import subprocess
+    import sys
+
+    script = "import sys, pipeline.study.store; print('pipeline.study.simulate' in sys.modules)"
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "False"

@@ -92,18 +92,8 @@ from types import ModuleType
 
 import numpy as np
 
+from pipeline.analysis.shooting_status import STATUSES  # noqa: F401  (the search's outcomes, re-exported)
 from pipeline.models import Model, Parameters
-
-#: Outcomes per run (the ``cycle_status`` column).
-STATUSES: dict[str, str] = {
-    "converged": "a periodic orbit was found (the residual is below the tolerance)",
-    "equilibrium": "the orbit shrank to a point (oscillation below amplitude_floor): no cycle",
-    "decaying": "the oscillation decays at the linear rate of the stable equilibrium: the run is in its basin",
-    "no_period": "no period guess was given and none could be measured (q1 did not oscillate)",
-    "failed": "the flow left the finite numbers, the Newton matrix was singular or T left its range",
-    "not_converged": "Newton did not bring the residual below the tolerance (max_iterations, or stalled)",
-    "too_long": "not shot: its Newton would integrate each lane for more RK4 steps than CycleSettings.step_budget",
-}
 
 
 @dataclass(frozen=True)

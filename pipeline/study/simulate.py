@@ -17,7 +17,7 @@ import dataclasses
 import numpy as np
 
 from pipeline.analysis.linear import eigenvalues, spectral_abscissa
-from pipeline.analysis.periodic import STATUSES, CycleSettings, amplitude_columns, find_cycles
+from pipeline.analysis.periodic import CycleSettings, amplitude_columns, find_cycles
 from pipeline.analysis.timestep import auto_step, longest_period, longest_swing
 from pipeline.classification.classify import (
     Label,
@@ -35,6 +35,7 @@ from pipeline.engines.schedule import Schedule
 from pipeline.engines.windows import window_of
 from pipeline.models import Model, Parameters
 from pipeline.study.config import SolverConfig
+from pipeline.study.cycle_status import COARSE, NOT_SHOT, TOO_LONG
 
 #: Windows of the recorded envelope per run.
 ENVELOPE_WINDOWS = 256
@@ -67,27 +68,9 @@ ENVELOPE_COLUMNS: tuple[str, ...] = (
     "final_speed",
 )
 
-#: Columns of the periodic orbit a run shot for (NaN / False / NOT_SHOT where it did not).
+#: Columns of the periodic orbit a run shot for (NaN / False / NOT_SHOT where it did not;
+#: ``cycle_status``: ``pipeline.study.cycle_status``).
 CYCLE_COLUMNS: tuple[str, ...] = ("certified", "cycle_status", "cycle_period", "cycle_amplitude", "floquet_max")
-#: ``cycle_status`` of a run that was no certification candidate (or a step check's
-#: finer run, never shot); a candidate's is its shooting's outcome (``periodic.STATUSES``:
-#: 'too_long' where its Newton would cost more RK4 steps per lane than solver.max_steps,
-#: so it was not shot and keeps its label uncertified).
-NOT_SHOT = "not_shot"
-#: Every value of ``cycle_status``, in category order.
-#: ``cycle_status`` of a converged orbit whose refinement (step doublings) stopped
-#: at CycleSettings.refine_budget: certified (or not) at its coarser step.
-COARSE = "converged_coarse"
-CYCLE_STATUSES: tuple[str, ...] = (NOT_SHOT, *STATUSES, COARSE)
-#: What each ``cycle_status`` means (the results column's description says it).
-CYCLE_STATUS_MEANINGS: dict[str, str] = {
-    NOT_SHOT: "not a certification candidate (undamped, escaped, stopped as decayed, or certify off)",
-    **STATUSES,
-    COARSE: "converged, but its refinement would exceed CycleSettings.refine_budget: period, amplitude and "
-    "Floquet multipliers at the coarser step",
-}
-#: The status of a candidate not shot because its Newton is too costly.
-TOO_LONG = "too_long"
 
 
 def feature_columns(model: Model) -> tuple[str, ...]:

@@ -50,9 +50,9 @@ import yaml
 from pipeline import __version__
 from pipeline.classification.classify import LABELS
 from pipeline.models import DEFAULT_MODEL, VARIANTS, Model
+from pipeline.study.cycle_status import CYCLE_STATUS_MEANINGS, CYCLE_STATUSES
 from pipeline.study.integrity import ALGORITHMS, DIGEST_KEY, DigestMismatch, TableDigest, check_digest, parse_record
 from pipeline.study.ranges import RangeViolation, check_ranges
-from pipeline.study.simulate import CYCLE_STATUS_MEANINGS, CYCLE_STATUSES
 
 if TYPE_CHECKING:  # pandas is imported by pyarrow when a frame is made, not here:
     import pandas as pd  # sweep workers only write Arrow chunks and never pay for it

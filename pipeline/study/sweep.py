@@ -49,10 +49,11 @@ from pipeline.engines.registry import resolve_engine
 from pipeline.study.budget import check_step_budget
 from pipeline.study.chunks import CHUNK_SUFFIX, ChunkClaim, ChunkError, check_rows, read_chunk, remove, write_chunk
 from pipeline.study.config import ConfigError, SweepConfig
+from pipeline.study.cycle_status import CYCLE_STATUSES
 from pipeline.study.grid import Chunk, axis_columns, batch_inputs, grid_chunks, grid_values
 from pipeline.study.kernels import load_kernels, missing_kernels, needed_kernels
 from pipeline.study.reuse import PointReuse, assemble, write_index
-from pipeline.study.simulate import CYCLE_STATUSES, run_batch
+from pipeline.study.simulate import run_batch
 from pipeline.study.store import (
     LINEAR_LABELS,
     OutputPathError,
