@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 import re
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -461,6 +461,17 @@ def _simulate_in_memory(section: dict, parameters: dict, initial: dict, solver: 
 #: simulate's) would give a damped column's load. With ``limit`` the damping values
 #: give the direction in which damping vanishes (default mu = 1, the others 0).
 BOUNDARY_DEFAULTS: dict[str, float] = {"mu": 0.0}
+#: Points ``boundary`` evaluates at once for a model of two degrees of freedom (the
+#: ziegler column); a model of N takes 4 / N^2 of it, at least one (``boundary_batch``).
+#: Each point costs its load search's arrays (the scan's 241 loads, its candidate
+#: loads, their eigenvalues): tracemalloc peak per point measured 2026-12-15, damped
+#: (undamped a little less), 130 kB at N = 2, 0.92 MB at N = 6, 9.4 MB at N = 20, 37 MB
+#: at N = 40, about 25-32 kB x N^2, so a batch holds at most about 67 MB at any N.
+#: 5001 points of the column: 647 MB traced (720 MB resident) in one batch, 67 MB in
+#: batches of 512, in 0.55x the time (one process, interleaved; per-point time is flat
+#: from 100 points on, tiny batches pay a per-call cost). Every point's loads depend
+#: only on its own values, so the table is the same however the points are batched.
+BOUNDARY_BATCH = 512
 
 
 class UnknownParameterError(TypeError):
@@ -562,15 +573,39 @@ def boundary(
 
     chosen = get_model(model, variant, n_links)
     flat = boundary_values(chosen, values, limit)
-    columns: dict[str, Any] = dict(flat)
     scale = chosen.n_dof**2
-    if limit:
-        lam, error = vanishing_damping_estimate(chosen, **flat)
-        columns.update({"lam_0": lam, "p_0": scale * lam, "error": error})
-        columns["kind"] = np.where(np.isfinite(lam), "flutter", "none")
-    else:
-        window = stability_window(chosen, lam_max, **flat)
-        columns.update({"lam_cr": window.lam_cr, "p_cr": scale * window.lam_cr, "kind": window.kind.astype(str)})
-        columns.update({"lam_stable": window.lam_stable, "p_stable": scale * window.lam_stable})
-        columns["below"] = window.below.astype(str)
-    return pd.DataFrame(columns)
+
+    def loads(points: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The load columns of ``points`` (one batch)."""
+        if limit:
+            lam, error = vanishing_damping_estimate(chosen, **points)
+            kind = np.where(np.isfinite(lam), "flutter", "none")
+            return {"lam_0": lam, "p_0": scale * lam, "error": error, "kind": kind}
+        window = stability_window(chosen, lam_max, **points)
+        return {
+            "lam_cr": window.lam_cr, "p_cr": scale * window.lam_cr, "kind": window.kind.astype(str),
+            "lam_stable": window.lam_stable, "p_stable": scale * window.lam_stable, "below": window.below.astype(str),
+        }  # fmt: skip
+
+    return pd.DataFrame({**flat, **in_batches(flat, boundary_batch(chosen), loads)})
+
+
+def boundary_batch(model: Model) -> int:
+    """Points ``boundary`` evaluates at once for ``model``: BOUNDARY_BATCH x 4 / N^2
+    (N its degrees of freedom: the memory per point grows as N^2), at least 1."""
+    return max(1, BOUNDARY_BATCH * 4 // model.n_dof**2)
+
+
+def in_batches(
+    flat: dict[str, np.ndarray], size: int, compute: Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]]
+) -> dict[str, np.ndarray]:
+    """``compute`` of the points ``flat`` (1-d arrays of one length), ``size`` points
+    at a time, its columns concatenated in order: the same columns as
+    ``compute(flat)`` (one call where there are at most ``size`` points, or none: the
+    analysis's single default point). Bounds the memory of a long list of values."""
+    n = len(next(iter(flat.values()))) if flat else 0
+    if n <= size:
+        return compute(flat)
+    starts = range(0, n, size)
+    parts = [compute({name: array[start : start + size] for name, array in flat.items()}) for start in starts]
+    return {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}

@@ -244,3 +244,68 @@ def test_boundary_broadcasts_like_numpy_and_refuses_non_real_values():
     for bad in (True, 1j, "1"):
         with pytest.raises(ConfigError, match="mu: is not a real number"):
             pipeline.boundary(mu=bad)
+
+
+#: Points of every kind of boundary row: undamped, damped, unresolved damping (below
+#: RESOLVED_DAMPING), a column buckled by its weight and restabilised, one never stable.
+BATCH_MU = [0.0, 0.5, 1e-12, 0.5, 0.0, 2.0, 0.5, 1.0]
+BATCH_GAMMA = [0.0, 0.0, 0.0, 0.3, 0.3, 0.0, 5.0, 0.0]
+
+
+def _same_table(a: pd.DataFrame, b: pd.DataFrame) -> None:
+    """The same columns in the same order, of the same dtypes, bit for bit (NaN too)."""
+    assert list(a.columns) == list(b.columns) and list(a.dtypes) == list(b.dtypes)
+    for name in a.columns:
+        left, right = a[name].to_numpy(), b[name].to_numpy()
+        if left.dtype.kind == "f":
+            assert left.tobytes() == right.tobytes(), name
+        else:
+            assert list(left) == list(right), name
+
+
+def test_boundary_in_batches_is_the_table_of_one_call(monkeypatch):
+    """A long list is evaluated BOUNDARY_BATCH points at a time (its memory bounded);
+    cut into batches of 3 (and of 1) the table is bit for bit the one of a single call,
+    with and without limit, and each search saw at most a batch of points."""
+    import pipeline.analysis.linear as linear
+    from pipeline import api
+
+    sizes: list[int] = []
+    search = linear.stability_window
+
+    def counted(model, lam_max=None, **fixed):
+        sizes.append(len(np.atleast_1d(fixed["mu"])))
+        return search(model, lam_max, **fixed)
+
+    monkeypatch.setattr(linear, "stability_window", counted)
+    whole = pipeline.boundary(mu=BATCH_MU, gamma=BATCH_GAMMA)
+    assert sizes == [len(BATCH_MU)]  # shorter than a batch: one call, as before
+    assert set(whole["kind"]) == {"flutter", "unresolved", "none"} and "divergence" in set(whole["below"])
+    damped = (whole["mu"] >= 0.5) & (whole["gamma"] == 0)
+    expected = VANISHING + whole["mu"][damped] ** 2 / 2  # 41/28 + mu^2 / (2 c), c = 1 (model.md)
+    np.testing.assert_allclose(whole["lam_cr"][damped], expected, rtol=1e-9)
+    for batch in (3, 1):
+        sizes.clear()
+        monkeypatch.setattr(api, "BOUNDARY_BATCH", batch)
+        _same_table(pipeline.boundary(mu=BATCH_MU, gamma=BATCH_GAMMA), whole)
+        assert max(sizes) == batch and sum(sizes) == len(BATCH_MU)
+    monkeypatch.setattr(api, "BOUNDARY_BATCH", 10**6)
+    limit = pipeline.boundary(beta=[0.1, 1.0, 10.0], mu=[1.0, 0.5, 1.0], limit=True)
+    monkeypatch.setattr(api, "BOUNDARY_BATCH", 2)
+    _same_table(pipeline.boundary(beta=[0.1, 1.0, 10.0], mu=[1.0, 0.5, 1.0], limit=True), limit)
+
+
+def test_boundary_batches_shrink_as_the_memory_per_point_grows():
+    """BOUNDARY_BATCH points of two degrees of freedom; N of them take 4 / N^2 of it
+    (the search's matrices are N x N), never fewer than one; no values, one point."""
+    from pipeline import api
+    from pipeline.models import get_model
+
+    assert api.boundary_batch(get_model("ziegler", "cubic")) == api.BOUNDARY_BATCH
+    assert api.boundary_batch(get_model("chain", "cubic", 4)) == api.BOUNDARY_BATCH // 4
+    assert api.boundary_batch(get_model("chain", "cubic", 40)) == max(1, api.BOUNDARY_BATCH // 400)
+    calls: list[dict] = []
+    assert api.in_batches({}, 1, lambda points: calls.append(points) or {"x": np.zeros(1)})["x"].shape == (1,)
+    assert calls == [{}]
+    halves = api.in_batches({"a": np.arange(5.0)}, 2, lambda points: {"twice": 2 * points["a"]})
+    assert list(halves["twice"]) == [0.0, 2.0, 4.0, 6.0, 8.0]
