@@ -2,7 +2,10 @@
 functions that tests call too. ``main(argv) -> int`` never lets a traceback reach a
 user for bad input: it prints one line and returns 2. A reader that goes away
 (``pipeline info R | head``) ends the command quietly with status 141 (128 +
-SIGPIPE, what a shell reports for a process killed by SIGPIPE), no traceback."""
+SIGPIPE, what a shell reports for a process killed by SIGPIPE), no traceback.
+SIGTERM (``kill``, a batch scheduler's time limit) stops a command as Ctrl-C does:
+the same cleanup and message (a sweep says how many chunks it kept), status 143
+(128 + SIGTERM; Ctrl-C 130); the handler is set for ``main``'s run only."""
 
 from __future__ import annotations
 
@@ -10,16 +13,23 @@ import argparse
 import json
 import math
 import os
+import signal
 import sys
-from collections.abc import Mapping, Sequence
+import threading
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 from pipeline.engines.registry import EngineUnavailable
 from pipeline.study.config import SOLVER_DEFAULTS, ConfigError
+from pipeline.study.cycle_status import COARSE, TOO_LONG
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 #: The status of a command whose stdout reader went away: 128 + SIGPIPE (13).
 EXIT_BROKEN_PIPE = 141
+#: The status of a command stopped by Ctrl-C (128 + SIGINT) and by SIGTERM (128 + 15):
+#: what a shell reports for a process those signals killed.
+EXIT_INTERRUPTED, EXIT_TERMINATED = 128 + signal.SIGINT, 128 + signal.SIGTERM
 
 
 class UsageError(Exception):
@@ -394,16 +404,17 @@ def _flag(name: str) -> str:
     return f"--{name.replace('_', '-')}"
 
 
-def _with_allowed(message: str, section: dict[str, object]) -> str:
+def _with_allowed(message: str, section: dict[str, object], command: str = "boundary") -> str:
     """``message`` with an "allowed:" part: the model's range of links when it has none
-    (``get_model``'s "takes n_links from 1 to 40, got 99")."""
+    (``get_model``'s "takes n_links from 1 to 40, got 99"; ``command``: whose --help
+    names the arguments otherwise)."""
     from pipeline.models import DEFAULT_MODEL, REGISTRY
 
     if "allowed:" in message:
         return message
     definition = REGISTRY.get(str(section["name"] or DEFAULT_MODEL))
     if definition is None:
-        return f"{message}; allowed: the arguments in `pipeline boundary --help`"
+        return f"{message}; allowed: the arguments in `pipeline {command} --help`"
     low, high = definition.n_links_range
     return f"{message}; allowed: --n-links {low}" if low == high else f"{message}; allowed: --n-links {low} to {high}"
 
@@ -640,8 +651,6 @@ def too_costly(statuses: Mapping[str, int]) -> str:
     shooting them was too costly (``cycle_status`` too_long) and the orbits whose
     refinement was (converged_coarse), counted as the rows were written
     (``SweepOutcome.cycle_statuses``); "" when there are none."""
-    from pipeline.study.simulate import COARSE, TOO_LONG
-
     count, coarse = int(statuses.get(TOO_LONG, 0)), int(statuses.get(COARSE, 0))
     said = ""
     if count:
@@ -1048,8 +1057,8 @@ def cmd_hopf(args: argparse.Namespace) -> int:
     section = model_section(args, "hopf")
     try:
         model = get_model(section["name"] or DEFAULT_MODEL, section["variant"] or "cubic", section["n_links"])
-    except ValueError as err:
-        raise UsageError(f"pipeline hopf: error: {err}") from err
+    except ValueError as err:  # links outside the model's range (n_links_range)
+        raise UsageError(f"pipeline hopf: error: {_with_allowed(str(err), section, 'hopf')}") from err
     fixed = {name[len("param_") :]: value for name, value in vars(args).items()
              if name.startswith("param_") and value is not None}  # fmt: skip
     unknown = sorted(set(fixed) - set(model.parameter_names))
@@ -1326,8 +1335,41 @@ def interrupted_text(args: argparse.Namespace | None) -> str:
     return f"pipeline: interrupted; kept {kept}{of} chunk{plural}; {resumes}"
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM during a command (``sigterm_interrupts``): a KeyboardInterrupt, so it
+    takes Ctrl-C's path (the worker pool closed, the cache lock released, the kept
+    chunks counted), told apart only for the exit status (EXIT_TERMINATED)."""
+
+
+@contextmanager
+def sigterm_interrupts() -> Iterator[None]:
+    """While inside: SIGTERM raises ``Terminated`` in the main thread, as Ctrl-C raises
+    KeyboardInterrupt (by default SIGTERM ends the process at once: no message, no
+    cleanup). The previous handler is restored on leaving. Only the command line
+    (``main``) uses it: a library call (``run_sweep``, ``pipeline.sweep``) sets no
+    handler. Outside the main thread (where Python cannot set handlers) a no-op."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def terminated(signum: int, frame: object) -> None:
+        raise Terminated(signum)
+
+    previous = signal.signal(signal.SIGTERM, terminated)
+    try:
+        yield
+    finally:  # None: a handler not set from Python; the default is what it did
+        signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line ``argv`` (default sys.argv[1:]); returns the exit status."""
+    with sigterm_interrupts():
+        return _main(argv)
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    """``main`` inside its SIGTERM handler."""
     from pipeline.study.store import SourceDateEpochError, pinned_epoch
 
     try:
@@ -1356,9 +1398,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = str(err)
         print(message if message.startswith("pipeline") else f"pipeline: error: {message}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM (Terminated)
         print(interrupted_text(args), file=sys.stderr)
-        return 130
+        return EXIT_TERMINATED if isinstance(err, Terminated) else EXIT_INTERRUPTED
     except OSError as err:
         # A path the commands did not check up front (a figure, a metrics file) that
         # cannot be written: one line, never a traceback. Outputs are written through

@@ -334,12 +334,32 @@ def test_plot_flags_reach_the_charts(tmp_path, smoke_dict):
      ["hopf", "--model", "chain", "--n-links", "3", "--tip-inertia", "-0.01"],
      ["boundary", "--limit", "--mu", "0"], ["boundary", "--mu", "1", "2", "--beta", "1", "2", "3"],
      ["boundary", "--eta", "0.1"], ["boundary", "--mu", "-1"], ["boundary", "--model", "chain", "--tip-mass", "nan"],
-     ["boundary", "--model", "chain", "--n-links", "99"]],
+     ["boundary", "--model", "chain", "--n-links", "99"], ["hopf", "--n-links", "0"],
+     ["hopf", "--model", "chain", "--n-links", "41"]],
 )  # fmt: skip
 def test_hopf_and_boundary_refuse_bad_values_in_one_line(argv, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "allowed:" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    ("argv", "allowed"),
+    [(["hopf", "--n-links", "0"], "allowed: --n-links 2"),  # ziegler: two bars, fixed
+     (["hopf", "--model", "chain", "--n-links", "0"], "allowed: --n-links 1 to 40"),
+     (["hopf", "--model", "chain", "--n-links", "41", "--json"], "allowed: --n-links 1 to 40"),
+     (["hopf", "--model", "chain", "--n-links", "-3"], "allowed: --n-links 1 to 40")],
+)  # fmt: skip
+def test_hopf_with_links_outside_the_models_range_says_the_range(argv, allowed, capsys):
+    """Links outside the model's n_links_range: one line ending with the range the
+    model states (ziegler 2 only, the chain 1 to 40), exit 2, nothing printed."""
+    from pipeline.models import REGISTRY
+
+    assert REGISTRY["ziegler"].n_links_range == (2, 2) and REGISTRY["chain"].n_links_range == (1, 40)
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.count("\n") == 1
+    assert captured.err.startswith("pipeline hopf: error: ") and captured.err.rstrip().endswith(allowed)
 
 
 def test_version_and_a_mistyped_subcommand(capsys):
@@ -691,6 +711,66 @@ def test_ctrl_c_in_a_sweep_says_how_many_chunks_are_kept(tmp_path, monkeypatch, 
     monkeypatch.setattr(single, "simulate_point", stopped)
     assert main(["simulate", "--lam", "1", "--engine", "numpy", "--out", str(tmp_path / "sim")]) == 130
     assert capsys.readouterr().err.strip() == "pipeline: interrupted"
+
+
+def test_sigterm_in_a_sweep_says_what_ctrl_c_says_and_the_handler_is_the_commands(tmp_path, monkeypatch, capsys):
+    """SIGTERM during `pipeline sweep` takes Ctrl-C's path: the kept-chunks line, exit
+    143 (128 + SIGTERM; Ctrl-C 130). The handler is set while main runs, not before
+    nor after (main restores the one it found)."""
+    import signal
+
+    from pipeline.cli import EXIT_TERMINATED
+    from pipeline.study import sweep
+
+    config_file = tmp_path / "tiny.yaml"
+    raw = {"study": "tiny", "grid": {"lam": {"values": [1.0, 2.0, 3.0]}}, "output": str(tmp_path / "r" / "t.parquet")}
+    config_file.write_text(yaml.safe_dump({**raw, "run": {"chunk_size": 1}, "solver": {"engine": "numpy"}}))
+
+    def terminated(config, **_):
+        directory = sweep.cache_directory(config)
+        directory.mkdir(parents=True, exist_ok=True)
+        (directory / "chunk-0000000000-0000000001.chunk").write_bytes(b"")
+        assert callable(signal.getsignal(signal.SIGTERM))  # main's: the default would end pytest
+        signal.raise_signal(signal.SIGTERM)
+        raise AssertionError("SIGTERM did not stop the sweep")
+
+    monkeypatch.setattr(sweep, "run_sweep", terminated)
+    before = signal.getsignal(signal.SIGTERM)
+    assert main(["sweep", str(config_file), "--quiet"]) == EXIT_TERMINATED == 143
+    assert capsys.readouterr().err.strip() == "pipeline: interrupted; kept 1 of 3 chunks; a rerun resumes from them"
+    assert signal.getsignal(signal.SIGTERM) is before
+
+    def mine(signum, frame):  # a handler of the caller's own: put back too
+        raise AssertionError("not called")
+
+    signal.signal(signal.SIGTERM, mine)
+    try:
+        assert main(["hopf", "--n-links", "0"]) == 2
+        assert signal.getsignal(signal.SIGTERM) is mine
+    finally:
+        signal.signal(signal.SIGTERM, before)
+    capsys.readouterr()
+
+
+def test_only_the_command_line_sets_signal_handlers():
+    """Library calls (run_sweep, pipeline.sweep, ...) leave the caller's signal
+    handlers alone: no module but pipeline/cli.py calls signal.signal."""
+    import ast
+
+    import pipeline
+
+    package = Path(pipeline.__file__).parent
+    setting = []
+    for path in sorted(package.rglob("*.py")):
+        text = path.read_text()
+        if "signal" not in text:
+            continue
+        tree = ast.parse(text)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "signal":
+                if isinstance(node.func.value, ast.Name) and node.func.value.id == "signal":
+                    setting.append(path.relative_to(package).as_posix())
+    assert set(setting) == {"cli.py"}
 
 
 def test_simulate_takes_a_sweeps_engine_by_default():

@@ -117,3 +117,53 @@ def test_an_error_while_writing_rows_stops_the_workers(smoke_dict, tmp_path, mon
     time.sleep(4.0)  # unstopped, the pool writes most of the other chunks by now (3 -> 25 measured)
     assert len(list(folder.glob("*.chunk"))) == at_error < 24
     assert not (tmp_path / "r.parquet").exists() and raised.__traceback__ is not None
+
+
+@pytest.mark.slow  # two real sweeps in fresh interpreters, loky workers: ~10 s
+@pytest.mark.parametrize("backend", ["loky", "sequential"])
+def test_sigterm_after_a_chunk_keeps_it_says_so_and_a_rerun_resumes(tmp_path, backend):
+    """`pipeline sweep` sent SIGTERM (not its workers: what `kill PID` does) once its
+    first chunk is in the cache: one line saying how many chunks it kept, exit 143
+    (128 + SIGTERM), no traceback and none of loky's resource_tracker warnings of a
+    pool left behind; the rerun takes those chunks from the cache (the files untouched)
+    and computes only the others."""
+    import re
+
+    from pipeline.study.config import load_config
+    from pipeline.study.sweep import cache_directory
+
+    data = {
+        "study": "terminated",
+        "grid": {"lam": {"values": [1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7]}, "mu": {"values": [2.0]}},
+        "solver": {"t_end": 200, "engine": "numpy"},  # below lam_cr(2) = 41/28 + 2: damped, stable
+        "run": {"chunk_size": 1, "n_jobs": 2 if backend == "loky" else 1, "backend": backend},
+        "output": str(tmp_path / "out" / "t.parquet"),
+    }
+    path = tmp_path / "t.yaml"
+    path.write_text(yaml.safe_dump(data))
+    cache = cache_directory(load_config(path))
+    command = [sys.executable, "-m", "pipeline", "sweep", str(path), "--quiet"]
+    sweep = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + GRACE_SECONDS
+        while not list(cache.glob("chunk-*.chunk")) and sweep.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert sweep.poll() is None, "the sweep ended before its first chunk was seen"
+        sweep.send_signal(signal.SIGTERM)
+        out, err = sweep.communicate(timeout=GRACE_SECONDS)
+    finally:
+        if sweep.poll() is None:
+            sweep.kill()
+            sweep.wait()
+    assert sweep.returncode == 143, err
+    assert out == "" and len(err.splitlines()) == 1, err
+    said = re.fullmatch(r"pipeline: interrupted; kept (\d+) of 8 chunks; a rerun resumes from them\n", err)
+    assert said, err
+    kept = sorted(cache.glob("chunk-*.chunk"))
+    assert 1 <= int(said[1]) == len(kept) < 8
+    stamps = {chunk.name: (chunk.stat().st_mtime_ns, chunk.read_bytes()) for chunk in kept}
+    rerun = subprocess.run(command, capture_output=True, text=True, cwd=tmp_path, timeout=600)
+    assert rerun.returncode == 0, rerun.stderr
+    assert f"(chunks: {8 - len(kept)} computed, 0 made whole of reused rows, {len(kept)} cached)" in rerun.stdout
+    assert {name: (cache / name).stat().st_mtime_ns for name in stamps} == {n: s[0] for n, s in stamps.items()}
+    assert all((cache / name).read_bytes() == stamp[1] for name, stamp in stamps.items())
