@@ -30,6 +30,7 @@ import numpy as np
 from pipeline.bench_reference import BareLayout
 from pipeline.engines import numba_codegen
 from pipeline.engines.tableau import RK4, ButcherTableau
+from pipeline.models import lane_trig
 
 #: The operators counted (binary arithmetic).
 COUNTED = (ast.Add, ast.Sub, ast.Mult, ast.Div)
@@ -134,11 +135,18 @@ def count_static(model, tableau: ButcherTableau = RK4) -> int:
     """Operations of one RK4 step of one trajectory, read from ``step_source``
     (straight-line code: valid while the LDL^T solve is unrolled, N <= LDL_UNROLL_MAX)."""
     tree = ast.parse(step_source(model, tableau))
-    calls: dict[str, int] = {}
+    calls = _lane_function_ops(tree)
     if model.n_dof >= 3:
         calls["ldl_solve"] = _function_ops(tree, "ldl_solve", {})
     calls["rate"] = _function_ops(tree, "rate", calls)
     return _function_ops(tree, "one_step", calls)
+
+
+def _lane_function_ops(tree: ast.Module) -> dict[str, int]:
+    """Operations of each ``lane_trig`` function the lane code defines (straight-line
+    code: both polynomials are evaluated at every call)."""
+    defined = {node.name for node in tree.body if isinstance(node, ast.FunctionDef)}
+    return {name: _function_ops(tree, name, {}) for name in lane_trig.FUNCTIONS.values() if name in defined}
 
 
 class CountingFloat(float):
@@ -228,10 +236,12 @@ def count_executed(model, tableau: ButcherTableau = RK4, seed: int = 0) -> int:
 #: The parts of one rate evaluation that ``rate_breakdown`` counts, by what the
 #: printed lane code assigns: the trigonometric arguments u_j, the common
 #: subexpressions x_j (shared by M and F), the forcing f_i, the mass matrix entries
-#: (scratch[i, j], or m00.. for N <= 2) and the solve (LDL^T, or the 2x2 inverse).
-RATE_PARTS = ("units", "shared", "forcing", "mass", "solve")
-#: The math functions counted as transcendental calls (not in the operation counts:
-#: without a vector math library each is a scalar libm call of some 20-40 flops' time).
+#: (scratch[i, j], or m00.. for N <= 2) and the solve (LDL^T, or the 2x2 inverse);
+#: and ``trig``, the arithmetic of the ``lane_trig`` sines and cosines called.
+RATE_PARTS = ("units", "shared", "forcing", "mass", "solve", "trig")
+#: The math functions counted as transcendental calls: a libm call (not in the
+#: operation counts: without a vector math library each is a scalar call of some
+#: 20-40 flops' time), or a ``lane_trig`` function (whose arithmetic is ``trig``).
 TRANSCENDENTAL = ("sin", "cos", "tan", "exp", "log", "sqrt", "atan2")
 
 
@@ -292,18 +302,23 @@ def rate_breakdown(model) -> dict[str, int]:
         and isinstance(node.targets[0], ast.Name)
         and isinstance(node.value, ast.Constant)
     }
-    counter = _Counter({}, values)  # one counter: names bound to constants fold as in count_static
+    lane_functions = _lane_function_ops(tree)
+    counter = _Counter(lane_functions, values)  # one counter: names bound to constants fold as in count_static
     for statement in function.body:
         if not isinstance(statement, ast.Assign):
             continue
         target = statement.targets[0]
         before = counter.ops
         counter.visit(statement)
-        counts[_part(target, n)] += counter.ops - before
+        called = [node.func for node in ast.walk(statement.value) if isinstance(node, ast.Call)]
+        trig = sum(lane_functions.get(f.id, 0) for f in called if isinstance(f, ast.Name))
+        counts["trig"] += trig
+        counts[_part(target, n)] += counter.ops - before - trig
         counts["transcendental"] += sum(
             1
-            for node in ast.walk(statement.value)
-            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in TRANSCENDENTAL
+            for f in called
+            if (isinstance(f, ast.Attribute) and f.attr in TRANSCENDENTAL)
+            or (isinstance(f, ast.Name) and f.id in lane_functions)
         )
     if "ldl_solve(" in lane_code:  # the dense solve (not the structured one, printed inline)
         counts["solve"] += _solve_ops(n)

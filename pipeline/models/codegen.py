@@ -62,6 +62,7 @@ import sympy
 from sympy.printing.numpy import NumPyPrinter
 from sympy.printing.pycode import PythonCodePrinter
 
+from pipeline.models import lane_trig
 from pipeline.models.derive import Equations, Linearisation, TaylorPieces, _pythagoras, _terms
 
 
@@ -90,10 +91,30 @@ class _ScalarPrinter(_SmallPowers, PythonCodePrinter):
         return f"{float(expr)!r}"
 
 
+class _LanePrinter(_ScalarPrinter):
+    """Scalar code for the numba rate: sin and cos as ``lane_trig``'s branch-free
+    lane_sin and lane_cos (a libm call keeps the lane loop scalar)."""
+
+    def _print_sin(self, expr):
+        return f"{lane_trig.FUNCTIONS['sin']}({self._print(expr.args[0])})"
+
+    def _print_cos(self, expr):
+        return f"{lane_trig.FUNCTIONS['cos']}({self._print(expr.args[0])})"
+
+
+#: Whether the numba rate computes sin and cos by ``lane_trig`` (vectorisable
+#: polynomials) rather than libm's scalar calls. Data, so that the bench can print
+#: both forms in one process; its value enters the models' digest.
+LANE_TRIG = True
+
+
 def _printer(kind: str):
+    settings = {"fully_qualified_modules": True, "allow_unknown_functions": False}
     if kind == "numpy":
-        return _NumpyPrinter({"fully_qualified_modules": True, "allow_unknown_functions": False})
-    return _ScalarPrinter({"fully_qualified_modules": True, "allow_unknown_functions": False})
+        return _NumpyPrinter(settings)
+    if kind == "lane" and LANE_TRIG:
+        return _LanePrinter(settings)
+    return _ScalarPrinter(settings)
 
 
 def hoist_constants(
@@ -1103,7 +1124,7 @@ def numba_rate(eq: Equations) -> tuple[str, str, int]:
         out += _rest_floor_lines(ke, printer, len(values))
     out.append("    return None")
     out.append("")
-    lines, mass, forcing, trig = _rate_lines(ke, printer)
+    lines, mass, forcing, trig = _rate_lines(ke, _printer("lane"))
     names = ke.constant_names + ke.solve_names
     out.append("@numba.njit(inline='always')")
     out.append("def rate(w, lane, src, dst, konst, scratch):")
@@ -1163,7 +1184,10 @@ def numba_rate(eq: Equations) -> tuple[str, str, int]:
     out.append("    return None")
     out.append("")
     names = ke.constant_names + ke.solve_names
-    return "\n".join(out), ", ".join(names), len(names)
+    text = "\n".join(out)
+    if lane_trig.uses(text):
+        text = lane_trig.source() + text
+    return text, ", ".join(names), len(names)
 
 
 def _rest_floor_lines(ke: KernelExpressions, printer, base: int) -> list[str]:
@@ -1222,4 +1246,5 @@ PRINTER_DEFAULTS = {
     "QUADRATIC_SOLVE_MIN": QUADRATIC_SOLVE_MIN,
     "EXPAND_UNIT_TRIG": EXPAND_UNIT_TRIG,
     "STRUCTURED_FORCING_MIN": STRUCTURED_FORCING_MIN,
+    "LANE_TRIG": LANE_TRIG,
 }

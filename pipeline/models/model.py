@@ -51,7 +51,7 @@ class Definition:
 #: The files whose text makes the generated code (their digest names the cache files).
 _CODE_FILES = tuple(
     Path(__file__).with_name(name)
-    for name in ("derive.py", "codegen.py", "codecache.py", "model.py", "spec.py", "runtime.py")
+    for name in ("derive.py", "codegen.py", "codecache.py", "model.py", "spec.py", "runtime.py", "lane_trig.py")
 )
 #: Their text, read once when this module is imported, not when a model is first
 #: used: a source edited while a process runs must not give the code the process
@@ -69,7 +69,13 @@ def _codegen():
 #: The code printer's switches that a test or the bench may change at run time: their
 #: values when a model's code is looked up enter its digest, so that code printed
 #: under other switches is cached under another name, never mistaken for the default.
-PRINTER_SETTINGS = ("STRUCTURED_SOLVE_MIN", "QUADRATIC_SOLVE_MIN", "STRUCTURED_FORCING_MIN", "EXPAND_UNIT_TRIG")
+PRINTER_SETTINGS = (
+    "STRUCTURED_SOLVE_MIN",
+    "QUADRATIC_SOLVE_MIN",
+    "STRUCTURED_FORCING_MIN",
+    "EXPAND_UNIT_TRIG",
+    "LANE_TRIG",
+)
 
 
 def _printer_settings() -> str:

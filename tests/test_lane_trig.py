@@ -1,0 +1,124 @@
+"""The numba lane code's sin and cos (``pipeline.models.lane_trig``): within 2 ulp of
+libm over the whole domain (near their zeros, far below the argument's resolution),
+NaN outside it, accurate when inlined into a loop with
+the flags a kernel gets (and not with 'reassoc', which is why a kernel drops it),
+and printed only into the exact models' lane code."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.engines import numba_codegen
+from pipeline.models import codegen, get_model, lane_trig
+
+numba = pytest.importorskip("numba")
+
+#: Agreement with libm (numpy's sin and cos), in units in the last place of the result.
+ULP = 2.0
+#: Where the result is within ~1e-10 of zero (x within that of a multiple of pi / 2)
+#: its last places are the reduction's: there the absolute error is measured against
+#: the argument's own resolution, ulp(x), instead (2.2e-15 of it measured).
+ARGUMENT_ULP = 1e-12
+
+
+def _within(got: np.ndarray, want: np.ndarray, x: np.ndarray) -> bool:
+    error = np.abs(got - want)
+    near_zero = np.abs(want) < 1e-9
+    return bool(
+        np.all(
+            (error <= ULP * np.spacing(np.abs(want))) | (near_zero & (error <= ARGUMENT_ULP * np.spacing(np.abs(x))))
+        )
+    )
+
+
+def _loop(flags: str):
+    """lane_sin and lane_cos inlined into one loop compiled with ``flags`` (njit's
+    fastmath argument as printed), as a kernel inlines them into its rate."""
+    code = lane_trig.source() + (
+        f"@numba.njit(error_model='numpy', fastmath={flags})\n"
+        "def loop(x, s, c):\n"
+        "    for i in range(x.size):\n"
+        "        s[i] = lane_sin(x[i])\n"
+        "        c[i] = lane_cos(x[i])\n"
+    )
+    namespace = {"numba": numba, "math": math, "np": np}
+    exec(compile(code, "<lane_trig loop>", "exec"), namespace)
+    return namespace["loop"]
+
+
+def _ulps(got: np.ndarray, want: np.ndarray) -> np.ndarray:
+    return np.abs(got - want) / np.spacing(np.abs(want))
+
+
+def _points() -> np.ndarray:
+    """Random angles at every scale up to the domain's edge, and the hard cases of the
+    reduction: near multiples of pi / 4 (octant edges, zeros of sin and cos) up to
+    k = 10^6, tiny and subnormal angles."""
+    rng = np.random.default_rng(11)
+    scales = [1.0, 4.0, 30.0, 1e3, 1e5, 1e7, 0.999 * lane_trig.DOMAIN]
+    random = np.concatenate([rng.uniform(-s, s, 20_000) for s in scales])
+    k = np.concatenate([np.arange(-200, 201), rng.integers(-(10**6), 10**6, 4000)])
+    edges = np.concatenate([k * (np.pi / 4) + d for d in (0.0, 1e-12, -1e-9)])
+    tiny = np.array([1e-300, 5e-324, -2e-310, 1e-8, -3e-5, 0.0, -0.0])
+    return np.concatenate([random, edges, tiny])
+
+
+@pytest.mark.parametrize("flags", ["False", numba_codegen.fastmath_flags(True, "lane_sin(")])
+def test_sin_and_cos_are_within_two_ulp_of_libm_over_the_domain(flags):
+    """Compiled strictly, and inlined with the flags of a kernel that uses them."""
+    x = _points()
+    sine, cosine = np.empty_like(x), np.empty_like(x)
+    _loop(flags)(x, sine, cosine)
+    assert _within(sine, np.sin(x), x) and _within(cosine, np.cos(x), x)
+    away = np.abs(np.sin(x)) > 1e-9
+    assert _ulps(sine[away], np.sin(x[away])).max() <= ULP
+    assert np.array_equal(np.signbit(sine[x == 0]), np.signbit(x[x == 0]))  # sin(-0) = -0
+
+
+def test_reassociation_would_undo_the_reduction_so_such_kernels_drop_it():
+    """With the engine's full flags ('reassoc' among them) the three-part reduction is
+    folded: errors of thousands of ulp at 20 rad (measured 3e5). fastmath_flags drops
+    it exactly for lane code that calls lane_trig; other kernels keep FASTMATH."""
+    assert "reassoc" in numba_codegen.FASTMATH
+    full = "{" + ", ".join(repr(f) for f in sorted(numba_codegen.FASTMATH)) + "}"
+    x = np.random.default_rng(2).uniform(-20, 20, 50_000)
+    sine, cosine = np.empty_like(x), np.empty_like(x)
+    _loop(full)(x, sine, cosine)
+    assert _ulps(sine, np.sin(x)).max() > 1e3
+    cubic, exact = (get_model("ziegler", variant).numba_source()[0] for variant in ("cubic", "exact"))
+    assert "reassoc" in numba_codegen.fastmath_flags(True, cubic)
+    assert "reassoc" not in numba_codegen.fastmath_flags(True, exact)
+    assert numba_codegen.fastmath_flags(False, exact) == "False"
+
+
+def test_outside_the_domain_and_for_nan_or_inf_the_result_is_nan():
+    x = np.array([lane_trig.DOMAIN, -lane_trig.DOMAIN, 1e12, -1e300, np.inf, -np.inf, np.nan])
+    sine, cosine = np.empty_like(x), np.empty_like(x)
+    _loop("False")(x, sine, cosine)
+    assert np.isnan(sine).all() and np.isnan(cosine).all()
+
+
+def test_plain_python_gives_the_same_numbers():
+    """The source runs unchanged in Python (as bench_flops counts it): the same
+    arithmetic, so the same numbers as compiled strictly."""
+    namespace = {"numba": type("fake", (), {"njit": staticmethod(lambda *a, **k: lambda f: f)}), "math": math}
+    exec(lane_trig.source(), namespace)
+    x = np.random.default_rng(3).uniform(-50, 50, 500)
+    sine, cosine = np.empty_like(x), np.empty_like(x)
+    _loop("False")(x, sine, cosine)
+    assert np.array_equal(sine, [namespace["lane_sin"](v) for v in x])
+    assert np.array_equal(cosine, [namespace["lane_cos"](v) for v in x])
+
+
+def test_only_the_lane_code_of_models_with_sines_calls_them():
+    """The exact models' numba rate calls lane_sin / lane_cos and defines them; no libm
+    sin or cos is left in it. The cubic models have none; the numpy kernels keep numpy's."""
+    exact = get_model("chain", "exact", 3).numba_source()[0]
+    rate = exact[exact.index("def rate(") :]
+    assert "lane_sin(" in rate and "lane_cos(" in rate and "math.sin(" not in rate and "math.cos(" not in rate
+    assert exact.count("def lane_sin(") == 1 and exact.count("def lane_cos(") == 1
+    assert not lane_trig.uses(get_model("chain", "cubic", 3).numba_source()[0])
+    assert "lane_" not in codegen.numpy_kernel_module(get_model("chain", "exact", 3).equations)
