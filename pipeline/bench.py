@@ -83,6 +83,22 @@ DEFAULT_STUDY = Path("configs/lambda_mu.yaml")
 #: count (``bench_flops``), about a second a run at 2-3 GFLOP/s.
 CHAIN_LINKS = {"full": {"cubic": (2, 3, 5, 10, 20, 40), "exact": (2, 3, 5, 10, 20, 40)}, "quick": {"cubic": (2, 3)}}
 CHAIN_WORK = {"full": (1024, 3e9, 2, 10), "quick": (64, 2e7, 1, 10)}
+#: The printer's structure choices timed beside the chain runs (numba engine only):
+#: (variant, links) -> (name, changes to pipeline.models.codegen's switches), each
+#: against the same chain as shipped, in the same interleaved rounds: sin and cos by
+#: libm's scalar calls instead of ``lane_trig`` (the exact chains), and the cubic
+#: chain's dense LDL^T instead of its O(N) solve. (quick: the O(N) solve switched on
+#: at N = 3, below its crossover, so that the path runs.)
+CHAIN_CHOICES = {
+    "full": {
+        ("exact", 2): ("libm_trig", {"LANE_TRIG": False}),
+        ("exact", 5): ("libm_trig", {"LANE_TRIG": False}),
+        ("exact", 10): ("libm_trig", {"LANE_TRIG": False}),
+        ("cubic", 10): ("dense_solve", {"QUADRATIC_SOLVE_MIN": None}),
+        ("cubic", 20): ("dense_solve", {"QUADRATIC_SOLVE_MIN": None}),
+    },
+    "quick": {("cubic", 3): ("quadratic_solve", {"QUADRATIC_SOLVE_MIN": 3})},
+}
 #: (lam points, mu points, refinement levels) of the scaling and refinement runs.
 REFINE_GRID = {"full": (256, 256, 4), "quick": (33, 17, 2)}
 
@@ -260,6 +276,22 @@ KERNEL_CHOICES = {
 #: Trajectories x steps and interleaved rounds of the choices (shorter runs, more
 #: rounds: the best of many short rounds is the least disturbed by other users).
 CHOICE_WORK = {"full": (4096, 4000, 9), "quick": (256, 200, 1)}
+
+
+@contextmanager
+def _printer_settings(changes: dict[str, object]):
+    """pipeline.models.codegen with some switches changed (they enter the models'
+    digest, so each variant's code is cached apart); restored afterwards."""
+    from pipeline.models import codegen
+
+    saved = {name: getattr(codegen, name) for name in changes}
+    for name, value in changes.items():
+        setattr(codegen, name, value)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            setattr(codegen, name, value)
 
 
 @contextmanager
@@ -714,8 +746,10 @@ def chain_throughput(quick: bool = False) -> dict[str, float]:
     each model's first call (derivation and compilation in a fresh cache, loading in
     a warm one), made before anything is timed; and the exponent of the per-step cost
     in N, fitted over all N (log cost against log N) and between the two largest N
-    (``_large``: the cost is no power law, the O(N^3) solve takes over at large N).
-    The runs are timed in interleaved rounds (``_interleaved``, pinned, best of each)."""
+    (``_large``: the cost is no power law, the O(N^3) solve takes over at large N);
+    and the printer's structure choices (CHAIN_CHOICES: ``<chain>_<choice>_vs_shipped``,
+    the ratio of the bests, and ``_paired``, the median of the rounds' ratios). The
+    runs are timed in interleaved rounds (``_interleaved``, pinned, best of each)."""
     from pipeline.bench_flops import count_executed
 
     key = "quick" if quick else "full"
@@ -740,7 +774,13 @@ def chain_throughput(quick: bool = False) -> dict[str, float]:
             steps = max(fewest, int(budget / (trajectories * flops[name])))
             schedule = Schedule.from_step(steps * dt, dt).for_batch(trajectories)
             runs[name] = (trajectories * steps, partial(engine, model, params, y0, schedule, request))
-    rates, _ = _interleaved(runs, rounds)
+    choices = _chain_choices(key, trajectories, budget, fewest) if engine_name == "numba" else {}
+    round_rates: dict[str, list[float]] = {}
+    rates, _ = _interleaved({**runs, **{name: run for name, (_, run) in choices.items()}}, rounds, round_rates)
+    for name, (shipped, _) in choices.items():
+        figures[f"{name}_traj_steps_per_s"] = rates[name]
+        figures[f"{name}_vs_shipped"] = rates[name] / rates[shipped]
+        figures[f"{name}_vs_shipped_paired"] = paired_ratio(round_rates, name, shipped)
     for variant, links in CHAIN_LINKS[key].items():
         costs = []
         for n_links in links:
@@ -757,6 +797,33 @@ def chain_throughput(quick: bool = False) -> dict[str, float]:
                 (logs[1][-1] - logs[1][-2]) / (logs[0][-1] - logs[0][-2])
             )
     return figures
+
+
+def _chain_choices(key: str, trajectories: int, budget: float, fewest: int) -> dict[str, tuple[str, tuple]]:
+    """The runs of CHAIN_CHOICES[key]: name -> (the shipped run's name, its run), each
+    chain printed afresh under its changed switches and its kernel compiled (or
+    loaded) before anything is timed, on chain_throughput's workload."""
+    from pipeline.bench_flops import count_executed
+    from pipeline.engines.numba_engine import kernel_module, run_kernel
+    from pipeline.models.registry import REGISTRY
+
+    out = {}
+    for (variant, n_links), (choice, changes) in CHAIN_CHOICES[key].items():
+        with _printer_settings(changes):
+            model = Model(REGISTRY["chain"], variant, n_links)  # its own instance: printed under the changes
+            module = kernel_module(model)
+            flops = count_executed(model)
+        params = model.batch(n=trajectories, lam=np.linspace(0.2, 0.8, trajectories) * 20.05 / n_links**2, mu=0.5)
+        y0 = model.initial_state(trajectories)
+        dt = 0.2 / n_links
+        request = ObservationRequest(64, 0.1, 0.5, 10.0)
+        run_kernel(module, model, params, y0, Schedule.from_step(2 * dt, dt).for_batch(trajectories), request)
+        steps = max(fewest, int(budget / (trajectories * flops)))
+        schedule = Schedule.from_step(steps * dt, dt).for_batch(trajectories)
+        shipped = f"chain{n_links}{'' if variant == 'cubic' else '_' + variant}"
+        run = (trajectories * steps, partial(run_kernel, module, model, params, y0, schedule, request))
+        out[f"{shipped}_{choice}"] = (shipped, run)
+    return out
 
 
 #: The sections of ``run_benchmarks`` after the kernel table (which always runs).

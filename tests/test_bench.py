@@ -130,6 +130,9 @@ def test_quick_benchmark_reports_every_figure():
     # A fitted exponent from two timed chain sizes: reported, but its sign is a timing
     # (the quick workload on a loaded machine measured -0.44), so only finiteness is checked.
     assert math.isfinite(figures["chain_step_cost_exponent"])
+    # The printer's choices (numba engine): the O(N) cubic solve switched on at N = 3.
+    assert figures["chain3_quadratic_solve_vs_shipped"] > 0
+    assert figures["chain3_quadratic_solve_vs_shipped_paired"] > 0
     assert figures["flops_per_step"] == count_static(get_model("ziegler", "cubic"))
     assert "engine_numpy_vs_baseline" in report["ratios"] and "engine_numba_vs_bare_numba_fastmath" in report["ratios"]
     assert report["units"] and report["machine"]["cpu_count"] >= 1
