@@ -667,10 +667,11 @@ def test_an_override_is_echoed_short_and_without_control_characters(tmp_path, ca
         assert err.count("\n") == 1 and "\x1b" not in err and len(err) < 3 * SHOWN_WORDS + 200
 
 
-@pytest.mark.parametrize("name", ["period", "growth_rate", "dt"])
+@pytest.mark.parametrize("name", ["period", "growth_rate", "dt", "label", "point"])
 def test_a_model_parameter_named_like_a_results_column_is_refused(tmp_path, capsys, monkeypatch, name):
     """A model of one's own with a parameter named like a results column (period,
-    growth_rate, dt): the column would hold the parameter on every row (hostile 53:
+    growth_rate, dt; point, the first column, passed when clashes were told from the
+    columns' descriptions): the column would hold the parameter on every row (hostile 53:
     the file read back fine); the sweep is refused in one line before any work."""
     from pipeline.models import unregister_model
 

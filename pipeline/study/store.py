@@ -90,13 +90,8 @@ def column_clashes(model: Model) -> list[str]:
     """The parameter and initial-value names of ``model`` that are also names of the
     results' own columns (a model of one's own may call a parameter ``period`` or
     ``dt``): each would silently replace that column, so a sweep refuses the model."""
-    names = (*model.parameter_names, *model.initial_names)
-    columns = _columns_for(model)
-    return [name for name in names if not columns[name][2].startswith(MODEL_COLUMN_DESCRIPTIONS)]
-
-
-#: How the descriptions of a model's own columns begin (``_columns_for``).
-MODEL_COLUMN_DESCRIPTIONS = ("model parameter: ", "initial value of ")
+    own = _results_own_columns(model)
+    return [name for name in (*model.parameter_names, *model.initial_names) if name in own]
 
 
 @cache
@@ -105,15 +100,24 @@ def _columns_for(model: Model | None) -> dict[str, Column]:
         from pipeline.study.config import ModelChoice
 
         model = ModelChoice().resolve()
-    coordinates = model.coordinate_names
-    largest = f"max({', '.join(f'|{q}|' for q in coordinates)})" if len(coordinates) <= 2 else "max_i |q_i|"
-    columns: dict[str, Column] = {"point": ("int64", "", "index of the grid point in grid order")}
+    columns: dict[str, Column] = {}
     for spec in model.parameters:
         columns[spec.name] = ("float64", spec.unit, f"model parameter: {spec.description}")
     for name in model.initial_names:
         state = name[:-2]
         unit, what = ("rad", "angle") if state.startswith("q") else ("rad/s", "angular rate")
         columns[name] = ("float64", unit, f"initial value of {state} (link {state[1:]} {what})")
+    own = dict(_results_own_columns(model))  # a copy: the cached table stays whole
+    return {"point": own.pop("point"), **columns, **own}
+
+
+@cache
+def _results_own_columns(model: Model) -> dict[str, Column]:
+    """The table's columns that are not the model's parameters and initial values
+    (``point`` first, then the run's outcome and features), in table order."""
+    coordinates = model.coordinate_names
+    largest = f"max({', '.join(f'|{q}|' for q in coordinates)})" if len(coordinates) <= 2 else "max_i |q_i|"
+    columns: dict[str, Column] = {"point": ("int64", "", "index of the grid point in grid order")}
     columns["model"] = ("category", "", f"variant of model {model.key.rsplit('-', 1)[0]}: cubic (third-order "
                         "truncation, the paper's eq. 13 for ziegler) or exact")  # fmt: skip
     columns["label"] = ("category", "", "simulated outcome: " + ", ".join(LABELS))
