@@ -973,15 +973,20 @@ def check_output(
     return target
 
 
-def config_source(config: SweepConfig) -> Path | None:
-    """The sweep file (resolved) a SweepConfig was loaded from, None when it was not
-    loaded from a file that is still there (``pipeline.sweep(dict)``, the command line)."""
+def config_source(config: SweepConfig, resolve: bool = True) -> Path | None:
+    """The sweep file a SweepConfig was loaded from, None when it was not loaded from
+    a file that is still there (``pipeline.sweep(dict)``, the command line): resolved,
+    or (``resolve`` False) as the config names it, which is what a results file
+    records relative to its own folder and a chunk cache's index names (lexical paths:
+    a folder reached through a link keeps its records)."""
     source = getattr(config, "source", None)
     if source is None:
         return None
     try:
         path = Path(source).expanduser()
-        return path.resolve() if path.is_file() else None
+        if not path.is_file():
+            return None
+        return path.resolve() if resolve else path
     except (OSError, TypeError, ValueError, RuntimeError):
         return None
 

@@ -61,6 +61,7 @@ from pipeline.study.store import (
     check_output,
     chunk_schema,
     columns_for,
+    config_source,
     read_frame,
     to_table,
 )
@@ -650,19 +651,6 @@ def _stop(tables: Iterator[pa.Table]) -> None:
             close()
 
 
-def _config_file(config: SweepConfig) -> Path | None:
-    """The sweep file ``config`` was loaded from, if it was one (not a dict, not the
-    command line) and is still there: its cache's index names it."""
-    source = config.source
-    if source is None:
-        return None
-    try:
-        path = Path(source)
-        return path if path.is_file() else None
-    except (OSError, TypeError, ValueError):
-        return None
-
-
 @contextmanager
 def cache_lock(directory: Path, timeout: float | None = None) -> Iterator[None]:
     """Hold the lock of the chunk cache ``directory`` (its LOCK_NAME file): one run at
@@ -750,7 +738,7 @@ def run_sweep(
             for stale in directory.glob(f"*{CHUNK_SUFFIX}"):
                 remove(stale)
         rows_key = point_key(config)
-        write_index(directory, config, cache_key(config), rows_key, config_file=_config_file(config))
+        write_index(directory, config, cache_key(config), rows_key, config_file=config_source(config, resolve=False))
         # --force recomputes: nothing is reused from other caches either
         reuse = None if force else PointReuse.find(config, directory.parent, rows_key)
         with tqdm(total=config.n_points, unit="run", disable=not show, file=sys.stderr, smoothing=0.1) as bar:
@@ -763,7 +751,8 @@ def run_sweep(
             tally = Tally(config.n_points)
             schema = axis_columns(config, chunk_schema(model).empty_table()).schema  # + initial.along's amplitude
             try:
-                with ResultsWriter(config.output, schema, config.to_dict(), source=_config_file(config)) as writer:
+                source = config_source(config, resolve=False)
+                with ResultsWriter(config.output, schema, config.to_dict(), source=source) as writer:
                     for table in tables:
                         tally.add(table)
                         writer.write(axis_columns(config, table))
