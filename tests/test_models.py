@@ -399,7 +399,8 @@ def test_exact_chain_follower_force_reuses_the_links_sines_and_cosines(n_links):
     by codegen): 2N sin/cos calls per evaluation, not 3N - 1, and the same accelerations."""
     model = get_model("chain", "exact", n_links)
     lane, _ = model.numba_source()
-    assert lane.count("math.sin(") == n_links and lane.count("math.cos(") == n_links
+    rate = lane[lane.index("def rate(") :]  # after lane_trig's definitions
+    assert rate.count("lane_sin(") == n_links and rate.count("lane_cos(") == n_links
     params = model.batch(n=30, lam=RNG.uniform(0, 3, 30), mu=RNG.uniform(0, 1, 30), gamma=RNG.uniform(-1, 1, 30),
                          eta=0.2, tip_mass=0.3)  # fmt: skip
     y = RNG.uniform(-1.5, 1.5, (2 * n_links, 30))
