@@ -121,6 +121,19 @@ class Lagrangian:
         return len(self.coordinates)
 
 
+#: The units of the state, by the first letter of its names: every coordinate is an
+#: angle (q1..qN, rad; ``coordinate_symbols``) and every velocity its rate (v1..vN).
+STATE_UNITS: dict[str, str] = {"q": "rad", "v": "rad/s"}
+
+
+def state_unit(name: str) -> str:
+    """The unit of a state quantity named after a coordinate or velocity (q2, v1_0:
+    its first letter, STATE_UNITS); ValueError for any other name."""
+    if name[:1] not in STATE_UNITS:
+        raise ValueError(f"{name!r} names no coordinate or velocity; allowed: q<i>..., v<i>...")
+    return STATE_UNITS[name[0]]
+
+
 def coordinate_symbols(n: int) -> tuple[tuple[sympy.Symbol, ...], tuple[sympy.Symbol, ...]]:
     """The angles q1..qn and rates v1..vn as real sympy symbols."""
     import sympy

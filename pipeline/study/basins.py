@@ -61,6 +61,7 @@ import yaml
 from pipeline import __version__
 from pipeline.classification.classify import LABELS
 from pipeline.models import Model
+from pipeline.models.spec import state_unit
 from pipeline.study.config import (
     INITIAL_ANGLE_LIMIT,
     INITIAL_RATE_LIMIT,
@@ -161,7 +162,7 @@ class BasinsConfig:
                 names = ", ".join(allowed) if allowed else "q<i>_0 (rad), v<i>_0 (rad/s)"
                 raise ConfigError(source, where, f"unknown initial value {_show(name)}", names)
             limit = INITIAL_ANGLE_LIMIT if name.startswith("q") else INITIAL_RATE_LIMIT
-            unit = "rad" if name.startswith("q") else "rad/s"
+            unit = state_unit(name)
             rule = f"{pair}, finite numbers within +-{limit:g} {unit}"
             if distribution == "normal":
                 rule = f"[mean, sd], finite, sd >= 0 and |mean| + {NORMAL_REACH:g} sd within +-{limit:g} {unit}"

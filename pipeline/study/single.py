@@ -30,7 +30,7 @@ import numpy as np
 from pipeline.engines.registry import resolve_engine
 from pipeline.engines.schedule import Schedule
 from pipeline.models import DEFAULT_MODEL, REGISTRY, Model, Parameters
-from pipeline.models.spec import LOAD
+from pipeline.models.spec import LOAD, state_unit
 from pipeline.study.budget import check_step_budget
 from pipeline.study.config import SolverConfig, axis_names, config_from_dict
 from pipeline.study.grid import batch_inputs, grid_values
@@ -250,9 +250,9 @@ def trajectory_fields(columns: Sequence[str]) -> dict[str, tuple[str, str]]:
         if name == "t":
             fields[name] = ("s", "time since the start of the run")
         elif name.startswith("q"):
-            fields[name] = ("rad", f"{name} (link {name[1:]} angle from the vertical)")
+            fields[name] = (state_unit(name), f"{name} (link {name[1:]} angle from the vertical)")
         elif name.startswith("v"):
-            fields[name] = ("rad/s", f"{name} = d q{name[1:]} / dt (link {name[1:]} angular rate)")
+            fields[name] = (state_unit(name), f"{name} = d q{name[1:]} / dt (link {name[1:]} angular rate)")
         else:
             raise ValueError(f"trajectory column {name!r}; allowed: t, q1..qN, v1..vN")
     return fields

@@ -50,6 +50,7 @@ import yaml
 from pipeline import __version__
 from pipeline.classification.classify import LABELS
 from pipeline.models import DEFAULT_MODEL, VARIANTS, Model
+from pipeline.models.spec import state_unit
 from pipeline.study.cycle_status import CYCLE_STATUS_MEANINGS, CYCLE_STATUSES
 from pipeline.study.integrity import ALGORITHMS, DIGEST_KEY, DigestMismatch, TableDigest, check_digest, parse_record
 from pipeline.study.ranges import RangeViolation, check_ranges
@@ -105,8 +106,8 @@ def _columns_for(model: Model | None) -> dict[str, Column]:
         columns[spec.name] = ("float64", spec.unit, f"model parameter: {spec.description}")
     for name in model.initial_names:
         state = name[:-2]
-        unit, what = ("rad", "angle") if state.startswith("q") else ("rad/s", "angular rate")
-        columns[name] = ("float64", unit, f"initial value of {state} (link {state[1:]} {what})")
+        what = "angle" if state.startswith("q") else "angular rate"
+        columns[name] = ("float64", state_unit(state), f"initial value of {state} (link {state[1:]} {what})")
     own = dict(_results_own_columns(model))  # a copy: the cached table stays whole
     return {"point": own.pop("point"), **columns, **own}
 
