@@ -13,6 +13,7 @@ import argparse
 import json
 import math
 import os
+import re
 import signal
 import sys
 import threading
@@ -41,7 +42,17 @@ class UsageError(Exception):
 HJ_CONFIG = "configs/herrmann_jong.yaml"
 
 
+#: A value that starts with '-' and that argparse must take as a negative number, not
+#: an option: its own integers and decimals, and scientific notation (-1e7, -2.5E-3),
+#: which its own rule (before Python 3.13) took for an unknown option.
+NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBER  # argparse's rule, as an attribute
+
     def error(self, message: str) -> None:  # one line instead of usage + message
         # argparse's "invalid choice: 'sweeep' (choose from ...)": add a "did you mean"
         if "invalid choice:" in message and "(choose from" in message:

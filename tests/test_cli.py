@@ -836,3 +836,21 @@ def test_the_label_line_counts_orbits_left_at_the_coarser_step():
     assert too_costly({"converged": 3, "not_shot": 2}) == ""
     said = too_costly({"too_long": 2, "converged_coarse": 1})
     assert "; 2 not certified, shooting too costly" in said and "; 1 orbits at the coarser step" in said
+
+
+@pytest.mark.parametrize("value, number", [("-1e-2", -0.01), ("-2.5E-3", -0.0025), ("-.5", -0.5), ("-3", -3.0)])
+def test_a_negative_number_in_scientific_notation_is_a_value_not_an_option(value, number):
+    """`boundary --gamma -1e-2` was refused as an unknown option -1e-2 (argparse's own
+    rule, before Python 3.13, knew only -3 and -.5); every subcommand's parser takes it."""
+    from pipeline.cli import build_parser
+
+    assert build_parser().parse_args(["boundary", "--gamma", value]).param_gamma == [number]
+    assert build_parser().parse_args(["simulate", "--lam", value]).lam == number
+    assert build_parser().parse_args(["hopf", "--gamma", value]).param_gamma == number
+
+
+def test_an_unknown_option_is_still_one():
+    from pipeline.cli import UsageError, build_parser
+
+    with pytest.raises(UsageError, match="unrecognized arguments: -e5"):
+        build_parser().parse_args(["boundary", "--gamma", "1", "-e5"])
