@@ -111,11 +111,19 @@ def test_nan_exactly_where_the_dense_pivot_test_refuses_the_state():
     assert checked[True] > 500 and checked[False] > 500  # both sides of the test were exercised
 
 
+#: Largest angle (rad) of the accuracy states, by tip mass: a heavy tip makes the
+#: truncated M0 (1 - (q_i - q_j)^2 / 2) indefinite at small angle differences (its
+#: rank-3 heavy part 2 N tip_mass T has a negative eigenvalue of order h^2), where both
+#: solves refuse the state; these keep M positive definite.
+ACCURACY_ANGLES = {0.0: 0.4, 1e3: 0.02, 1e6: 0.0005}
+
+
 def _check_kernel_accuracy(n_links: int) -> None:
     """The shipped cubic kernel (the O(N) solve and the split forcing) against a 40-digit
-    solve of the derived equations: every parameter off its default, every heavy tip,
-    angles up to 0.4 rad and rates up to 2 rad/s (cubic truncation valid): within the
-    forward-error bound n cond(M) eps and within 4x of the dense kernel's worst error."""
+    solve of the derived equations: every parameter off its default, every heavy tip
+    (at angles where M stays positive definite, ACCURACY_ANGLES), rates up to 2 rad/s:
+    within the forward-error bound n cond(M) eps and within 4x of the dense kernel's
+    worst error; and at angles that make a heavy tip's M indefinite, NaN in both."""
     model = get_model("chain", "cubic", n_links)
     assert "solve_quadratic(" in codegen.numpy_kernel_module(model.equations)
     tips = list(itertools.product(TIPS, TIPS)) * 2
@@ -123,7 +131,8 @@ def _check_kernel_accuracy(n_links: int) -> None:
     rng = np.random.default_rng(n_links)
     params = model.batch(n=size, lam=1.7, mu=0.3, c=2.5, kappa=0.6, beta=1.8, gamma=-0.7, eta=0.25,
                          tip_mass=[t[0] for t in tips], tip_inertia=[t[1] for t in tips])  # fmt: skip
-    y = np.concatenate([rng.uniform(-0.4, 0.4, (n_links, size)), rng.uniform(-2, 2, (n_links, size))])
+    angles = np.array([ACCURACY_ANGLES[t[0]] for t in tips])
+    y = np.concatenate([rng.uniform(-1, 1, (n_links, size)) * angles, rng.uniform(-2, 2, (n_links, size))])
     structured = model.accelerations(params, y)
     dense, source = printed_accelerations(model, params, y, QUADRATIC_SOLVE_MIN=None)
     assert "solve_batch(" in source and "solve_quadratic(" not in source.split("def energy")[0]
@@ -131,10 +140,15 @@ def _check_kernel_accuracy(n_links: int) -> None:
     scale = np.abs(want).max(axis=0)
     error = np.abs(structured - want).max(axis=0) / scale
     dense_error = np.abs(dense - want).max(axis=0) / scale
-    finite = np.isfinite(dense_error)  # the dense pivot floor refuses tip_mass 1e6 at some states
-    np.testing.assert_array_equal(np.isfinite(error), finite)
-    assert np.all(error[finite] <= n_links * cond[finite] * EPS), (error, cond)
-    assert error[finite].max() <= 4 * max(dense_error[finite].max(), n_links * EPS)
+    assert np.isfinite(error).all() and np.isfinite(dense_error).all()
+    assert np.all(error <= n_links * cond * EPS), (error, cond)
+    assert error.max() <= 4 * max(dense_error.max(), n_links * EPS)
+    y[:n_links] = rng.uniform(-0.4, 0.4, (n_links, size))  # indefinite for the heavy tips
+    heavy = np.array([t[0] > 0 for t in tips])
+    refused = np.isnan(model.accelerations(params, y)).all(axis=0)
+    dense_refused = np.isnan(printed_accelerations(model, params, y, QUADRATIC_SOLVE_MIN=None)[0]).all(axis=0)
+    np.testing.assert_array_equal(refused, dense_refused)
+    assert refused[heavy].all() and not refused[~heavy].any()
 
 
 def test_the_cubic_kernel_is_as_accurate_as_the_dense_solve_for_any_tip():
