@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import ast
 import math
+import re
 import textwrap
 import types
 
@@ -209,10 +210,27 @@ def _counting_math() -> types.ModuleType:
     return module
 
 
+class _CountingNumpy:
+    """numpy whose ``floor`` returns CountingFloat (not counted, like a math function;
+    what is computed from it is), everything else numpy's own."""
+
+    def __getattr__(self, name: str):
+        return getattr(np, name)
+
+    @staticmethod
+    def floor(x):
+        return CountingFloat(math.floor(x))
+
+
+def counting_numpy() -> _CountingNumpy:
+    """The ``np`` for lane code run on CountingFloat (``lane_trig`` calls np.floor)."""
+    return _CountingNumpy()
+
+
 def count_executed(model, tableau: ButcherTableau = RK4, seed: int = 0) -> int:
     """Operations performed by one RK4 step of one trajectory (``step_source`` run in
     Python on ``CountingFloat`` values at a random small state, default parameters)."""
-    namespace: dict[str, object] = {"numba": _fake_numba(), "np": np}
+    namespace: dict[str, object] = {"numba": _fake_numba(), "np": counting_numpy()}
     source = step_source(model, tableau).replace("import math\n", "", 1)
     namespace["math"] = _counting_math()
     exec(compile(source, f"<{model.key} step>", "exec"), namespace)
@@ -257,8 +275,8 @@ def _part(target: ast.AST, n: int) -> str:
         return "units"
     if name.startswith("x"):
         return "shared"
-    if name.startswith("f") and name[1:].isdigit():
-        return "forcing"
+    if (name.startswith("f") and name[1:].isdigit()) or re.fullmatch(r"_*p[sz]\d+_\d+", name):
+        return "forcing"  # f_i, or a pair sum's prefix and suffix sums (codegen.pair_sum_program)
     if name.startswith("m") and name[1:].isdigit():
         return "mass"
     return "solve"  # det, r (the 2x2 inverse)

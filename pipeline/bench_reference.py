@@ -78,7 +78,7 @@ def bare_kernel_source(model, fastmath: bool = True, tableau: ButcherTableau = R
     return _TEMPLATE.format(
         key=model.key,
         header=header.text,
-        fastmath=numba_codegen.fastmath_flags(fastmath, model.numba_source()[0]),
+        fastmath=numba_codegen.fastmath_flags(fastmath),
         scratch_shape=header.scratch_shape,
         stages_code=header.stages,
         update_code="\n".join(numba_codegen.step_update_lines(header.layout, tableau)),

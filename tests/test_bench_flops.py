@@ -13,6 +13,7 @@ from pipeline.bench_flops import (
     _counting_math,
     _solve_ops,
     count_executed,
+    counting_numpy,
     layout_of,
     rate_breakdown,
     step_source,
@@ -26,7 +27,8 @@ def _rate_executed(model) -> int:
     """Operations of one evaluation of the generated rate, executed on CountingFloat at a
     small state with the model's default constants (M positive definite: every pivot
     passes, so every operation of the solve is performed)."""
-    namespace = {"numba": types.SimpleNamespace(njit=lambda *a, **k: lambda f: f), "np": np, "math": _counting_math()}
+    namespace = {"numba": types.SimpleNamespace(njit=lambda *a, **k: lambda f: f), "np": counting_numpy(),
+                 "math": _counting_math()}  # fmt: skip
     exec(step_source(model).replace("import math\n", "", 1), namespace)
     layout = layout_of(model)
     w = np.empty((layout.fields, 1), dtype=object)

@@ -1,8 +1,8 @@
 """The numba lane code's sin and cos (``pipeline.models.lane_trig``): within 2 ulp of
-libm over the whole domain (near their zeros, far below the argument's resolution),
-NaN outside it, accurate when inlined into a loop with
-the flags a kernel gets (and not with 'reassoc', which is why a kernel drops it),
-and printed only into the exact models' lane code."""
+libm over the whole domain (near their zeros, far below the argument's resolution)
+when compiled strictly, sines of the angle to its last bit when inlined with the
+kernels' flags, NaN outside the domain, and printed only into the exact models'
+lane code."""
 
 from __future__ import annotations
 
@@ -66,45 +66,42 @@ def _points() -> np.ndarray:
     return np.concatenate([random, edges, tiny])
 
 
-@pytest.mark.parametrize("flags", ["False", numba_codegen.fastmath_flags(True, "lane_sin(")])
-def test_sin_and_cos_are_within_two_ulp_of_libm_over_the_domain(flags):
-    """Compiled strictly, and inlined with the flags of a kernel that uses them."""
+def test_sin_and_cos_are_within_two_ulp_of_libm_over_the_domain():
+    """Compiled strictly (no reassociation: the three-part reduction as written)."""
     x = _points()
     sine, cosine = np.empty_like(x), np.empty_like(x)
-    _loop(flags)(x, sine, cosine)
+    _loop("False")(x, sine, cosine)
     assert _within(sine, np.sin(x), x) and _within(cosine, np.cos(x), x)
     away = np.abs(np.sin(x)) > 1e-9
     assert _ulps(sine[away], np.sin(x[away])).max() <= ULP
     assert np.array_equal(np.signbit(sine[x == 0]), np.signbit(x[x == 0]))  # sin(-0) = -0
 
 
-def test_reassociation_would_undo_the_reduction_so_such_kernels_drop_it():
-    """With the engine's full flags ('reassoc' among them) the three-part reduction is
-    folded: errors of thousands of ulp at 20 rad (measured 3e5). fastmath_flags drops
-    it exactly for lane code that calls lane_trig; other kernels keep FASTMATH."""
-    assert "reassoc" in numba_codegen.FASTMATH
-    full = "{" + ", ".join(repr(f) for f in sorted(numba_codegen.FASTMATH)) + "}"
-    x = np.random.default_rng(2).uniform(-20, 20, 50_000)
+def test_inlined_with_the_kernels_flags_they_are_sines_of_the_angle_to_its_last_bit():
+    """The engine's kernels reassociate (``numba_codegen.FASTMATH``), which may fold the
+    reduction into one product by fl(pi / 4): the error is then bounded by the angle's
+    own rounding, |error| <= 2 ulp(result) + ulp(x) / 2 (the module docstring derives
+    0.2 ulp(x)), at every scale of the domain."""
+    x = _points()
     sine, cosine = np.empty_like(x), np.empty_like(x)
-    _loop(full)(x, sine, cosine)
-    assert _ulps(sine, np.sin(x)).max() > 1e3
-    cubic, exact = (get_model("ziegler", variant).numba_source()[0] for variant in ("cubic", "exact"))
-    assert "reassoc" in numba_codegen.fastmath_flags(True, cubic)
-    assert "reassoc" not in numba_codegen.fastmath_flags(True, exact)
-    assert numba_codegen.fastmath_flags(False, exact) == "False"
+    _loop(numba_codegen.fastmath_flags(True))(x, sine, cosine)
+    for got, want in ((sine, np.sin(x)), (cosine, np.cos(x))):
+        bound = ULP * np.spacing(np.abs(want)) + 0.5 * np.spacing(np.abs(x))
+        assert np.all(np.abs(got - want) <= bound)
 
 
 def test_outside_the_domain_and_for_nan_or_inf_the_result_is_nan():
     x = np.array([lane_trig.DOMAIN, -lane_trig.DOMAIN, 1e12, -1e300, np.inf, -np.inf, np.nan])
-    sine, cosine = np.empty_like(x), np.empty_like(x)
-    _loop("False")(x, sine, cosine)
-    assert np.isnan(sine).all() and np.isnan(cosine).all()
+    for flags in ("False", numba_codegen.fastmath_flags(True)):  # never 'nnan': NaN survives the kernel's flags
+        sine, cosine = np.empty_like(x), np.empty_like(x)
+        _loop(flags)(x, sine, cosine)
+        assert np.isnan(sine).all() and np.isnan(cosine).all()
 
 
 def test_plain_python_gives_the_same_numbers():
     """The source runs unchanged in Python (as bench_flops counts it): the same
     arithmetic, so the same numbers as compiled strictly."""
-    namespace = {"numba": type("fake", (), {"njit": staticmethod(lambda *a, **k: lambda f: f)}), "math": math}
+    namespace = {"numba": type("fake", (), {"njit": staticmethod(lambda *a, **k: lambda f: f)}), "math": math, "np": np}
     exec(lane_trig.source(), namespace)
     x = np.random.default_rng(3).uniform(-50, 50, 500)
     sine, cosine = np.empty_like(x), np.empty_like(x)

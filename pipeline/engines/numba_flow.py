@@ -105,7 +105,7 @@ def flow_source(model: Model, tableau: ButcherTableau = RK4) -> str:
     return _TEMPLATE.format(
         key=model.key,
         header=header.text,
-        fastmath=numba_codegen.fastmath_flags(True, model.numba_source()[0]),
+        fastmath=numba_codegen.fastmath_flags(),
         scratch_shape=header.scratch_shape,
         stages_code=header.stages,
         update_code="\n".join(numba_codegen.step_update_lines(header.layout, tableau)),

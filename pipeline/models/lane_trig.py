@@ -15,22 +15,23 @@ that LLVM inlines them and vectorises the loop:
   (Cephes' minimax coefficients, SIN_COEFFICIENTS and COS_COEFFICIENTS);
 * the octant j = y mod 8 in {0, 2, 4, 6} picks sin z or cos z and the sign.
 
-Accuracy (against libm, measured in tests/test_lane_trig.py): within 2 ulp at every
-|x| < DOMAIN (2^29 pi / 4, where y DP1 stops being exact), except where the result is
-below 1e-10 (x within that of a multiple of pi / 2): there the three-part reduction's
-absolute error, at most 2.2e-15 ulp(x), exceeds the result's last places, far below
-the angle's own resolution. Outside the domain, and for NaN or inf, the result is NaN: a lane whose angle is beyond
-4e8 rad has run away long before, and NaN makes it an escape, where a reduction
-losing its digits would return a plausible wrong number.
+Accuracy (against libm, measured in tests/test_lane_trig.py). Compiled strictly: within
+2 ulp at every |x| < DOMAIN (2^29 pi / 4, where y DP1 stops being exact), except
+where the result is below 1e-10 (x within that of a multiple of pi / 2), where the
+reduction's absolute error, at most 2.2e-15 ulp(x), exceeds the result's last places.
+Outside the domain, and for NaN or inf, the result is NaN: a lane whose angle is
+beyond 4e8 rad has run away long before, and NaN makes it an escape, where a
+reduction losing its digits would return a plausible wrong number.
 
 The functions are inlined into the rate by numba (inline='always'): left to LLVM's
 own inliner, which runs after the loop vectoriser, the exact two-bar rate's lane loop
 stayed scalar (39.5 against 9.5 ns a lane, measured). Inlined, their operations take
-the kernel's fastmath flags, and 'reassoc' would fold the three-part reduction into
-one product (measured: errors of 3e5 ulp at 20 rad, 5e8 at 1e4 rad): a kernel that
-inlines them is compiled without UNSAFE_FASTMATH (``numba_codegen.fastmath_flags``),
-and then they are within 2 ulp of libm at every |x| < DOMAIN (contraction into fused
-multiply-adds makes the reduction more exact, not less).
+the kernel's fastmath flags, and with 'reassoc' LLVM folds the three-part reduction
+into one product by fl(pi / 4): the absolute error is then |x| |pi/4 - fl(pi/4)| 4/pi,
+below 0.2 ulp(x), so the result is the sine of an angle within a fifth of the last
+bit of x, under the rounding every state carries anyway (measured: 7.5e-16 at
+|x| <= 20 rad; states after whole runs within 1.2e-14 of kernels compiled without
+'reassoc', which ran 0.84-0.93x as fast: the kernels keep their flags).
 """
 
 from __future__ import annotations
@@ -59,9 +60,6 @@ COS_COEFFICIENTS = (
 )
 #: |x| from which the result is NaN: 2^29 octants (y DP1 exact below it), 4.2e8 rad.
 DOMAIN = 2.0**29 / FOUR_OVER_PI
-#: fastmath flags a kernel that inlines the two functions must not have (see the
-#: module docstring).
-UNSAFE_FASTMATH = frozenset({"reassoc"})
 
 
 def _horner(coefficients: tuple[float, ...], variable: str) -> str:
@@ -75,9 +73,9 @@ def _reduction_lines() -> list[str]:
     dp1, dp2, dp3 = REDUCTION
     return [
         "    a = abs(x)",
-        f"    y = math.floor(a * {FOUR_OVER_PI!r})",
-        "    y = y + (y - 2.0 * math.floor(0.5 * y))  # an odd octant: the next, even one",
-        "    j = y - 8.0 * math.floor(0.125 * y)  # 0, 2, 4 or 6",
+        f"    y = np.floor(a * {FOUR_OVER_PI!r})",
+        "    y = y + (y - 2.0 * np.floor(0.5 * y))  # an odd octant: the next, even one",
+        "    j = y - 8.0 * np.floor(0.125 * y)  # 0, 2, 4 or 6",
         f"    z = ((a - y * {dp1!r}) - y * {dp2!r}) - y * {dp3!r}",
         "    zz = z * z",
         f"    s = z + z * zz * ({_horner(SIN_COEFFICIENTS, 'zz')})",
@@ -87,7 +85,11 @@ def _reduction_lines() -> list[str]:
 
 def source() -> str:
     """The numba source of ``lane_sin(x)`` and ``lane_cos(x)`` (x in rad), printed into
-    a model's lane code when its rate uses them (``pipeline.models.codegen``)."""
+    a model's lane code when its rate uses them (``pipeline.models.codegen``; the
+    modules it is printed into import numpy as np and math). ``np.floor``, not
+    ``math.floor``: numba's math.floor returns an int64, a float -> int -> float round
+    trip that AVX2 code does lane by lane (sin and cos 5.6 against 2.45 ns an element
+    there, 1.45 against 1.17 with AVX-512; review 57)."""
     head = "@numba.njit(inline='always', error_model='numpy')"
     sine = [
         head,
