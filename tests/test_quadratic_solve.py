@@ -49,14 +49,19 @@ def _mass(rest: np.ndarray, q: np.ndarray) -> np.ndarray:
     tip_mass=st.sampled_from((0.0, 0.3, 5.0, 1e3)),
     tip_inertia=st.sampled_from((0.0, 0.01, 1.0)),
     seed=st.integers(0, 2**16),
+    offset=st.sampled_from((0.0, -4.0, 10.0, 30.0)),
 )
-def test_the_generator_solve_is_a_backward_stable_solve_of_the_formed_matrix(n, amplitude, tip_mass, tip_inertia, seed):
-    """Against numpy's LU of the formed M (double precision): within n cond(M) eps,
-    the forward-error bound of a backward-stable solve, wherever M is positive
-    definite."""
+def test_the_generator_solve_is_a_backward_stable_solve_of_the_formed_matrix(
+    n, amplitude, tip_mass, tip_inertia, seed, offset
+):
+    """Against numpy's LU of the formed M (double precision, from the angle
+    differences): within n cond(M) eps, the forward-error bound of a backward-stable
+    solve, wherever M is positive definite; at any common angle ``offset`` too (M
+    depends on the differences only: at the raw angles the generators cancelled,
+    1e-10 relative at 30 rad)."""
     rng = np.random.default_rng(seed)
     rest = _lumped_rest(n, tip_mass, tip_inertia)
-    q, f = rng.uniform(-amplitude, amplitude, n), rng.uniform(-1, 1, n)
+    q, f = offset + rng.uniform(-amplitude, amplitude, n), rng.uniform(-1, 1, n)
     floors = [float(x) for x in rest_pivot_floors([rest[i, j] for i in range(n) for j in range(i, n)], n, FLOOR)]
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -336,7 +336,7 @@ def has_cosine_structure(eq: Equations, rest: list[list[sympy.Expr]] | None = No
     return True
 
 
-#: Where the cubic chain's O(N) solve (``runtime.solve_quadratic``, 70 N - 74
+#: Where the cubic chain's O(N) solve (``runtime.solve_quadratic``, 71 N - 108
 #: operations, against the dense LDL^T's N^3 / 3 + O(N^2) and M's N (N + 1) / 2
 #: entries) pays. Measured (numba engine, lumped column, one process, interleaved
 #: pinned rounds, busy machine, 2026-12-15): 0.93x (best) / 0.85x (paired) at N = 5,

@@ -190,11 +190,14 @@ def solve_quadratic(diagonal: list, rows: list, floors: list, q: list, forcing: 
     lower triangle constant along its rows: M0_ij = r_i for i > j (``rows``: r_1 ..
     r_N-1, the lumped column's masses at and above joint i), M0_ii = ``diagonal``.
 
-    Below the diagonal M_ij = r_i (1 - h_i - h_j + q_i q_j) = U_i . V_j with h = q^2 / 2,
-    U_i = r_i (1, h_i, q_i), V_j = (1 - h_j, -1, q_j): M is diagonal-plus-semiseparable
+    M depends on the angle differences only, so the generators are taken at
+    x_i = q_i - q_1 (exact; at the raw angles 1 - h_i - h_j + q_i q_j cancels: 1e-10
+    relative error at a common angle of 30 rad, review 57). Below the diagonal
+    M_ij = r_i (1 - h_i - h_j + x_i x_j) = U_i . V_j with h = x^2 / 2,
+    U_i = r_i (1, h_i, x_i), V_j = (1 - h_j, -1, x_j): M is diagonal-plus-semiseparable
     of rank 3, and its LDL^T factorisation has L_ij = U_i . W_j (i > j) with
     W_j = (V_j - P_j U_j) / d_j, the pivots d_i = M_ii - U_i . P_i U_i and
-    P_i+1 = P_i + d_i W_i W_i^T (3 x 3): 70 N - 74 operations (70 a link), M (O(N^2)) never
+    P_i+1 = P_i + d_i W_i W_i^T (3 x 3): 71 N - 108 operations, M (O(N^2)) never
     formed, no pivoting (M is symmetric positive definite wherever the model is valid;
     the pivots are those of the dense LDL^T in exact arithmetic). Each pivot must
     exceed its ``floors`` entry (MASS_PIVOT_FLOOR x the same pivot of M0, per run; NaN
@@ -205,47 +208,64 @@ def solve_quadratic(diagonal: list, rows: list, floors: list, q: list, forcing: 
     (floats, arrays, or anything with + - * /; ``reciprocal(pivot, floor)`` the only
     other operation)."""
     n = len(forcing)
-    # P (symmetric) and s = sum_k<i W_k y_k (forward substitution) start at zero: they
-    # are first assigned after row 0, so that no product with a zero is done.
-    p00 = p01 = p02 = p11 = p12 = p22 = s0 = s1 = s2 = None
+    x = [None] + [q[i] - q[0] for i in range(1, n)]  # None: an exact zero (_times, _plus)
+    p = [[None] * 3 for _ in range(3)]  # P (symmetric: p[a][b] for a <= b)
+    s = [None] * 3  # sum_k<i W_k y_k (forward substitution)
     across, factors, inverse_pivots, y = [], [], [], []
     for i in range(n):
-        h = 0.5 * (q[i] * q[i])
-        if i == 0:
-            pivot, g0, g1, g2, y_i = diagonal[0], 1.0 - h, -1.0, q[0], forcing[0]
-            u0 = u1 = u2 = None  # never used: nothing lies above row 0's diagonal
+        if i == 0:  # x_1 = 0: U_1 is never used (nothing lies above row 1's diagonal)
+            u, g, pivot = (None, None, None), (1.0, -1.0, None), diagonal[0]
         else:
-            u0, u1, u2 = rows[i - 1], rows[i - 1] * h, rows[i - 1] * q[i]  # U_i
-            w0 = p00 * u0 + p01 * u1 + p02 * u2  # P U_i
-            w1 = p01 * u0 + p11 * u1 + p12 * u2
-            w2 = p02 * u0 + p12 * u1 + p22 * u2
-            pivot = diagonal[i] - (u0 * w0 + u1 * w1 + u2 * w2)
-            g0, g1, g2 = (1.0 - h) - w0, -1.0 - w1, q[i] - w2  # V_i - P U_i
-            y_i = forcing[i] - (u0 * s0 + u1 * s1 + u2 * s2)
+            h = 0.5 * (x[i] * x[i])
+            u = (rows[i - 1], rows[i - 1] * h, rows[i - 1] * x[i])  # U_i
+            w = [_dot([p[min(a, b)][max(a, b)] for b in range(3)], u) for a in range(3)]  # P U_i
+            pivot = _minus(diagonal[i], _dot(u, w))
+            g = (_minus(1.0 - h, w[0]), _minus(-1.0, w[1]), _minus(x[i], w[2]))  # V_i - P U_i
+        y_i = _minus(forcing[i], _dot(u, s))
         inverse = reciprocal(pivot, floors[i])
-        k0, k1, k2 = g0 * inverse, g1 * inverse, g2 * inverse  # W_i
-        if i == 0:
-            p00, p01, p02, p11, p12, p22 = g0 * k0, g0 * k1, g0 * k2, g1 * k1, g1 * k2, g2 * k2
-            s0, s1, s2 = k0 * y_i, k1 * y_i, k2 * y_i
-        elif i < n - 1:
-            p00, p01, p02 = p00 + g0 * k0, p01 + g0 * k1, p02 + g0 * k2
-            p11, p12, p22 = p11 + g1 * k1, p12 + g1 * k2, p22 + g2 * k2
-            s0, s1, s2 = s0 + k0 * y_i, s1 + k1 * y_i, s2 + k2 * y_i
-        across.append((u0, u1, u2))
-        factors.append((k0, k1, k2))
+        k = [_times(g[a], inverse) for a in range(3)]  # W_i
+        if i < n - 1:
+            for a in range(3):
+                for b in range(a, 3):
+                    p[a][b] = _plus(p[a][b], _times(g[a], k[b]))
+                s[a] = _plus(s[a], _times(k[a], y_i))
+        across.append(u)
+        factors.append(k)
         inverse_pivots.append(inverse)
         y.append(y_i)
     out = [None] * n
-    t0 = t1 = t2 = None  # sum_k>i U_k a_k (back substitution), first assigned after row N - 1
+    t = [None] * 3  # sum_k>i U_k a_k (back substitution)
     for i in range(n - 1, -1, -1):
-        k0, k1, k2 = factors[i]
-        value = y[i] * inverse_pivots[i]
-        if i < n - 1:
-            value = value - (k0 * t0 + k1 * t1 + k2 * t2)
+        value = _minus(y[i] * inverse_pivots[i], _dot(factors[i], t))
         out[i] = value
-        u0, u1, u2 = across[i]
-        if i == n - 1 and i > 0:
-            t0, t1, t2 = u0 * value, u1 * value, u2 * value
-        elif i > 0:
-            t0, t1, t2 = t0 + u0 * value, t1 + u1 * value, t2 + u2 * value
+        if i > 0:
+            t = [_plus(t[a], _times(across[i][a], value)) for a in range(3)]
     return out
+
+
+def _times(a, b):
+    """a b, where None is an exact zero and a float 1 or -1 costs no product."""
+    if a is None or b is None:
+        return None
+    for one, other in ((a, b), (b, a)):
+        if isinstance(one, float) and one in (1.0, -1.0):
+            return other if one == 1.0 else -other
+    return a * b
+
+
+def _plus(a, b):
+    """a + b, where None is an exact zero."""
+    return b if a is None else a if b is None else a + b
+
+
+def _minus(a, b):
+    """a - b, where None is an exact zero."""
+    return a if b is None else -b if a is None else a - b
+
+
+def _dot(a, b):
+    """sum_k a_k b_k, skipping exact zeros (None if every term is one)."""
+    total = None
+    for left, right in zip(a, b, strict=True):
+        total = _plus(total, _times(left, right))
+    return total
