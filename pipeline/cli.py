@@ -1358,9 +1358,10 @@ def sigterm_interrupts() -> Iterator[None]:
     KeyboardInterrupt (by default SIGTERM ends the process at once: no message, no
     cleanup). The previous handler is restored on leaving. Only the command line
     (``main``) uses it: a library call (``run_sweep``, ``pipeline.sweep``) sets no
-    handler. Outside the main thread (where Python cannot set handlers) a no-op."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
+    handler. Outside the main thread (where Python cannot set handlers), or where
+    SIGTERM is ignored (SIG_IGN, inherited or set by the caller), a no-op."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) is signal.SIG_IGN:
+        yield  # a caller that ignores SIGTERM (nohup-like wrappers) keeps ignoring it
         return
 
     def terminated(signum: int, frame: object) -> None:

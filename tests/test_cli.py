@@ -747,6 +747,17 @@ def test_sigterm_in_a_sweep_says_what_ctrl_c_says_and_the_handler_is_the_command
     try:
         assert main(["hopf", "--n-links", "0"]) == 2
         assert signal.getsignal(signal.SIGTERM) is mine
+        # A caller that ignores SIGTERM (SIG_IGN, as nohup-like wrappers set) keeps ignoring it.
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        seen = []
+
+        def looked(config, **_):
+            seen.append(signal.getsignal(signal.SIGTERM))
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(sweep, "run_sweep", looked)
+        assert main(["sweep", str(config_file), "--quiet"]) == 130
+        assert seen == [signal.SIG_IGN] and signal.getsignal(signal.SIGTERM) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGTERM, before)
     capsys.readouterr()

@@ -108,6 +108,7 @@ def test_wrong_type(data: object, key: str, allowed: str) -> None:
         (base(solver={"t_end": 100, "t_max": 50}), "solver.t_max", ">= t_end (100)"),
         (base(solver={"dt": 0}), "solver.dt", "'auto' or a finite number > 0"),
         (base(solver={"escape_radius": -2.5}), "solver.escape_radius", "> 0"),
+        (base(solver={"escape_radius": 1e9}), "solver.escape_radius", "<= 1e+06"),
         (base(solver={"model": "quintic"}), "solver.model", "cubic"),
         (base(run={"n_jobs": 0}), "run.n_jobs", "-1 for all cores"),
         (base(refine={"levels": -1}), "refine.levels", "exactly 2 grid axes"),

@@ -104,6 +104,10 @@ class Range:
 
 
 _POSITIVE = Range(0.0, False)
+#: Largest solver.escape_radius (rad): angles of a million radians (160,000 turns) are a
+#: runaway by any measure, and the numba kernels' sines are defined only below
+#: ``lane_trig.DOMAIN`` (4.2e8 rad), where they turn NaN (an escape of their own).
+MAX_ESCAPE_RADIUS = 1e6
 #: Largest |initial angle| (rad): beyond pi the same configuration comes around again
 #: (and it must lie inside solver.escape_radius too, or the run escapes at once).
 INITIAL_ANGLE_LIMIT = math.pi
@@ -340,7 +344,7 @@ class SolverConfig:
     t_end          s, > 0: every run is integrated this long
     t_max          s, >= t_end: undecided runs are extended up to here
     dt             s, > 0, or None for an automatic step
-    escape_radius  rad, > 0: leaving it is divergent flutter
+    escape_radius  rad, > 0 and <= MAX_ESCAPE_RADIUS: leaving it is divergent flutter
     max_steps      the most steps any run may need up to t_max (integer, MIN_STEPS_PER_RUN
                    to MAX_STEPS_LIMIT); ``pipeline.study.budget`` refuses grids beyond it,
                    and it bounds the extension of undecided runs past t_max
@@ -1133,7 +1137,7 @@ def _solver(given: Mapping[str, Any]) -> SolverConfig:
         t_end=t_end,
         t_max=t_max,
         dt=None if isinstance(dt, str) else dt,
-        escape_radius=_number("solver.escape_radius", s["escape_radius"], _POSITIVE),
+        escape_radius=_number("solver.escape_radius", s["escape_radius"], Range(0.0, False, MAX_ESCAPE_RADIUS)),
         max_steps=max_steps,
         growth_times=None
         if s["growth_times"] is None
