@@ -333,7 +333,7 @@ def rate_breakdown(model) -> dict[str, int]:
         counts["trig"] += trig
         counts[_part(target, n)] += counter.ops - before - trig
         counts["transcendental"] += sum(
-            1
+            2 if isinstance(f, ast.Name) and f.id == lane_trig.FUNCTIONS["sincos"] else 1  # a sine and a cosine
             for f in called
             if (isinstance(f, ast.Attribute) and f.attr in TRANSCENDENTAL)
             or (isinstance(f, ast.Name) and f.id in lane_functions)

@@ -63,9 +63,10 @@ def _rate_operations(model) -> int:
     """Operations of one evaluation of the generated rate alone (executed)."""
     import types
 
-    from pipeline.bench_flops import _counting_math, layout_of
+    from pipeline.bench_flops import _counting_math, counting_numpy, layout_of
 
-    namespace = {"numba": types.SimpleNamespace(njit=lambda *a, **k: lambda f: f), "np": np, "math": _counting_math()}
+    namespace = {"numba": types.SimpleNamespace(njit=lambda *a, **k: lambda f: f), "np": counting_numpy(),
+                 "math": _counting_math()}  # fmt: skip
     exec(step_source(model).replace("import math\n", "", 1), namespace)
     layout = layout_of(model)
     w = np.empty((layout.fields, 1), dtype=object)

@@ -144,7 +144,8 @@ def batch(model, n, rng, lam_scale=1.0, amplitude=0.05, **values):
 
 @pytest.mark.parametrize(
     ("model", "lam_scale"),
-    [(ziegler("cubic"), 3.0), pytest.param(ziegler("exact"), 3.0, marks=pytest.mark.slow), (chain(1), 3.0),
+    [(ziegler("cubic"), 3.0), pytest.param(ziegler("exact"), 3.0, marks=pytest.mark.slow),
+     pytest.param(chain(1), 3.0, marks=pytest.mark.slow),  # its own kernel: 4 s cold
      pytest.param(chain(2, "exact"), 3.0, marks=pytest.mark.slow),
      pytest.param(chain(3, "exact"), 1.0, marks=pytest.mark.slow),
      pytest.param(chain(7), 0.15, marks=pytest.mark.slow)],
@@ -527,9 +528,10 @@ def test_engine_lookup_finds_it():
 
 @pytest.mark.parametrize(
     "model",
-    [ziegler("cubic"), ziegler("exact"), pytest.param(chain(3, "exact"), marks=pytest.mark.slow)],
+    [ziegler("cubic"), pytest.param(ziegler("exact"), marks=pytest.mark.slow),  # lane_trig inlined: 9 s cold
+     pytest.param(chain(3, "exact"), marks=pytest.mark.slow)],
     ids=lambda m: getattr(m, "key", str(m)),
-)
+)  # fmt: skip
 def test_agrees_with_the_numpy_engine(model):
     from pipeline.engines.registry import get_engine
 

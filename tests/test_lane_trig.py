@@ -111,11 +111,24 @@ def test_plain_python_gives_the_same_numbers():
 
 
 def test_only_the_lane_code_of_models_with_sines_calls_them():
-    """The exact models' numba rate calls lane_sin / lane_cos and defines them; no libm
-    sin or cos is left in it. The cubic models have none; the numpy kernels keep numpy's."""
+    """The exact models' numba rate takes its sines and cosines from lane_trig (one
+    lane_sincos where it needs both of one argument) and defines them once; no libm sin
+    or cos is left in it. The cubic models have none; the numpy kernels keep numpy's."""
     exact = get_model("chain", "exact", 3).numba_source()[0]
     rate = exact[exact.index("def rate(") :]
-    assert "lane_sin(" in rate and "lane_cos(" in rate and "math.sin(" not in rate and "math.cos(" not in rate
-    assert exact.count("def lane_sin(") == 1 and exact.count("def lane_cos(") == 1
+    assert rate.count("lane_sincos(") == 3 and "math.sin(" not in rate and "math.cos(" not in rate
+    assert all(exact.count(f"def {name}(") == 1 for name in lane_trig.FUNCTIONS.values())
+    two_bar = get_model("ziegler", "exact").numba_source()[0]
+    rate = two_bar[two_bar.index("def rate(") :]  # sin q1, sin q2 alone; sin and cos of q1 - q2
+    assert rate.count("lane_sin(") == 2 and rate.count("lane_sincos(") == 1 and "lane_cos(" not in rate
     assert not lane_trig.uses(get_model("chain", "cubic", 3).numba_source()[0])
     assert "lane_" not in codegen.numpy_kernel_module(get_model("chain", "exact", 3).equations)
+
+
+def test_sincos_is_sin_and_cos():
+    """lane_sincos(x) returns exactly (lane_sin(x), lane_cos(x)): the same arithmetic."""
+    x = _points()
+    namespace = {"numba": numba, "math": math, "np": np}
+    exec(lane_trig.source(), namespace)
+    for value in x[:: max(1, len(x) // 3000)]:
+        assert namespace["lane_sincos"](value) == (namespace["lane_sin"](value), namespace["lane_cos"](value))

@@ -400,7 +400,7 @@ def test_exact_chain_follower_force_reuses_the_links_sines_and_cosines(n_links):
     model = get_model("chain", "exact", n_links)
     lane, _ = model.numba_source()
     rate = lane[lane.index("def rate(") :]  # after lane_trig's definitions
-    assert rate.count("lane_sin(") == n_links and rate.count("lane_cos(") == n_links
+    assert rate.count("lane_sincos(") == n_links and "lane_sin(" not in rate and "lane_cos(" not in rate
     params = model.batch(n=30, lam=RNG.uniform(0, 3, 30), mu=RNG.uniform(0, 1, 30), gamma=RNG.uniform(-1, 1, 30),
                          eta=0.2, tip_mass=0.3)  # fmt: skip
     y = RNG.uniform(-1.5, 1.5, (2 * n_links, 30))

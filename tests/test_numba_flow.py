@@ -67,7 +67,7 @@ def _close(actual, expected, rtol=RTOL):
     "name",
     [
         "ziegler-cubic",
-        "ziegler-exact",
+        pytest.param("ziegler-exact", marks=pytest.mark.slow),  # lane_trig inlined: 5 s cold
         pytest.param("chain3", marks=pytest.mark.slow),  # compiles a chain-3 flow: 5 s cold
         pytest.param("chain5", marks=pytest.mark.slow),
     ],

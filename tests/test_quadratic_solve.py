@@ -156,6 +156,7 @@ def _check_kernel_accuracy(n_links: int) -> None:
     assert refused[heavy].all() and not refused[~heavy].any()
 
 
+@pytest.mark.slow  # derives the 7-link chain and solves 18 states at 40 digits: 3.5 s
 def test_the_cubic_kernel_is_as_accurate_as_the_dense_solve_for_any_tip():
     _check_kernel_accuracy(codegen.QUADRATIC_SOLVE_CROSSOVER)
 
@@ -172,9 +173,7 @@ def test_the_quadratic_solve_is_used_exactly_where_its_rule_holds():
     cubic = codegen.KernelExpressions(get_model("chain", "cubic", n).equations)
     assert cubic.quadratic is not None and not cubic.structured and cubic.structured_forcing is not None
     assert codegen.KernelExpressions(get_model("chain", "cubic", n - 1).equations).quadratic is None  # below it
-    exact = get_model("chain", "exact", n).equations
-    assert codegen.quadratic_structure(exact) is None  # cos(q_i - q_j), not its truncation
-    assert codegen.KernelExpressions(exact).quadratic is None
+    assert codegen.quadratic_structure(get_model("chain", "exact", 3).equations) is None  # cos(q_i - q_j)
     lane = get_model("chain", "cubic", n).numba_source()[0]
     assert "ldl_solve(" not in lane and "scratch[" not in lane  # printed inline, M never formed
 

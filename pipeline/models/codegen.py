@@ -240,12 +240,48 @@ def rate_program(ke: KernelExpressions) -> tuple[list[tuple[sympy.Symbol, sympy.
 
 def _rate_lines(ke: KernelExpressions, printer) -> tuple[list[str], list[str], list[str], list[str]]:
     """Printed assignments, mass entries (upper triangle), forcing and (structured
-    only) cos q_i, sin q_i of the rate."""
+    only) cos q_i, sin q_i of the rate. For the lane printer, a sine and a cosine of
+    the same argument come from one ``lane_sincos`` call (``_paired_trig``)."""
     replacements, reduced = rate_program(ke)
+    pairs: list[tuple[sympy.Symbol, sympy.Symbol, sympy.Expr]] = []
+    if isinstance(printer, _LanePrinter):
+        taken = {*ke.state, *ke.parameters, *ke.constant_names, *ke.solve_names}
+        replacements, reduced, pairs = _paired_trig(replacements, reduced, taken)
     lines = [f"{symbol} = {printer.doprint(value)}" for symbol, value in replacements]
+    for sine, cosine, argument in reversed(pairs):  # each before its first use (or at the end)
+        users = [k for k, (_, value) in enumerate(replacements) if value.has(sine) or value.has(cosine)]
+        call = f"{sine}, {cosine} = {lane_trig.FUNCTIONS['sincos']}({printer.doprint(argument)})"
+        lines.insert(users[0] if users else len(lines), call)
     values = [printer.doprint(e) for e in reduced]
     m, f = len(ke.mass), len(ke.forcing)
     return lines, values[:m], values[m : m + f], values[m + f :]
+
+
+def _paired_trig(
+    replacements: list[tuple[sympy.Symbol, sympy.Expr]], reduced: list[sympy.Expr], taken: set[str]
+) -> tuple[
+    list[tuple[sympy.Symbol, sympy.Expr]], list[sympy.Expr], list[tuple[sympy.Symbol, sympy.Symbol, sympy.Expr]]
+]:
+    """The rate program with sin(a) and cos(a) of every argument a that has both
+    replaced by two symbols (one ``lane_sincos`` call computes them: one argument
+    reduction, half the inlined code), and (sine, cosine, a) for each. The symbols'
+    names are prefixed with underscores until none is ``taken``."""
+    exprs = [value for _, value in replacements] + list(reduced)
+    sines = {atom.args[0] for e in exprs for atom in sympy.sympify(e).atoms(sympy.sin)}
+    cosines = {atom.args[0] for e in exprs for atom in sympy.sympify(e).atoms(sympy.cos)}
+    both = sorted(sines & cosines, key=sympy.default_sort_key)
+    if not both:
+        return replacements, reduced, []
+    stem = "_"
+    while any(name.startswith((stem + "sn", stem + "cs")) for name in taken):
+        stem = "_" + stem
+    pairs, mapping = [], {}
+    for k, argument in enumerate(both):
+        sine, cosine = sympy.Symbol(f"{stem}sn{k}", real=True), sympy.Symbol(f"{stem}cs{k}", real=True)
+        mapping.update({sympy.sin(argument): sine, sympy.cos(argument): cosine})
+        pairs.append((sine, cosine, argument))
+    replacements = [(symbol, sympy.sympify(value).xreplace(mapping)) for symbol, value in replacements]
+    return replacements, [sympy.sympify(e).xreplace(mapping) for e in reduced], pairs
 
 
 def _unpack(names: Sequence[str], source: str) -> str:

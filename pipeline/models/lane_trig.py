@@ -84,7 +84,8 @@ def _reduction_lines() -> list[str]:
 
 
 def source() -> str:
-    """The numba source of ``lane_sin(x)`` and ``lane_cos(x)`` (x in rad), printed into
+    """The numba source of ``lane_sin(x)``, ``lane_cos(x)`` and ``lane_sincos(x)`` (both,
+    one reduction; x in rad), printed into
     a model's lane code when its rate uses them (``pipeline.models.codegen``; the
     modules it is printed into import numpy as np and math). ``np.floor``, not
     ``math.floor``: numba's math.floor returns an int64, a float -> int -> float round
@@ -107,11 +108,23 @@ def source() -> str:
         "    r = -r if (j == 2.0) | (j == 4.0) else r",
         f"    return r if a < {DOMAIN!r} else math.nan",
     ]
-    return "\n".join([*sine, "", "", *cosine, "", ""])
+    both = [
+        head,
+        "def lane_sincos(x):",
+        *_reduction_lines(),
+        "    r = c if (j == 2.0) | (j == 6.0) else s",
+        "    r = (-r if j >= 4.0 else r) * math.copysign(1.0, x)",
+        "    o = s if (j == 2.0) | (j == 6.0) else c",
+        "    o = -o if (j == 2.0) | (j == 4.0) else o",
+        f"    inside = a < {DOMAIN!r}",
+        "    return (r if inside else math.nan), (o if inside else math.nan)",
+    ]
+    return "\n".join([*sine, "", "", *cosine, "", "", *both, "", ""])
 
 
-#: The names the printed rate calls.
-FUNCTIONS = {"sin": "lane_sin", "cos": "lane_cos"}
+#: The names the printed rate calls: lane_sincos where it needs both of one argument
+#: (one reduction), else lane_sin or lane_cos.
+FUNCTIONS = {"sin": "lane_sin", "cos": "lane_cos", "sincos": "lane_sincos"}
 
 
 def uses(code: str) -> bool:
