@@ -279,35 +279,30 @@ CHOICE_WORK = {"full": (4096, 4000, 9), "quick": (256, 200, 1)}
 
 
 @contextmanager
+def _module_settings(module_name: str, changes: dict[str, object]):
+    """The module ``module_name`` with some settings changed, restored afterwards:
+    pipeline.models.codegen's switches (they enter the models' digest, so each variant's
+    code is cached apart) or pipeline.engines.numba_codegen's (the kernels' cache names
+    follow them, so each variant is its own cached kernel)."""
+    import importlib
+
+    module = importlib.import_module(module_name)
+    saved = {name: getattr(module, name) for name in changes}
+    for name, value in changes.items():
+        setattr(module, name, value)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            setattr(module, name, value)
+
+
 def _printer_settings(changes: dict[str, object]):
-    """pipeline.models.codegen with some switches changed (they enter the models'
-    digest, so each variant's code is cached apart); restored afterwards."""
-    from pipeline.models import codegen
-
-    saved = {name: getattr(codegen, name) for name in changes}
-    for name, value in changes.items():
-        setattr(codegen, name, value)
-    try:
-        yield
-    finally:
-        for name, value in saved.items():
-            setattr(codegen, name, value)
+    return _module_settings("pipeline.models.codegen", changes)
 
 
-@contextmanager
 def _generator_settings(changes: dict[str, object]):
-    """numba_codegen with some settings changed (the kernels' cache names follow the
-    settings, so each variant is its own cached kernel); restored afterwards."""
-    from pipeline.engines import numba_codegen
-
-    saved = {name: getattr(numba_codegen, name) for name in changes}
-    for name, value in changes.items():
-        setattr(numba_codegen, name, value)
-    try:
-        yield
-    finally:
-        for name, value in saved.items():
-            setattr(numba_codegen, name, value)
+    return _module_settings("pipeline.engines.numba_codegen", changes)
 
 
 def kernel_choices(quick: bool = False) -> dict[str, float]:

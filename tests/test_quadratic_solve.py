@@ -14,14 +14,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sympy
+import user_chains  # tests/ is on sys.path
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from printed_kernels import derived_accelerations, mpmath_accelerations, printed_accelerations
 
 from pipeline.models import codegen, get_model
-from pipeline.models.model import Definition, Model
+from pipeline.models.model import Model
 from pipeline.models.runtime import _pivots_above, rest_pivot_floors, solve_quadratic
-from pipeline.models.spec import Lagrangian, ParameterSpec, coordinate_symbols, parameter_symbols
+from pipeline.models.spec import Lagrangian
 
 EPS = np.finfo(float).eps
 FLOOR = codegen.MASS_PIVOT_FLOOR
@@ -180,49 +181,22 @@ def test_the_quadratic_solve_is_used_exactly_where_its_rule_holds():
 
 # ------------------------------------------------------------ models of one's own
 
-USER_PARAMETERS = (
-    ParameterSpec("lam", r"\lambda", "", 1.0, "follower load", lower=-1e6, upper=1e6),
-    ParameterSpec("m", "m", "", 1.0, "tip mass (zero allowed)", lower=0.0, upper=1e6),
-)
-
-
-def _chain(n: int, lengths, masses, parameters) -> Lagrangian:
-    """n links of the given lengths pinned at the base, point masses at the joints,
-    unit springs and dampers at the joints, a follower force at the tip."""
-    q, v = coordinate_symbols(n)
-    zero = sympy.Integer(0)
-    kinetic = zero
-    for i in range(n):
-        x_rate = sum((lengths[j] * sympy.cos(q[j]) * v[j] for j in range(i + 1)), zero)
-        y_rate = sum((-lengths[j] * sympy.sin(q[j]) * v[j] for j in range(i + 1)), zero)
-        kinetic += masses[i] * (x_rate**2 + y_rate**2) / 2
-    relative = [q[0]] + [q[i] - q[i - 1] for i in range(1, n)]
-    rates = [v[0]] + [v[i] - v[i - 1] for i in range(1, n)]
-    potential = sum((r**2 for r in relative), zero) / 2
-    dissipation = sum((r**2 for r in rates), zero) / 20
-    forces = tuple(parameters["lam"] * sympy.sin(q[j] - q[-1]) for j in range(n))
-    return Lagrangian(tuple(q), tuple(v), parameters, kinetic, potential, dissipation, forces)
-
 
 def _uneven_chain(n: int) -> Lagrangian:
     """Links of lengths 1, 2, 1, 2, ...: M0_ij = l_i l_j sum_k>=max(i,j) m_k, not constant
     along the rows of its lower triangle."""
-    p = parameter_symbols(USER_PARAMETERS)
-    return _chain(n, [1 + (i % 2) for i in range(n)], [sympy.Integer(2)] * (n - 1) + [p["m"]], p)
+    p = user_chains.parameters()
+    masses = [sympy.Integer(2)] * (n - 1) + [p["m"]]
+    return user_chains.chain(n, masses, [0] * n, p, lengths=[1 + (i % 2) for i in range(n)])
 
 
 def _free_tip_chain(n: int) -> Lagrangian:
     """Unit links, masses 2, ..., 2, m: of the chain's form, M0 singular at m = 0."""
-    p = parameter_symbols(USER_PARAMETERS)
-    return _chain(n, [1] * n, [sympy.Integer(2)] * (n - 1) + [p["m"]], p)
+    return user_chains.free_tip_chain(n)
 
 
 def _user_model(name: str, lagrangian) -> Model:
-    definition = Definition(name=name, description=name, parameters=USER_PARAMETERS, lagrangian=lagrangian,
-                            initial=lambda n: {**{f"q{i}_0": 0.01 for i in range(1, n + 1)},
-                                               **{f"v{i}_0": 0.0 for i in range(1, n + 1)}},
-                            n_links_range=(3, 8), default_n_links=7, source=Path(__file__))  # fmt: skip
-    return Model(definition, "cubic", 7)
+    return user_chains.user_model(name, lagrangian, "cubic", 7, Path(__file__), low=3)
 
 
 def test_a_chain_of_uneven_links_is_solved_densely_and_right():

@@ -80,20 +80,6 @@ def test_heavy_tips_run_and_agree_to_their_conditioning(n_links):
     assert np.all(np.abs(fast["y"] - slow["y"]).max(axis=0) <= 1e-9 * scale)
 
 
-@pytest.mark.slow  # one numba compilation of a user model's 5-link kernel
-def test_a_zero_mass_escapes_in_the_numba_kernel():
-    from test_structured_solve import _free_tip_chain, _user_model
-
-    model = _user_model("freetipchain", _free_tip_chain)
-    assert "ldl_solve(" not in model.numba_source()[0]
-    params = model.batch(n=3, lam=0.5, m=[1.0, 0.0, 0.5])
-    y0 = model.initial_state(3)
-    schedule = Schedule(dt=np.full(3, 0.05), n_steps=np.full(3, 40))
-    fast = numba_engine(model, params, y0, schedule, REQUEST)
-    assert_same(fast, get_engine("numpy")(model, params, y0, schedule, REQUEST))
-    assert np.isfinite(fast["escape_time"][1]) and not np.isfinite(fast["escape_time"][[0, 2]]).any()
-
-
 @pytest.mark.slow  # one numba compilation per chain (about 30-40 s the first time)
 @pytest.mark.parametrize("n_links", [7, 10])
 def test_quadratic_chain_kernel_agrees_with_the_numpy_engine(n_links):
@@ -114,11 +100,21 @@ def test_quadratic_chain_kernel_agrees_with_the_numpy_engine(n_links):
     assert 0 < escaped.sum() < n  # both kinds of run were compared
 
 
-@pytest.mark.slow  # one numba compilation of a user model's 7-link kernel
-def test_a_zero_mass_escapes_in_the_quadratic_numba_kernel():
-    from test_quadratic_solve import _free_tip_chain, _user_model
+@pytest.mark.slow  # one numba compilation of a user model's kernel each (5 and 7 links)
+@pytest.mark.parametrize(
+    "helpers, name",
+    [
+        ("test_structured_solve", "freetipchain"),  # the cosine solve
+        ("test_quadratic_solve", "freetipchain7"),
+    ],
+)  # the quadratic one
+def test_a_zero_mass_escapes_in_the_numba_kernel(helpers, name):
+    """m = 0 makes M0 singular: that run's constants or floors are NaN, so it escapes in
+    the compiled kernel as in the numpy engine; the other runs agree to 1e-9."""
+    import importlib
 
-    model = _user_model("freetipchain7", _free_tip_chain)
+    module = importlib.import_module(helpers)
+    model = module._user_model(name, module._free_tip_chain)
     assert "ldl_solve(" not in model.numba_source()[0]
     params = model.batch(n=3, lam=0.5, m=[1.0, 0.0, 0.5])
     y0 = model.initial_state(3)

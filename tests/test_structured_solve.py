@@ -12,12 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sympy
+import user_chains  # tests/ is on sys.path
 from printed_kernels import derived_accelerations, mpmath_accelerations  # tests/ is on sys.path
 
 from pipeline.models import codegen, get_model
-from pipeline.models.model import Definition, Model
+from pipeline.models.model import Model
 from pipeline.models.runtime import positive_reciprocals
-from pipeline.models.spec import Lagrangian, ParameterSpec, coordinate_symbols, parameter_symbols
+from pipeline.models.spec import Lagrangian
 
 EPS = np.finfo(float).eps
 #: The heavy tips of the chain's ranges (tip_mass, tip_inertia up to spec.PARAMETER_LIMIT).
@@ -96,49 +97,20 @@ def test_alpha_is_derived_in_closed_form_without_cancellation():
 # ------------------------------------------------------------ models of one's own
 
 
-def _joint_chain(n: int, masses, inertias, parameters) -> Lagrangian:
-    """n links (unit length) pinned at the base: point masses at the joints, rotary
-    inertias of the links, unit springs and dampers at the joints, a follower force."""
-    q, v = coordinate_symbols(n)
-    zero = sympy.Integer(0)
-    kinetic = zero
-    for i in range(n):
-        x_rate = sum((sympy.cos(q[j]) * v[j] for j in range(i + 1)), zero)
-        y_rate = sum((-sympy.sin(q[j]) * v[j] for j in range(i + 1)), zero)
-        kinetic += masses[i] * (x_rate**2 + y_rate**2) / 2 + inertias[i] * v[i] ** 2 / 2
-    relative = [q[0]] + [q[i] - q[i - 1] for i in range(1, n)]
-    rates = [v[0]] + [v[i] - v[i - 1] for i in range(1, n)]
-    potential = sum((r**2 for r in relative), zero) / 2
-    dissipation = sum((r**2 for r in rates), zero) / 20
-    forces = tuple(parameters["lam"] * sympy.sin(q[j] - q[-1]) for j in range(n))
-    return Lagrangian(tuple(q), tuple(v), parameters, kinetic, potential, dissipation, forces)
-
-
-USER_PARAMETERS = (
-    ParameterSpec("lam", r"\lambda", "", 1.0, "follower load", lower=-1e6, upper=1e6),
-    ParameterSpec("m", "m", "", 1.0, "tip mass (zero allowed)", lower=0.0, upper=1e6),
-)
-
-
 def _free_tip_chain(n: int) -> Lagrangian:
     """Masses 2, ..., 2, m: of the chain's form, M0 singular at m = 0."""
-    p = parameter_symbols(USER_PARAMETERS)
-    return _joint_chain(n, [sympy.Integer(2)] * (n - 1) + [p["m"]], [0] * n, p)
+    return user_chains.free_tip_chain(n)
 
 
 def _wheel_chain(n: int) -> Lagrangian:
     """A rotary inertia m on link 2: still M_ij = M0_ij cos(q_i - q_j), but K = D M0 D^T
     has a 2x2 block inside, so alpha = M0^-1 is not tridiagonal."""
-    p = parameter_symbols(USER_PARAMETERS)
-    return _joint_chain(n, [sympy.Integer(2)] * (n - 1) + [sympy.Integer(1)], [0, p["m"]] + [0] * (n - 2), p)
+    p = user_chains.parameters()
+    return user_chains.chain(n, [sympy.Integer(2)] * (n - 1) + [sympy.Integer(1)], [0, p["m"]] + [0] * (n - 2), p)
 
 
 def _user_model(name: str, lagrangian) -> Model:
-    definition = Definition(name=name, description=name, parameters=USER_PARAMETERS, lagrangian=lagrangian,
-                            initial=lambda n: {**{f"q{i}_0": 0.01 for i in range(1, n + 1)},
-                                               **{f"v{i}_0": 0.0 for i in range(1, n + 1)}},
-                            n_links_range=(2, 8), default_n_links=5, source=Path(__file__))  # fmt: skip
-    return Model(definition, "exact", 5)
+    return user_chains.user_model(name, lagrangian, "exact", 5, Path(__file__))
 
 
 def test_the_structured_solve_is_used_exactly_where_its_rule_holds():
