@@ -168,13 +168,21 @@ def test_the_cubic_kernel_is_accurate_for_longer_chains(n_links):
     _check_kernel_accuracy(n_links)
 
 
+def test_the_structure_is_derived_for_the_cubic_chain_and_not_the_exact_one():
+    """The rule on the derived equations (3 links: cheap to derive): the cubic chain's
+    truncated M has it, the exact chain's cos(q_i - q_j) does not."""
+    structure = codegen.quadratic_structure(get_model("chain", "cubic", 3).equations)
+    assert structure is not None and len(structure.diagonal) == 3 and len(structure.rows) == 2
+    assert codegen.quadratic_structure(get_model("chain", "exact", 3).equations) is None
+
+
+@pytest.mark.slow  # derives and prints the chains of 6 and 7 links: 5 s
 def test_the_quadratic_solve_is_used_exactly_where_its_rule_holds():
     assert codegen.QUADRATIC_SOLVE_MIN == codegen.QUADRATIC_SOLVE_CROSSOVER
     n = codegen.QUADRATIC_SOLVE_CROSSOVER
     cubic = codegen.KernelExpressions(get_model("chain", "cubic", n).equations)
     assert cubic.quadratic is not None and not cubic.structured and cubic.structured_forcing is not None
     assert codegen.KernelExpressions(get_model("chain", "cubic", n - 1).equations).quadratic is None  # below it
-    assert codegen.quadratic_structure(get_model("chain", "exact", 3).equations) is None  # cos(q_i - q_j)
     lane = get_model("chain", "cubic", n).numba_source()[0]
     assert "ldl_solve(" not in lane and "scratch[" not in lane  # printed inline, M never formed
 
@@ -199,6 +207,14 @@ def _user_model(name: str, lagrangian) -> Model:
     return user_chains.user_model(name, lagrangian, "cubic", 7, Path(__file__), low=3)
 
 
+def test_a_chain_of_uneven_links_lacks_the_structure():
+    """Links of lengths 1, 2, 1: the truncated M keeps M0_ij (1 - (q_i - q_j)^2 / 2), but
+    M0's lower triangle is not constant along its rows."""
+    model = user_chains.user_model("unevenchain3", _uneven_chain, "cubic", 3, Path(__file__), low=3)
+    assert codegen.quadratic_structure(model.equations) is None
+
+
+@pytest.mark.slow  # derives a 7-link chain of one's own: 1.5 s
 def test_a_chain_of_uneven_links_is_solved_densely_and_right():
     """The rule, not the chain's name: the truncated mass matrix keeps M0_ij (1 - (q_i -
     q_j)^2 / 2), but M0's lower triangle is not constant along its rows, so the dense
