@@ -1,7 +1,7 @@
 """Source code printed from the derived equations: numpy functions and numba lane code.
 
 Nothing here is hand-written physics: every function body is printed by sympy from
-``pipeline.models.derive``. Two printing steps make the code fast:
+``pipeline.models.derive``. These printing steps make the code fast:
 
 * parameter-only products are hoisted into per-run constants (``constants``), so
   that a kernel forms lam c, mu beta, ... once per run, not at every stage;
@@ -12,7 +12,11 @@ Nothing here is hand-written physics: every function body is printed by sympy fr
 * common subexpressions (``sympy.cse``) are computed once per evaluation;
 * a sine or cosine of a unit q_a - q_b is printed from sin q_a, cos q_a, sin q_b,
   cos q_b by the angle-sum formula when the code computes those anyway
-  (``expand_unit_trig``: the exact chain's follower force, 3N - 1 -> 2N libm calls).
+  (``expand_unit_trig``: the exact chain's follower force, 3N - 1 -> 2N sines and
+  cosines);
+* in the numba rate, sin and cos are ``lane_trig``'s branch-free polynomials
+  (``LANE_TRIG``; a libm call keeps the lane loop scalar), one ``lane_sincos`` where
+  both of one argument are needed (``_paired_trig``).
 
 The mass matrix M(q) is solved numerically, never inverted symbolically: for N <= 2
 by the closed-form 2x2 inverse (printed), for larger N by a batched dense solve
