@@ -132,3 +132,36 @@ def test_sincos_is_sin_and_cos():
     exec(lane_trig.source(), namespace)
     for value in x[:: max(1, len(x) // 3000)]:
         assert namespace["lane_sincos"](value) == (namespace["lane_sin"](value), namespace["lane_cos"](value))
+
+
+def _scaled_sine(n: int):
+    """One pendulum (gravity: sin q1) with a force lam sin(m q1), m a parameter: the
+    argument m q1 is no angle (m up to 1e6 times q1 may leave lane_trig's domain)."""
+    import sympy
+    import user_chains  # tests/ is on sys.path
+
+    from pipeline.models.spec import Lagrangian, coordinate_symbols
+
+    p = user_chains.parameters()
+    (q,), (v,) = coordinate_symbols(1)
+    return Lagrangian((q,), (v,), p, v**2 / 2, 1 - sympy.cos(q), v**2 / 20, (p["lam"] * sympy.sin(p["m"] * q),))
+
+
+def test_a_sine_of_a_scaled_angle_keeps_libm():
+    """Only angles (coordinates and small integer combinations of them, within the
+    escape radius) get lane_trig: sin(m q1) of a model of one's own, m a parameter,
+    keeps libm's sine (hostile 58: m = 1e9 put the argument past DOMAIN, NaN in numba,
+    a number in numpy), while sin q1 beside it is lane_trig's."""
+    from pathlib import Path
+
+    import sympy
+    import user_chains
+
+    model = user_chains.user_model("scaledsine", _scaled_sine, "exact", 1, Path(__file__), low=1)
+    lane = model.numba_source()[0]
+    rate = lane[lane.index("def rate(") :]
+    assert rate.count("math.sin(") == 1 and rate.count("lane_sin(") == 1
+    q1, q2, k = sympy.symbols("q1 q2 k", real=True)
+    angles = frozenset({q1, q2})
+    assert codegen.is_angle(q1 - 2 * q2 + 0.5, angles) and not codegen.is_angle(k * q1, angles)
+    assert not codegen.is_angle(101 * q1, angles) and not codegen.is_angle(q1 + 2e6, angles)

@@ -96,14 +96,59 @@ class _ScalarPrinter(_SmallPowers, PythonCodePrinter):
 
 
 class _LanePrinter(_ScalarPrinter):
-    """Scalar code for the numba rate: sin and cos as ``lane_trig``'s branch-free
-    lane_sin and lane_cos (a libm call keeps the lane loop scalar)."""
+    """Scalar code for the numba rate: sin and cos of an angle (``is_angle`` of the
+    symbols in ``angles``) as ``lane_trig``'s branch-free lane_sin and lane_cos (a
+    libm call keeps the lane loop scalar); of any other argument, libm's."""
+
+    angles: frozenset = frozenset()
 
     def _print_sin(self, expr):
+        if not is_angle(expr.args[0], self.angles):
+            return super()._print_sin(expr)
         return f"{lane_trig.FUNCTIONS['sin']}({self._print(expr.args[0])})"
 
     def _print_cos(self, expr):
+        if not is_angle(expr.args[0], self.angles):
+            return super()._print_cos(expr)
         return f"{lane_trig.FUNCTIONS['cos']}({self._print(expr.args[0])})"
+
+
+#: Largest sum of |coefficients| of a linear form in the coordinates whose sine and
+#: cosine the lane code takes from ``lane_trig``: with every coordinate within
+#: solver.escape_radius (at most 1e6 rad) such an argument stays within 1e8 rad plus
+#: its constant, inside lane_trig.DOMAIN (4.2e8 rad), where those functions are exact;
+#: a larger or parameter-scaled argument (sin(k q) of a model of one's own, k = 1e9)
+#: could leave it (NaN there: an escape numpy would not see), so it keeps libm's sine.
+LANE_TRIG_REACH = 100
+#: Largest |constant term| of such an argument (rad).
+LANE_TRIG_OFFSET = 1e6
+
+
+def is_angle(expr: sympy.Expr, angles: frozenset) -> bool:
+    """Whether ``expr`` is a linear form in the symbols ``angles`` (coordinates, and
+    units defined as such forms) with numeric coefficients whose magnitudes sum to at
+    most LANE_TRIG_REACH and a numeric constant within LANE_TRIG_OFFSET."""
+    reach = 0.0
+    for term, coefficient in sympy.expand(expr).as_coefficients_dict().items():
+        if not coefficient.is_number:
+            return False
+        if term == 1:
+            if abs(float(coefficient)) > LANE_TRIG_OFFSET:
+                return False
+        elif term in angles:
+            reach += abs(float(coefficient))
+        else:
+            return False
+    return reach <= LANE_TRIG_REACH
+
+
+def _angle_symbols(ke: KernelExpressions, coordinates: Sequence[sympy.Symbol]) -> frozenset:
+    """The coordinates and the units whose definitions are angles (``is_angle``)."""
+    angles = set(coordinates)
+    for symbol, definition in ke.units:
+        if is_angle(definition, frozenset(angles)):
+            angles.add(symbol)
+    return frozenset(angles)
 
 
 #: Whether the numba rate computes sin and cos by ``lane_trig`` (vectorisable
@@ -249,8 +294,9 @@ def _rate_lines(ke: KernelExpressions, printer) -> tuple[list[str], list[str], l
     replacements, reduced = rate_program(ke)
     pairs: list[tuple[sympy.Symbol, sympy.Symbol, sympy.Expr]] = []
     if isinstance(printer, _LanePrinter):
+        printer.angles = _angle_symbols(ke, [sympy.Symbol(name, real=True) for name in ke.state[: ke.n]])
         taken = {*ke.state, *ke.parameters, *ke.constant_names, *ke.solve_names}
-        replacements, reduced, pairs = _paired_trig(replacements, reduced, taken)
+        replacements, reduced, pairs = _paired_trig(replacements, reduced, taken, printer.angles)
     lines = [f"{symbol} = {printer.doprint(value)}" for symbol, value in replacements]
     for sine, cosine, argument in reversed(pairs):  # each before its first use (or at the end)
         users = [k for k, (_, value) in enumerate(replacements) if value.has(sine) or value.has(cosine)]
@@ -262,18 +308,21 @@ def _rate_lines(ke: KernelExpressions, printer) -> tuple[list[str], list[str], l
 
 
 def _paired_trig(
-    replacements: list[tuple[sympy.Symbol, sympy.Expr]], reduced: list[sympy.Expr], taken: set[str]
+    replacements: list[tuple[sympy.Symbol, sympy.Expr]],
+    reduced: list[sympy.Expr],
+    taken: set[str],
+    angles: frozenset,
 ) -> tuple[
     list[tuple[sympy.Symbol, sympy.Expr]], list[sympy.Expr], list[tuple[sympy.Symbol, sympy.Symbol, sympy.Expr]]
 ]:
-    """The rate program with sin(a) and cos(a) of every argument a that has both
-    replaced by two symbols (one ``lane_sincos`` call computes them: one argument
+    """The rate program with sin(a) and cos(a) of every angle a (``is_angle``) that
+    has both replaced by two symbols (one ``lane_sincos`` call computes them: one argument
     reduction, half the inlined code), and (sine, cosine, a) for each. The symbols'
     names are prefixed with underscores until none is ``taken``."""
     exprs = [value for _, value in replacements] + list(reduced)
     sines = {atom.args[0] for e in exprs for atom in sympy.sympify(e).atoms(sympy.sin)}
     cosines = {atom.args[0] for e in exprs for atom in sympy.sympify(e).atoms(sympy.cos)}
-    both = sorted(sines & cosines, key=sympy.default_sort_key)
+    both = sorted((a for a in sines & cosines if is_angle(a, angles)), key=sympy.default_sort_key)
     if not both:
         return replacements, reduced, []
     stem = "_"
